@@ -1,0 +1,227 @@
+"""Configuration: frozen dataclasses, a fresh default factory each, dotted overrides, JSON round trip.
+
+Every number a user may sweep is a field here. ``apply_overrides(cfg, ["sac.learning_rate=3e-4"])`` returns a new
+config; an unknown key or a value outside the allowed set raises ValueError naming the field and the choices.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from typing import Any
+
+from mjx_grasp.types import REWARD_FRAMEWORKS, SENSING_FRAMEWORKS
+
+SIM_IMPLS = ("jax", "warp", "auto")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+  """Physics settings (timestep study: docs/performance.md)."""
+
+  impl: str = "jax"
+  timestep: float = 0.002
+  iterations: int = 4
+  ls_iterations: int = 6
+  integrator: str = "implicitfast"
+  cone: str = "pyramidal"
+  friction_hand_object: float = 1.0
+  friction_ground: float = 0.5
+  # Each of the 3 inner wrist/finger DoF gets this reflected rotor inertia (kg m^2); see docs/fidelity.md.
+  finger_armature: float = 0.001
+  inertia_scaling: float = 10.0
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+  """Reward assembly (SPEC §5, OI §2.5)."""
+
+  framework: str = "eps_delta"
+  mu: float = 1.0
+  num_edges: int = 4
+  eps_f_norm: float = 0.7
+  eps_tau_norm: float = 0.03
+  delta_clip: float = 12.0
+  w_eps_torque: float = 5.0
+  w_delta: float = 0.5
+  # Fraction of each policy step (at its end) over which the reward is sampled.
+  window_fraction: float = 0.7
+  # Reward samples per policy step window (the original sampled at 60 Hz: 0.233 s * 60 = 14).
+  samples: int = 14
+
+
+@dataclasses.dataclass(frozen=True)
+class SensingConfig:
+  """Observation contents: a named framework plus declarative channel choices (SPEC §3)."""
+
+  framework: str = "full"
+  # Extra channel switches applied on top of the framework; None keeps the framework's choice.
+  positions: bool | None = None
+  normals: bool | None = None
+  force_noise_std: float = 0.0  # N, Gaussian noise added to force channels
+  position_quantization: float = 0.0  # m, grid of contact positions (0 = exact)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+  """Episode settings (SPEC §6, OI §3-4)."""
+
+  policy_dt: float = 1.0 / 3.0
+  refine_steps: int = 15
+  lift_steps: int = 6
+  hold_steps: int = 6
+  lift_height: float = 0.15
+  close_increment: float = 0.1
+  close_period: float = 0.05
+  close_timeout: float = 6.0
+  settle_time: float = 0.5
+  max_wrist_translation: float = 0.005
+  max_wrist_rotation_deg: float = 0.5
+  max_finger_increment_deg: float = 8.0
+  obj_shift_tol: float = 0.10
+  joint_limit: float = 3.0
+  knock_shift: float = 0.075
+  knock_rotation_deg: float = 80.0
+  knock_retries: int = 3
+  sensing: SensingConfig = dataclasses.field(default_factory=SensingConfig)
+  reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+  """SAC hyperparameters (paper preset, OI §5.1) and the vectorized protocol (SPEC §7)."""
+
+  learning_rate: float = 1e-4
+  batch_size: int = 64
+  discounting: float = 0.99
+  tau: float = 1e-4
+  entropy_coef: float = 0.01
+  hidden_layers: tuple[int, ...] = (256, 256)
+  num_envs: int = 32
+  grad_steps_per_iter: int = 32
+  learning_starts: int = 100
+  total_env_steps: int = 25_000
+  replay_size: int = 25_024
+  reward_scaling: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+  """One model's full configuration."""
+
+  name: str = "eps_delta"
+  sim: SimConfig = dataclasses.field(default_factory=SimConfig)
+  env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+  sac: SACConfig = dataclasses.field(default_factory=SACConfig)
+
+
+_CHOICES = {
+    "sim.impl": SIM_IMPLS,
+    "sim.integrator": ("euler", "implicitfast", "rk4"),
+    "sim.cone": ("pyramidal", "elliptic"),
+    "env.sensing.framework": SENSING_FRAMEWORKS,
+    "env.reward.framework": REWARD_FRAMEWORKS,
+}
+
+
+def default_config(name: str = "eps_delta", reward: str = "eps_delta", sensing: str = "full") -> Config:
+  """A fresh default Config for a (reward, sensing) pair."""
+  cfg = Config(name=name)
+  return apply_overrides(cfg, [f"env.reward.framework={reward}", f"env.sensing.framework={sensing}"])
+
+
+def validate(cfg: Config) -> Config:
+  """Raise ValueError naming the field and allowed values for any out-of-set choice."""
+  for key, choices in _CHOICES.items():
+    value = get_field(cfg, key)
+    if value not in choices:
+      raise ValueError(f"{key} must be one of {choices}, got {value!r}")
+  return cfg
+
+
+def get_field(cfg: Any, dotted: str) -> Any:
+  obj = cfg
+  for part in dotted.split("."):
+    obj = getattr(obj, part)
+  return obj
+
+
+def _field_names(obj: Any) -> list[str]:
+  return [f.name for f in dataclasses.fields(obj)]
+
+
+def _parse(value: str, annotation: Any, key: str) -> Any:
+  hint = annotation if not isinstance(annotation, str) else annotation
+  text = value.strip()
+  if "bool" in str(hint) and text.lower() in ("true", "false", "none"):
+    return None if text.lower() == "none" else text.lower() == "true"
+  if "tuple" in str(hint):
+    parts = [p for p in text.strip("()[]").split(",") if p.strip()]
+    return tuple(int(p) for p in parts)
+  if hint in (int, "int"):
+    return int(text)
+  if hint in (float, "float"):
+    return float(text)
+  if hint in (str, "str"):
+    return text
+  try:
+    return json.loads(text)
+  except json.JSONDecodeError as e:
+    raise ValueError(f"cannot parse value {value!r} for {key}") from e
+
+
+def apply_overrides(cfg: Config, overrides: list[str] | tuple[str, ...]) -> Config:
+  """Return a new Config with dotted ``key=value`` overrides applied and validated."""
+  for item in overrides:
+    if "=" not in item:
+      raise ValueError(f"override must look like key=value, got {item!r}")
+    key, value = item.split("=", 1)
+    cfg = _set(cfg, key.strip().split("."), value, key.strip())
+  return validate(cfg)
+
+
+def _set(obj: Any, path: list[str], value: str, key: str) -> Any:
+  names = _field_names(obj)
+  if path[0] not in names:
+    raise ValueError(f"unknown config field {key!r}; {type(obj).__name__} has fields {names}")
+  hints = typing.get_type_hints(type(obj))
+  current = getattr(obj, path[0])
+  if len(path) == 1:
+    if dataclasses.is_dataclass(current):
+      raise ValueError(f"{key} is a section; set one of its fields {_field_names(current)}")
+    new = _parse(value, hints[path[0]], key)
+  else:
+    if not dataclasses.is_dataclass(current):
+      raise ValueError(f"unknown config field {key!r}: {path[0]} has no sub-fields")
+    new = _set(current, path[1:], value, key)
+  return dataclasses.replace(obj, **{path[0]: new})
+
+
+def to_dict(cfg: Any) -> dict:
+  return dataclasses.asdict(cfg)
+
+
+def from_dict(data: dict, cls: type = Config) -> Any:
+  """Inverse of to_dict; unknown keys raise ValueError."""
+  hints = typing.get_type_hints(cls)
+  kwargs = {}
+  for k, v in data.items():
+    if k not in hints:
+      raise ValueError(f"unknown config field {k!r} for {cls.__name__}")
+    t = hints[k]
+    if dataclasses.is_dataclass(t):
+      kwargs[k] = from_dict(v, t)
+    elif isinstance(v, list):
+      kwargs[k] = tuple(v)
+    else:
+      kwargs[k] = v
+  return validate(cls(**kwargs)) if cls is Config else cls(**kwargs)
+
+
+def to_json(cfg: Config) -> str:
+  return json.dumps(to_dict(cfg), indent=2)
+
+
+def from_json(text: str) -> Config:
+  return from_dict(json.loads(text))
