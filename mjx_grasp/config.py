@@ -104,6 +104,13 @@ class SACConfig:
   total_env_steps: int = 25_000
   replay_size: int = 25_024
   reward_scaling: float = 1.0
+  # Resets computed per iteration (0: every env whose episode ended is reset at once). Under vmap each reset slot
+  # is computed every iteration, so a small cap saves work when resets are expensive; an ended env beyond the cap
+  # waits (is not stepped) until a later iteration frees a slot.
+  resets_per_step: int = 0
+  # Iterations per jitted run_chunk call of a sweep; a checkpoint is written after each chunk (0: the whole run in
+  # one call, no intermediate checkpoint).
+  checkpoint_every_iters: int = 100
 
 
 @dataclasses.dataclass(frozen=True)

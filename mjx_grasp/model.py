@@ -1,0 +1,276 @@
+"""MJCF -> MjModel -> mjx.Model; names resolved to index arrays once; a case written into the model as data.
+
+One scene holds the hand and all three object shapes on a single free body. ``apply_case`` gives the active shape
+its size, shrinks the other two to a millimetre inside it, sets mass and inertia, and lowers the sphere mount under
+the ground unless the object is a sphere. All of that is array data, so a new batch of cases never recompiles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+import xml.etree.ElementTree as ET
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from mjx_grasp import _mjx_compat, hand
+from mjx_grasp.config import SimConfig
+from mjx_grasp.types import OBJECT_TYPES, GraspCase, object_type_index
+
+#: Size of a shape that is not the active object (m); it sits at the object centre, inside the active shape.
+INACTIVE_SIZE = 1e-3
+#: How far the sphere mount moves below the ground for boxes and cylinders (m).
+MOUNT_PARK_DEPTH = 1.0
+#: Physically plausible bounds for any object dimension (m) and mass (kg); tighter sampling ranges live in cases.
+SIZE_BOUNDS = (0.005, 0.5)
+MASS_BOUNDS = (0.001, 10.0)
+
+
+def scene_xml() -> str:
+  """The packaged scene MJCF as text."""
+  return importlib.resources.files("mjx_grasp.assets").joinpath("scene.xml").read_text()
+
+
+def _apply_sim_options(root: ET.Element, sim: SimConfig) -> None:
+  opt = root.find("option")
+  opt.set("timestep", repr(float(sim.timestep)))
+  opt.set("iterations", str(int(sim.iterations)))
+  opt.set("ls_iterations", str(int(sim.ls_iterations)))
+  opt.set("integrator", sim.integrator)
+  opt.set("cone", sim.cone)
+  for cls in root.iter("default"):
+    if cls.get("class") in ("preshape", "finger_prox", "finger_flex"):
+      cls.find("joint").set("armature", repr(float(sim.finger_armature)))
+  for pair in root.iter("pair"):
+    ground = "ground" in pair.get("geom2")
+    mu = sim.friction_ground if ground else sim.friction_hand_object
+    pair.set("friction", f"{mu} {mu} 0.005 0.0001 0.0001")
+
+
+def validate_object(object_type: str, size, mass) -> np.ndarray:
+  """Check an object description; returns size as a (3,) array. Raises ValueError naming the field."""
+  if object_type not in OBJECT_TYPES:
+    raise ValueError(f"object_type must be one of {OBJECT_TYPES}, got {object_type!r}")
+  size = np.asarray(size, dtype=float).reshape(-1)
+  if size.shape != (3,):
+    raise ValueError(f"size must have 3 entries (dimension_1..3), got shape {size.shape}")
+  used = {"box": 3, "cylinder": 2, "sphere": 1}[object_type]
+  lo, hi = SIZE_BOUNDS
+  for k in range(used):
+    if not (np.isfinite(size[k]) and lo <= size[k] <= hi):
+      raise ValueError(f"size[{k}] (dimension_{k + 1}) of a {object_type} must be in [{lo}, {hi}] m, got {size[k]}")
+  mass = float(mass)
+  if not (np.isfinite(mass) and MASS_BOUNDS[0] <= mass <= MASS_BOUNDS[1]):
+    raise ValueError(f"mass must be in {list(MASS_BOUNDS)} kg, got {mass}")
+  return size
+
+
+def object_inertia(object_type: int, size: jax.Array, mass: jax.Array, inertia_scaling: float) -> jax.Array:
+  """Principal inertia (3,) of the object about its centre. Boxes and cylinders are scaled x10 (OI §1.9)."""
+  x, y, z = size[0], size[1], size[2]
+  box = mass / 12.0 * jnp.stack([y * y + z * z, x * x + z * z, x * x + y * y]) * inertia_scaling
+  r, length = size[0], size[1]
+  ixx = mass * (3 * r * r + length * length) / 12.0
+  cyl = jnp.stack([ixx, ixx, 0.5 * mass * r * r]) * inertia_scaling
+  sph = jnp.full((3,), 0.4 * mass * size[0] ** 2)
+  return jnp.select([object_type == 0, object_type == 1], [box, cyl], sph)
+
+
+def object_half_height(object_type: jax.Array, size: jax.Array) -> jax.Array:
+  """Half of the object's vertical extent (box z/2, cylinder length/2, sphere r)."""
+  return jnp.select([object_type == 0, object_type == 1], [size[2] / 2, size[1] / 2], size[0])
+
+
+def object_rest_height(object_type: jax.Array, size: jax.Array) -> jax.Array:
+  """Height of the object centre at rest: on the ground, or a sphere in the 5-degree mount."""
+  sphere_z = hand.MOUNT_CENTER_HEIGHT + size[0] / np.cos(hand.MOUNT_SLOPE_RAD)
+  return jnp.where(object_type == 2, sphere_z, object_half_height(object_type, size))
+
+
+def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: SimConfig | None = None
+                  ) -> mujoco.MjModel:
+  """The MuJoCo C model of the scene for one object (its shape active, the other two shrunk, mount placed).
+
+  Args:
+    object_type: "box", "cylinder" or "sphere".
+    size: (3,) dimensions as in the test-case CSV (box x, y, z | cylinder r, length | sphere r); a mid-range
+      default when None.
+    mass: kg.
+    sim: timestep, solver and friction settings.
+  """
+  sim = sim or SimConfig()
+  if size is None:
+    size = {"box": (0.07, 0.07, 0.18), "cylinder": (0.04, 0.18, 0.0), "sphere": (0.0725, 0.0, 0.0)}.get(
+        object_type, (0.07, 0.07, 0.18))
+  size = validate_object(object_type, size, mass)
+  t = object_type_index(object_type)
+  root = ET.fromstring(scene_xml())
+  _apply_sim_options(root, sim)
+  geoms = {g.get("name"): g for g in root.iter("geom")}
+  tiny = INACTIVE_SIZE
+  geoms["object_box"].set("size", " ".join(map(repr, (size / 2 if t == 0 else np.full(3, tiny)).tolist())))
+  geoms["object_sphere"].set("size", repr(float(size[0] if t == 2 else tiny)))
+  mesh = next(m for m in root.iter("mesh") if m.get("name") == "unit_cylinder")
+  cyl_scale = (size[0], size[0], size[1]) if t == 1 else (tiny, tiny, tiny)
+  mesh.set("scale", " ".join(map(repr, map(float, cyl_scale))))
+  if t != 2:
+    for name in hand.MOUNT_GEOMS:
+      p = np.array(geoms[name].get("pos").split(), float)
+      p[2] -= MOUNT_PARK_DEPTH
+      geoms[name].set("pos", " ".join(map(repr, p.tolist())))
+  body = next(b for b in root.iter("body") if b.get("name") == "object")
+  inertia = np.asarray(object_inertia(t, jnp.asarray(size), jnp.asarray(mass), sim.inertia_scaling))
+  body.find("inertial").set("mass", repr(float(mass)))
+  body.find("inertial").set("diaginertia", " ".join(map(repr, inertia.tolist())))
+  z = float(object_rest_height(t, jnp.asarray(size)))
+  body.set("pos", f"{hand.OBJECT_XY[0]} {hand.OBJECT_XY[1]} {z}")
+  return mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+
+
+def _unit_cylinder(vert: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+  """Unit-radius, unit-length vertices and the axis mask (1 along the cylinder axis) of a scaled prism.
+
+  The compiler may turn a mesh to its principal axes, and which axis comes first depends on the scale, so the
+  cylinder axis is found from the vertices (half-length 0.5 against radius 1 in the unit mesh).
+  """
+  extent = np.abs(vert).max(axis=0)
+  radius = extent.max()
+  axis_mask = (extent < 0.75 * radius).astype(np.float64)
+  # Divide the axis by its full length and the radial axes by the radius.
+  return vert / np.where(axis_mask > 0, 2 * extent, radius), axis_mask
+
+
+@dataclasses.dataclass(frozen=True)
+class HandIndex:
+  """Static index arrays resolved from names once (numpy, never traced)."""
+
+  wrist_qpos: np.ndarray  # (6,)
+  wrist_dof: np.ndarray  # (6,)
+  finger_qpos: np.ndarray  # (3, 3) per finger: proximal, flex, distal
+  preshape_qpos: np.ndarray  # (2,)
+  object_qpos: int  # start of the free joint's 7 qpos
+  object_dof: int  # start of its 6 dofs
+  wrist_act: np.ndarray  # (6,)
+  finger_act: np.ndarray  # (3, 3)
+  preshape_act: np.ndarray  # (2,)
+  pad_geoms: np.ndarray  # (7,)
+  pad_frame_bodies: np.ndarray  # (7,)
+  object_geoms: np.ndarray  # (3,) box, cylinder, sphere
+  mount_geoms: np.ndarray  # (4,)
+  object_body: int
+  shell_body: int
+  cylinder_mesh: int
+  #: (7, 3) start address in sensordata of each pad-vs-object-shape contact sensor
+  pad_sensor_adr: np.ndarray
+  sensor_slots: int
+  #: sensordata addresses of the "found" fields of object-ground and object-mount sensors
+  support_found_adr: np.ndarray
+  #: (nvert, 3) unit-cylinder vertices in the geom frame, and the per-axis role: 1 along the axis, 0 radial
+  cyl_unit_vert: np.ndarray
+  cyl_axis_mask: np.ndarray
+  mount_pos: np.ndarray  # (4, 3) board positions as in the MJCF
+
+
+def hand_index(m: mujoco.MjModel) -> HandIndex:
+  def jid(name):
+    return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+  def ids(kind, names):
+    out = np.array([mujoco.mj_name2id(m, kind, n) for n in names])
+    if (out < 0).any():
+      raise ValueError(f"names missing from the model: {[n for n, i in zip(names, out) if i < 0]}")
+    return out
+
+  J, A, G, B, S = (mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_GEOM,
+                   mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SENSOR)
+  wj = ids(J, hand.WRIST_JOINTS)
+  fj = ids(J, [n for f in hand.FINGER_JOINTS for n in f]).reshape(3, 3)
+  pj = ids(J, hand.PRESHAPE_JOINTS)
+  obj_j = jid("object")
+  sens = np.array([[ids(S, [f"{p}-{o}"])[0] for o in hand.OBJECT_GEOMS] for p in hand.PAD_GEOMS])
+  slots = int(m.sensor_dim[sens[0, 0]] // 13)
+  support = ids(S, ["object-ground", "object_cylinder-ground", "object_sphere-ground"]
+                + [f"object_sphere-{g}" for g in hand.MOUNT_GEOMS])
+  cyl_geom = ids(G, ["object_cylinder"])[0]
+  mesh_id = int(m.geom_dataid[cyl_geom])
+  adr, num = m.mesh_vertadr[mesh_id], m.mesh_vertnum[mesh_id]
+  unit, axis_mask = _unit_cylinder(np.asarray(m.mesh_vert[adr:adr + num], dtype=np.float64))
+  mount = ids(G, hand.MOUNT_GEOMS)
+  return HandIndex(
+      wrist_qpos=m.jnt_qposadr[wj], wrist_dof=m.jnt_dofadr[wj], finger_qpos=m.jnt_qposadr[fj],
+      preshape_qpos=m.jnt_qposadr[pj], object_qpos=int(m.jnt_qposadr[obj_j]), object_dof=int(m.jnt_dofadr[obj_j]),
+      wrist_act=ids(A, hand.WRIST_JOINTS), finger_act=ids(A, [n for f in hand.FINGER_JOINTS for n in f]).reshape(3, 3),
+      preshape_act=ids(A, hand.PRESHAPE_JOINTS), pad_geoms=ids(G, hand.PAD_GEOMS),
+      pad_frame_bodies=ids(B, hand.PAD_FRAME_BODIES), object_geoms=ids(G, hand.OBJECT_GEOMS), mount_geoms=mount,
+      object_body=int(ids(B, ["object"])[0]), shell_body=int(ids(B, ["shell"])[0]), cylinder_mesh=mesh_id,
+      pad_sensor_adr=m.sensor_adr[sens], sensor_slots=slots, support_found_adr=m.sensor_adr[support],
+      cyl_unit_vert=unit, cyl_axis_mask=axis_mask, mount_pos=np.array(m.geom_pos[mount]),
+  )
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+  """Everything static about the simulated scene: the C model, its MJX copy and the name indices."""
+
+  mj_model: mujoco.MjModel
+  mjx_model: mjx.Model
+  index: HandIndex
+  sim: SimConfig
+
+
+def build(sim: SimConfig | None = None) -> Scene:
+  """Build the scene for the MJX implementation named in ``sim.impl`` ("jax" here; "warp" needs a CUDA GPU)."""
+  sim = sim or SimConfig()
+  m = load_mj_model("box", sim=sim)
+  impl = "jax" if sim.impl == "auto" else sim.impl
+  mx = mjx.put_model(m, impl=impl)
+  idx = hand_index(m)
+  if impl == "jax":
+    # MJX collides the convex hull it built, whose vertex order need not match mesh_vert: scale that copy.
+    unit, mask = _unit_cylinder(np.asarray(_mjx_compat.mesh_vertices(mx, idx.cylinder_mesh), np.float64))
+    idx = dataclasses.replace(idx, cyl_unit_vert=unit, cyl_axis_mask=mask)
+  return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim)
+
+
+def apply_case(scene: Scene, case: GraspCase) -> mjx.Model:
+  """The MJX model for one case (traced; vmap over cases outside). Only data fields change."""
+  mx, idx = scene.mjx_model, scene.index
+  t = case.object_type
+  size = case.size.astype(jnp.float32)
+  tiny = INACTIVE_SIZE
+  box_half = jnp.where(t == 0, size / 2, tiny)
+  sph_r = jnp.where(t == 2, size[0], tiny)
+  geom_size = mx.geom_size
+  geom_size = geom_size.at[idx.object_geoms[0]].set(box_half)
+  geom_size = geom_size.at[idx.object_geoms[2]].set(jnp.array([1.0, 0.0, 0.0]) * sph_r)
+  # Cylinder: radial axes scale by r, the axis by the length (the unit mesh has length 1 along its axis).
+  mask = jnp.asarray(idx.cyl_axis_mask, jnp.float32)
+  cyl_scale = jnp.where(t == 1, mask * size[1] + (1 - mask) * size[0], tiny)
+  vert = jnp.asarray(idx.cyl_unit_vert, jnp.float32) * cyl_scale
+  rbound = mx.geom_rbound
+  rbound = rbound.at[idx.object_geoms[0]].set(jnp.linalg.norm(box_half))
+  rbound = rbound.at[idx.object_geoms[1]].set(jnp.max(jnp.linalg.norm(vert, axis=1)))
+  rbound = rbound.at[idx.object_geoms[2]].set(sph_r)
+  mount_dz = jnp.where(t == 2, 0.0, -MOUNT_PARK_DEPTH)
+  geom_pos = mx.geom_pos.at[idx.mount_geoms].set(
+      jnp.asarray(idx.mount_pos, jnp.float32) + jnp.array([0.0, 0.0, 1.0]) * mount_dz)
+  inertia = object_inertia(t, size, case.mass, scene.sim.inertia_scaling)
+  mx = mx.replace(
+      geom_size=geom_size, geom_rbound=rbound, geom_pos=geom_pos,
+      body_mass=mx.body_mass.at[idx.object_body].set(case.mass),
+      body_inertia=mx.body_inertia.at[idx.object_body].set(inertia),
+  )
+  return _mjx_compat.with_mesh_vertices(mx, idx.cylinder_mesh, vert)
+
+
+def case_from_object(object_type: str, size, mass: float, wrist_error=(0, 0, 0, 0, 0, 0)) -> GraspCase:
+  """A single GraspCase from plain values (validated)."""
+  size = validate_object(object_type, size, mass)
+  return GraspCase(
+      object_type=jnp.int32(object_type_index(object_type)), size=jnp.asarray(size, jnp.float32),
+      mass=jnp.float32(mass), wrist_error=jnp.asarray(wrist_error, jnp.float32), wrist_case=jnp.int32(-1),
+      case_id=jnp.int32(-1))

@@ -1,0 +1,203 @@
+"""Batched stepping of one model's E envs, with per-env reset to a freshly sampled case.
+
+This is the envs-within-a-model vmap site of the design: ``env.reset`` and ``env.step`` are written for one env and
+are vmapped here. Everything else about a model (its policy, its replay buffer) lives in ``mjx_grasp.train``.
+
+Env interface (duck-typed; ``tests/toy_env.py`` is a minimal example):
+  * ``observation_size: int`` and ``action_size: int`` (actions lie in [-1, 1]^action_size);
+  * ``reset(key) -> state`` and ``step(state, action) -> state`` for ONE env, or, when the env declares
+    ``uses_params = True``, ``reset(key, params)`` and ``step(state, action, params)`` where ``params`` is a traced
+    pytree of per-configuration data (so configurations with equal shapes can share one vmapped batch);
+  * ``state`` is a pytree dataclass with at least ``obs`` (O,) float32, ``reward`` () float32, ``done`` () bool (true
+    terminal), ``nonfinite`` () bool (the physics blew up; the episode ends and the transition is discarded),
+    ``episode_return`` () float32, ``lift_success`` () bool, ``hold_success`` () bool, ``object_type`` () int32,
+    ``step_count`` () int32 and ``reward_terms`` (an array or small pytree of per-step logged terms).
+
+Reset protocol: every episode starts from ``env.reset`` called with a key that was never used before, so each new
+episode draws a fresh case (no cached first state). An env whose episode ended stays "pending" (its terminal state is
+kept, with ``done`` or ``nonfinite`` set) until a reset slot is free; with ``max_resets=None`` every ended env is
+reset in the same call, so no env ever waits. Capping ``max_resets`` bounds the number of (possibly expensive) resets
+computed per call, because under vmap every slot is computed whether or not it is used; a waiting env is not stepped
+and contributes no transition.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+PyTree = Any
+
+
+@struct.dataclass
+class EpisodeEnd:
+  """Records of the episodes that ended in one batched step (shapes for E envs).
+
+  Attributes:
+    done: (E,) bool, an episode ended at this step (true terminal or non-finite physics). Fields below are meaningful
+      only where ``done`` is set.
+    nonfinite: (E,) bool, the episode ended because the physics state became non-finite; it is no policy outcome.
+    lift_success: (E,) bool.
+    hold_success: (E,) bool.
+    object_type: (E,) int32.
+    episode_return: (E,) float32, the undiscounted return of the ended episode.
+    length: (E,) int32, policy steps of the ended episode.
+  """
+
+  done: jax.Array
+  nonfinite: jax.Array
+  lift_success: jax.Array
+  hold_success: jax.Array
+  object_type: jax.Array
+  episode_return: jax.Array
+  length: jax.Array
+
+
+@struct.dataclass
+class Transitions:
+  """What one batched step produced (shapes for E envs, O observations, A actions).
+
+  Attributes:
+    obs: (E, O) float32, observation the action was chosen from.
+    action: (E, A) float32.
+    reward: (E,) float32.
+    discount: (E,) float32, 0 at a true terminal, else 1 (episodes have no time-limit truncation).
+    next_obs: (E, O) float32, the observation after the step: at an episode end this is the final observation of the
+      finished episode, never the reset observation. Zeroed where ``valid`` is False so no NaN travels on.
+    valid: (E,) bool, the transition may be stored and learned from (the env was stepped and stayed finite).
+    active: (E,) bool, the env was stepped (False: it was waiting for a reset slot).
+    reward_terms: pytree of (E, ...) per-step reward terms as the env logs them (zeroed where not valid).
+    episode: EpisodeEnd records of the episodes that ended at this step.
+  """
+
+  obs: jax.Array
+  action: jax.Array
+  reward: jax.Array
+  discount: jax.Array
+  next_obs: jax.Array
+  valid: jax.Array
+  active: jax.Array
+  reward_terms: PyTree
+  episode: EpisodeEnd
+
+
+def uses_params(env: Any) -> bool:
+  """Whether ``env.reset``/``env.step`` take a per-configuration ``params`` argument."""
+  return bool(getattr(env, "uses_params", False))
+
+
+def env_reset(env: Any, key: jax.Array, env_params: PyTree = None) -> PyTree:
+  """Reset ONE env, forwarding ``env_params`` only to envs that declare ``uses_params``."""
+  return env.reset(key, env_params) if uses_params(env) else env.reset(key)
+
+
+def env_step(env: Any, state: PyTree, action: jax.Array, env_params: PyTree = None) -> PyTree:
+  """Step ONE env, forwarding ``env_params`` only to envs that declare ``uses_params``."""
+  return env.step(state, action, env_params) if uses_params(env) else env.step(state, action)
+
+
+def reset_envs(env: Any, key: jax.Array, num_envs: int, env_params: PyTree = None) -> PyTree:
+  """Reset ``num_envs`` envs, each from its own key.
+
+  Args:
+    env: the env (see the module docstring).
+    key: (2,) PRNG key; split into one key per env.
+    num_envs: E.
+    env_params: per-configuration params shared by all E envs (no env axis), or None.
+
+  Returns:
+    Batched env state with a leading (E,) axis.
+  """
+  keys = jax.random.split(key, num_envs)
+  return jax.vmap(lambda k: env_reset(env, k, env_params))(keys)
+
+
+def pending_mask(states: PyTree) -> jax.Array:
+  """(E,) bool: envs whose episode has ended and which wait for a reset (they are not stepped)."""
+  return states.done | states.nonfinite
+
+
+def _where(mask: jax.Array, a: PyTree, b: PyTree) -> PyTree:
+  """Per-env select between two batched pytrees; ``mask`` is (E,) and broadcasts over trailing axes."""
+
+  def sel(x, y):
+    m = jnp.reshape(mask, mask.shape + (1,) * (jnp.ndim(x) - 1))
+    return jnp.where(m, x, y)
+
+  return jax.tree_util.tree_map(sel, a, b)
+
+
+def _zero_where_not(mask: jax.Array, tree: PyTree) -> PyTree:
+  return _where(mask, tree, jax.tree_util.tree_map(jnp.zeros_like, tree))
+
+
+def step_envs(
+    env: Any,
+    states: PyTree,
+    actions: jax.Array,
+    key: jax.Array,
+    env_params: PyTree = None,
+    max_resets: int | None = None,
+) -> tuple[PyTree, Transitions]:
+  """Step E envs once and reset, from fresh keys, the envs whose episode ended.
+
+  Args:
+    env: the env (see the module docstring).
+    states: batched env state, leading axis (E,).
+    actions: (E, A) float32 in [-1, 1].
+    key: (2,) PRNG key used only for the resets of this call.
+    env_params: per-configuration params shared by the E envs (no env axis), or None.
+    max_resets: at most this many resets are computed per call; None (or >= E) resets every ended env at once. Envs
+      beyond the cap keep their terminal state and are reset by a later call, lowest env index first.
+
+  Returns:
+    ``(next_states, transitions)``: the batched states to act from next (reset where an episode ended and a slot was
+    free), and the Transitions of this step.
+  """
+  num_envs = actions.shape[0]
+  active = ~pending_mask(states)
+  stepped = jax.vmap(lambda s, a: env_step(env, s, a, env_params))(states, actions)
+  # A waiting env keeps its terminal state: stepping a finished episode has no meaning.
+  after = _where(active, stepped, states)
+
+  ended = active & (after.done | after.nonfinite)
+  valid = active & ~after.nonfinite
+  transitions = Transitions(
+      obs=jnp.where(valid[:, None], states.obs, 0.0),
+      action=jnp.where(valid[:, None], actions, 0.0),
+      reward=jnp.where(valid, after.reward, 0.0),
+      discount=jnp.where(after.done, 0.0, 1.0).astype(jnp.float32),
+      next_obs=jnp.where(valid[:, None], after.obs, 0.0),
+      valid=valid,
+      active=active,
+      reward_terms=_zero_where_not(valid, after.reward_terms),
+      episode=EpisodeEnd(
+          done=ended,
+          nonfinite=ended & after.nonfinite,
+          lift_success=ended & after.lift_success & ~after.nonfinite,
+          hold_success=ended & after.hold_success & ~after.nonfinite,
+          object_type=after.object_type.astype(jnp.int32),
+          episode_return=jnp.where(ended, after.episode_return, 0.0),
+          length=jnp.where(ended, after.step_count, 0).astype(jnp.int32),
+      ),
+  )
+
+  pending = pending_mask(after)
+  if max_resets is None or max_resets >= num_envs:
+    fresh = reset_envs(env, key, num_envs, env_params)
+    next_states = _where(pending, fresh, after)
+  else:
+    # Stable sort puts pending envs first, in index order; the first max_resets slots get fresh cases.
+    order = jnp.argsort(~pending, stable=True)[:max_resets]
+    chosen = pending[order]
+    fresh = reset_envs(env, key, max_resets, env_params)
+
+    def put(cur, new):
+      m = jnp.reshape(chosen, chosen.shape + (1,) * (jnp.ndim(cur) - 1))
+      return cur.at[order].set(jnp.where(m, new, cur[order]))
+
+    next_states = jax.tree_util.tree_map(put, after, fresh)
+  return next_states, transitions

@@ -1,0 +1,579 @@
+"""SAC for one model as jittable pure functions, built from brax.training pieces; vmapped over models by the sweep.
+
+Pieces reused from brax: ``agents.sac.networks`` (tanh-Gaussian actor, twin Q critics, inference function),
+``agents.sac.losses`` (critic and actor losses), ``gradients.gradient_update_fn`` and
+``replay_buffers.UniformSamplingQueue`` (used through its jit-safe ``*_internal`` methods; the public ``insert`` and
+``sample`` keep host-side counters and cannot run under jit or vmap).
+
+Vectorized protocol (SPEC §7): a model steps E = ``num_envs`` envs; one iteration is one batched env step (E
+transitions) followed by ``grad_steps_per_iter`` gradient steps, which start once the buffer holds
+``learning_starts`` transitions. Before that, actions are uniform in [-1, 1] (SB3's ``learning_starts`` warmup, decided
+per transition index). A run is ``ceil(total_env_steps / num_envs)`` iterations. With the paper preset (E = 32, 32
+gradient steps, learning starts at 100, 25,000 steps) this gives 782 iterations, 25,024 env steps and 24,928 gradient
+steps, the counts of the authors' stored models (OI §5.1).
+
+Each gradient step follows SB3's SAC with a fixed entropy coefficient: one batch, critic update (targets from the
+target critics and a fresh next-action sample), then actor update against the just-updated critics, then a Polyak
+update of the target critics with ``tau``.
+
+Every function here is for ONE model. ``make_batched`` returns the jitted versions vmapped over a leading model axis
+(seeds and configurations of equal shapes), the train-vmap site of the design. A model's randomness derives only
+from its own key, so a seed gives the same result alone and inside a batch.
+
+Example:
+  >>> fns = make_train(env, SACConfig())                          # doctest: +SKIP
+  >>> batched = make_batched(fns)                                 # doctest: +SKIP
+  >>> state, log = batched.train(jax.vmap(jax.random.PRNGKey)(jnp.arange(40)))  # doctest: +SKIP
+  >>> rows = episode_rows(log, seed_ids=list(range(40)), config_names=["eps_delta"] * 40)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import uuid
+from typing import Any, Callable, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from brax.training import gradients
+from brax.training import replay_buffers
+from brax.training import types as brax_types
+from brax.training.agents.sac import losses as sac_losses
+from brax.training.agents.sac import networks as sac_networks
+from flax import linen
+from flax import struct
+
+from mjx_grasp import rollout
+from mjx_grasp.config import SACConfig
+from mjx_grasp.types import OBJECT_TYPES
+
+PyTree = Any
+
+
+@struct.dataclass
+class TrainState:
+  """Everything one model's training carries between iterations (add a leading (M,) axis when batched).
+
+  Attributes:
+    policy_params: actor network parameters.
+    q_params: twin critic parameters.
+    target_q_params: Polyak-averaged copy of ``q_params``.
+    policy_opt_state: Adam state of the actor.
+    q_opt_state: Adam state of the critics.
+    buffer_state: brax ReplayBufferState; ``data`` is (replay_size, D) float32 of flattened transitions.
+    env_states: batched env state, leading axis (E,).
+    key: (2,) uint32 PRNG key of this model.
+    env_steps: () int32, transitions taken so far (stepped envs, including discarded non-finite ones).
+    grad_steps: () int32, gradient steps taken so far.
+    iteration: () int32, iterations completed.
+    episodes: () int32, episodes ended so far (non-finite ones included).
+  """
+
+  policy_params: PyTree
+  q_params: PyTree
+  target_q_params: PyTree
+  policy_opt_state: PyTree
+  q_opt_state: PyTree
+  buffer_state: replay_buffers.ReplayBufferState
+  env_states: PyTree
+  key: jax.Array
+  env_steps: jax.Array
+  grad_steps: jax.Array
+  iteration: jax.Array
+  episodes: jax.Array
+
+
+@struct.dataclass
+class EpisodeLog:
+  """Per-iteration log of one model; ``lax.scan`` stacks it to (T, ...), ``make_batched`` adds (M, ...) in front.
+
+  Per-env fields are (E,) per iteration and meaningful where ``done`` is set; there is one finished episode per set
+  ``done`` flag (``episode_rows`` turns them into table rows).
+
+  Attributes:
+    done: (E,) bool, an episode ended at this iteration (true terminal or non-finite).
+    nonfinite: (E,) bool, the episode ended on a non-finite physics state; it is no policy outcome.
+    lift_success: (E,) bool.
+    hold_success: (E,) bool.
+    object_type: (E,) int32.
+    episode_return: (E,) float32.
+    length: (E,) int32, policy steps of the episode.
+    env_step: (E,) int32, the model's env-step count including this env's transition of this iteration.
+    stored: (E,) bool, this iteration's transition of the env entered the replay buffer.
+    active: (E,) bool, the env was stepped (False only while it waited for a reset slot).
+    critic_loss: () float32, mean critic loss over this iteration's gradient steps (0 when none ran).
+    actor_loss: () float32, mean actor loss over this iteration's gradient steps (0 when none ran).
+    learned: () bool, gradient steps ran in this iteration.
+    reward_terms: pytree of per-step reward terms averaged over this iteration's stored transitions.
+  """
+
+  done: jax.Array
+  nonfinite: jax.Array
+  lift_success: jax.Array
+  hold_success: jax.Array
+  object_type: jax.Array
+  episode_return: jax.Array
+  length: jax.Array
+  env_step: jax.Array
+  stored: jax.Array
+  active: jax.Array
+  critic_loss: jax.Array
+  actor_loss: jax.Array
+  learned: jax.Array
+  reward_terms: PyTree
+
+
+class TrainFns(NamedTuple):
+  """One model's training functions (pure, jittable; see ``make_train``).
+
+  Attributes:
+    init: ``init(key, env_params=None) -> TrainState``.
+    run_chunk: ``run_chunk(train_state, num_iters, env_params=None) -> (TrainState, EpisodeLog)``; ``num_iters``
+      must be static under jit.
+    train: ``train(key, env_params=None) -> (TrainState, EpisodeLog)``: init plus all ``total_iters`` iterations.
+    policy_fn: ``policy_fn(policy_params, obs, deterministic=True, key=None) -> action``.
+    total_iters: iterations of a full run, ``ceil(total_env_steps / num_envs)``.
+    networks: the brax SACNetworks.
+    sac_cfg: the SACConfig these functions were built from.
+  """
+
+  init: Callable[..., TrainState]
+  run_chunk: Callable[..., tuple[TrainState, EpisodeLog]]
+  train: Callable[..., tuple[TrainState, EpisodeLog]]
+  policy_fn: Callable[..., jax.Array]
+  total_iters: int
+  networks: sac_networks.SACNetworks
+  sac_cfg: SACConfig
+
+
+class BatchedTrainFns(NamedTuple):
+  """Jitted versions of TrainFns vmapped over a leading model axis M.
+
+  Attributes:
+    init: ``init(keys (M, 2), env_params=None) -> TrainState[M]``; ``env_params`` leaves carry a leading (M,) axis.
+    run_chunk: ``run_chunk(train_state[M], num_iters, env_params=None) -> (TrainState[M], EpisodeLog[M, T])``; the
+      input train state is donated (its buffers are reused; do not touch it afterwards).
+    train: ``train(keys (M, 2), env_params=None) -> (TrainState[M], EpisodeLog[M, T])``.
+  """
+
+  init: Callable[..., TrainState]
+  run_chunk: Callable[..., tuple[TrainState, EpisodeLog]]
+  train: Callable[..., tuple[TrainState, EpisodeLog]]
+
+
+def num_iterations(sac_cfg: SACConfig) -> int:
+  """Iterations of a full run: ``ceil(total_env_steps / num_envs)``."""
+  return math.ceil(sac_cfg.total_env_steps / sac_cfg.num_envs)
+
+
+def _validate(sac_cfg: SACConfig) -> None:
+  checks = {
+      "num_envs": sac_cfg.num_envs >= 1,
+      "batch_size": sac_cfg.batch_size >= 1,
+      "grad_steps_per_iter": sac_cfg.grad_steps_per_iter >= 0,
+      "learning_starts": sac_cfg.learning_starts >= 0,
+      "total_env_steps": sac_cfg.total_env_steps >= 1,
+      "replay_size": sac_cfg.replay_size >= sac_cfg.num_envs,
+      "hidden_layers": len(sac_cfg.hidden_layers) >= 1 and all(h >= 1 for h in sac_cfg.hidden_layers),
+      "resets_per_step": sac_cfg.resets_per_step >= 0,
+  }
+  for name, ok in checks.items():
+    if not ok:
+      raise ValueError(f"sac.{name} has an invalid value {getattr(sac_cfg, name)!r} (replay_size must be >= num_envs; "
+                       "counts must be non-negative; num_envs, batch_size, total_env_steps >= 1)")
+
+
+def make_networks(observation_size: int, action_size: int, sac_cfg: SACConfig) -> sac_networks.SACNetworks:
+  """brax SAC networks: tanh-Gaussian actor and twin Q critics, MLPs of ``hidden_layers`` with ReLU."""
+  return sac_networks.make_sac_networks(
+      observation_size=observation_size,
+      action_size=action_size,
+      hidden_layer_sizes=tuple(sac_cfg.hidden_layers),
+      activation=linen.relu,
+  )
+
+
+def make_policy_fn(networks: sac_networks.SACNetworks) -> Callable[..., jax.Array]:
+  """Action function for evaluation and acting.
+
+  Returns:
+    ``policy_fn(policy_params, obs, deterministic=True, key=None) -> action``: ``obs`` is (..., O) float32 and the
+    action (..., A) float32 in [-1, 1]; deterministic means tanh of the Gaussian mean; a stochastic action needs
+    ``key``.
+  """
+  make_policy = sac_networks.make_inference_fn(networks)
+
+  def policy_fn(policy_params: PyTree, obs: jax.Array, deterministic: bool = True,
+                key: jax.Array | None = None) -> jax.Array:
+    if not deterministic and key is None:
+      raise ValueError("policy_fn: a stochastic action (deterministic=False) needs a key")
+    key = jax.random.PRNGKey(0) if key is None else key  # unused by the deterministic mode
+    # brax networks take (normalizer_params, params); observations are not normalized (OI §5.1), hence None.
+    action, _ = make_policy((None, policy_params), deterministic=deterministic)(obs, key)
+    return action
+
+  return policy_fn
+
+
+def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
+  """Build one model's SAC training functions for ``env`` (interface: ``mjx_grasp.rollout``).
+
+  Args:
+    env: the env; ``env_params`` given to the returned functions reach ``env.reset``/``env.step`` when the env
+      declares ``uses_params = True``.
+    sac_cfg: hyperparameters and protocol.
+
+  Returns:
+    TrainFns for ONE model (no model axis); jit them, or vmap them with ``make_batched``.
+  """
+  _validate(sac_cfg)
+  obs_size, act_size = int(env.observation_size), int(env.action_size)
+  num_envs = sac_cfg.num_envs
+  max_resets = sac_cfg.resets_per_step or None
+  total_iters = num_iterations(sac_cfg)
+  networks = make_networks(obs_size, act_size, sac_cfg)
+  policy_fn = make_policy_fn(networks)
+  make_policy = sac_networks.make_inference_fn(networks)
+
+  policy_optimizer = optax.adam(sac_cfg.learning_rate)
+  q_optimizer = optax.adam(sac_cfg.learning_rate)
+  _, critic_loss, actor_loss = sac_losses.make_losses(
+      networks, reward_scaling=sac_cfg.reward_scaling, discounting=sac_cfg.discounting, action_size=act_size)
+  critic_update = gradients.gradient_update_fn(critic_loss, q_optimizer, pmap_axis_name=None)
+  actor_update = gradients.gradient_update_fn(actor_loss, policy_optimizer, pmap_axis_name=None)
+  # Fixed entropy coefficient (OI §5.1: ent_coef = 0.01, not learned), so brax's alpha loss is not used.
+  alpha = jnp.asarray(sac_cfg.entropy_coef, jnp.float32)
+  tau = sac_cfg.tau
+
+  dummy = brax_types.Transition(
+      observation=jnp.zeros((obs_size,), jnp.float32),
+      action=jnp.zeros((act_size,), jnp.float32),
+      reward=jnp.zeros((), jnp.float32),
+      discount=jnp.zeros((), jnp.float32),
+      next_observation=jnp.zeros((obs_size,), jnp.float32),
+  )
+  replay = replay_buffers.UniformSamplingQueue(
+      max_replay_size=sac_cfg.replay_size, dummy_data_sample=dummy, sample_batch_size=sac_cfg.batch_size)
+  learn_threshold = max(sac_cfg.learning_starts, 1)
+
+  def init(key: jax.Array, env_params: PyTree = None) -> TrainState:
+    """Fresh TrainState of one model from its (2,) key alone."""
+    k_policy, k_q, k_buffer, k_env, k_run = jax.random.split(key, 5)
+    policy_params = networks.policy_network.init(k_policy)
+    q_params = networks.q_network.init(k_q)
+    return TrainState(
+        policy_params=policy_params,
+        q_params=q_params,
+        target_q_params=q_params,
+        policy_opt_state=policy_optimizer.init(policy_params),
+        q_opt_state=q_optimizer.init(q_params),
+        buffer_state=replay.init(k_buffer),
+        env_states=rollout.reset_envs(env, k_env, num_envs, env_params),
+        key=k_run,
+        env_steps=jnp.zeros((), jnp.int32),
+        grad_steps=jnp.zeros((), jnp.int32),
+        iteration=jnp.zeros((), jnp.int32),
+        episodes=jnp.zeros((), jnp.int32),
+    )
+
+  def insert(buffer_state: replay_buffers.ReplayBufferState, tr: rollout.Transitions):
+    """Append only the valid transitions: valid rows are moved to the front and the queue end advances by their
+    count, so rows past it (zeros from discarded transitions) are never sampled and are overwritten next time."""
+    order = jnp.argsort(~tr.valid, stable=True)
+    rows = brax_types.Transition(
+        observation=tr.obs[order], action=tr.action[order], reward=tr.reward[order],
+        discount=tr.discount[order], next_observation=tr.next_obs[order])
+    num_valid = jnp.sum(tr.valid).astype(jnp.int32)
+    out = replay.insert_internal(buffer_state, rows)
+    return out.replace(insert_position=out.insert_position - (num_envs - num_valid))
+
+  def grad_step(carry, key):
+    policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state = carry
+    buffer_state, batch = replay.sample_internal(buffer_state)
+    # No time-limit truncation exists in this task, so brax's truncation mask is all zeros.
+    batch = batch._replace(extras={"state_extras": {"truncation": jnp.zeros_like(batch.reward)}, "policy_extras": {}})
+    k_critic, k_actor = jax.random.split(key)
+    c_loss, q_params, q_opt = critic_update(
+        q_params, policy_params, None, target_q_params, alpha, batch, k_critic, optimizer_state=q_opt)
+    a_loss, policy_params, p_opt = actor_update(
+        policy_params, None, q_params, alpha, batch, k_actor, optimizer_state=p_opt)
+    target_q_params = jax.tree_util.tree_map(lambda t, q: t * (1.0 - tau) + q * tau, target_q_params, q_params)
+    return (policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state), (c_loss, a_loss)
+
+  def learn(carry, key):
+    keys = jax.random.split(key, sac_cfg.grad_steps_per_iter)
+    carry, (c_losses, a_losses) = jax.lax.scan(grad_step, carry, keys)
+    return carry, jnp.mean(c_losses), jnp.mean(a_losses)
+
+  def skip(carry, key):
+    del key
+    return carry, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32)
+
+  def iteration(ts: TrainState, env_params: PyTree) -> tuple[TrainState, EpisodeLog]:
+    key, k_policy, k_random, k_reset, k_learn = jax.random.split(ts.key, 5)
+    obs = ts.env_states.obs
+    policy_actions, _ = make_policy((None, ts.policy_params), deterministic=False)(obs, k_policy)
+    random_actions = jax.random.uniform(k_random, (num_envs, act_size), jnp.float32, -1.0, 1.0)
+    active = ~rollout.pending_mask(ts.env_states)
+    # Global index (1-based) of each env's transition in this model's sequence of env steps.
+    env_step = ts.env_steps + jnp.cumsum(active.astype(jnp.int32))
+    warmup = env_step <= sac_cfg.learning_starts
+    actions = jnp.where(warmup[:, None], random_actions, policy_actions)
+
+    env_states, tr = rollout.step_envs(env, ts.env_states, actions, k_reset, env_params, max_resets=max_resets)
+    buffer_state = insert(ts.buffer_state, tr)
+
+    carry = (ts.policy_params, ts.q_params, ts.target_q_params, ts.policy_opt_state, ts.q_opt_state, buffer_state)
+    do_learn = (replay.size(buffer_state) >= learn_threshold) & (sac_cfg.grad_steps_per_iter > 0)
+    # Under the model vmap this cond becomes a select (both branches run); alone it skips the warmup's updates.
+    carry, c_loss, a_loss = jax.lax.cond(
+        do_learn, learn if sac_cfg.grad_steps_per_iter > 0 else skip, skip, carry, k_learn)
+    policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state = carry
+
+    num_stored = jnp.sum(tr.valid)
+    denom = jnp.maximum(num_stored, 1).astype(jnp.float32)
+    terms_mean = jax.tree_util.tree_map(lambda x: jnp.sum(x, axis=0) / denom, tr.reward_terms)
+    ep = tr.episode
+    log = EpisodeLog(
+        done=ep.done, nonfinite=ep.nonfinite, lift_success=ep.lift_success, hold_success=ep.hold_success,
+        object_type=ep.object_type, episode_return=ep.episode_return, length=ep.length,
+        env_step=jnp.where(active, env_step, ts.env_steps).astype(jnp.int32), stored=tr.valid, active=active,
+        critic_loss=c_loss, actor_loss=a_loss, learned=do_learn, reward_terms=terms_mean)
+    ts = TrainState(
+        policy_params=policy_params, q_params=q_params, target_q_params=target_q_params,
+        policy_opt_state=p_opt, q_opt_state=q_opt, buffer_state=buffer_state, env_states=env_states, key=key,
+        env_steps=ts.env_steps + jnp.sum(active).astype(jnp.int32),
+        grad_steps=ts.grad_steps + jnp.where(do_learn, sac_cfg.grad_steps_per_iter, 0).astype(jnp.int32),
+        iteration=ts.iteration + 1,
+        episodes=ts.episodes + jnp.sum(ep.done).astype(jnp.int32))
+    return ts, log
+
+  def run_chunk(train_state: TrainState, num_iters: int, env_params: PyTree = None):
+    """Run ``num_iters`` (static) iterations; returns the new state and the (num_iters, ...) stacked log."""
+    return jax.lax.scan(lambda ts, _: iteration(ts, env_params), train_state, None, length=num_iters)
+
+  def train(key: jax.Array, env_params: PyTree = None):
+    """A whole run of one model: ``init`` then ``total_iters`` iterations."""
+    return run_chunk(init(key, env_params), total_iters, env_params)
+
+  return TrainFns(init=init, run_chunk=run_chunk, train=train, policy_fn=policy_fn, total_iters=total_iters,
+                  networks=networks, sac_cfg=sac_cfg)
+
+
+def make_batched(fns: TrainFns) -> BatchedTrainFns:
+  """Jit ``fns`` vmapped over a leading model axis (seeds, and configurations with equal shapes).
+
+  ``env_params`` (when given) must carry the same leading (M,) axis as the keys or states. ``run_chunk`` donates its
+  input train state so the replay buffers are updated in place.
+  """
+
+  def init(keys, env_params=None):
+    return jax.vmap(fns.init)(keys, env_params)
+
+  def run_chunk(train_state, num_iters, env_params=None):
+    return jax.vmap(lambda ts, p: fns.run_chunk(ts, num_iters, p))(train_state, env_params)
+
+  def train(keys, env_params=None):
+    return jax.vmap(fns.train)(keys, env_params)
+
+  return BatchedTrainFns(
+      init=jax.jit(init),
+      run_chunk=jax.jit(run_chunk, static_argnums=1, donate_argnums=0),
+      train=jax.jit(train),
+  )
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Host side: episode table.
+
+
+def _concat_logs(log: EpisodeLog | Sequence[EpisodeLog]) -> EpisodeLog:
+  """One log from one or several chunks' logs, each (M, T_i, ...), joined along the iteration axis."""
+  if isinstance(log, EpisodeLog):
+    return jax.tree_util.tree_map(np.asarray, log)
+  logs = [jax.tree_util.tree_map(np.asarray, l) for l in log]
+  return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *logs)
+
+
+def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int],
+                 config_names: Sequence[str]) -> list[dict]:
+  """One row per finished episode, in the order the episodes ended.
+
+  Args:
+    log: EpisodeLog with leading axes (M, T, E) as ``BatchedTrainFns`` returns it, or a sequence of such logs of
+      consecutive chunks (joined along T).
+    seed_ids: (M,) seed of each model.
+    config_names: (M,) configuration name of each model.
+
+  Returns:
+    Rows with keys ``config``, ``seed``, ``episode`` (0-based index among the model's episodes), ``env_step``,
+    ``object_type`` (int), ``object`` (name), ``lift_success``, ``hold_success``, ``return``, ``length`` and
+    ``nonfinite``. Episodes ended by a non-finite physics state are kept (flagged, with both successes False) so
+    that they are counted and reported, never silently scored; drop them with ``row['nonfinite']`` before
+    computing success rates.
+  """
+  log = _concat_logs(log)
+  done = log.done
+  if done.ndim != 3:
+    raise ValueError(f"episode_rows expects a log with axes (models, iterations, envs), got done.shape={done.shape}")
+  num_models = done.shape[0]
+  if len(seed_ids) != num_models or len(config_names) != num_models:
+    raise ValueError(f"episode_rows: {num_models} models in the log but {len(seed_ids)} seed_ids and "
+                     f"{len(config_names)} config_names")
+  rows = []
+  for m in range(num_models):
+    # Row-major (iteration, env) order is the order in which the model's episodes ended.
+    t_idx, e_idx = np.nonzero(done[m])
+    for i, (t, e) in enumerate(zip(t_idx, e_idx)):
+      obj = int(log.object_type[m, t, e])
+      rows.append({
+          "config": str(config_names[m]),
+          "seed": int(seed_ids[m]),
+          "episode": i,
+          "env_step": int(log.env_step[m, t, e]),
+          "object_type": obj,
+          "object": OBJECT_TYPES[obj] if 0 <= obj < len(OBJECT_TYPES) else str(obj),
+          "lift_success": bool(log.lift_success[m, t, e]),
+          "hold_success": bool(log.hold_success[m, t, e]),
+          "return": float(log.episode_return[m, t, e]),
+          "length": int(log.length[m, t, e]),
+          "nonfinite": bool(log.nonfinite[m, t, e]),
+      })
+  return rows
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Checkpoints (orbax-checkpoint).
+
+_FORMAT = "mjx_grasp.train_state.v1"
+
+
+def _leaf_table(tree: PyTree) -> list[dict]:
+  """Path, shape and dtype of every leaf (arrays or ShapeDtypeStructs), in flattening order."""
+  leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+  return [{"path": jax.tree_util.keystr(p), "shape": [int(d) for d in np.shape(x)],
+           "dtype": str(np.dtype(x.dtype))} for p, x in leaves]
+
+
+def save_checkpoint(path: str | os.PathLike, train_state: PyTree, meta: dict) -> None:
+  """Save a (possibly model-batched) TrainState and a JSON-serializable ``meta`` dict to directory ``path``.
+
+  The checkpoint is written to a temporary sibling directory and renamed into place, so ``path`` holds either the
+  previous complete checkpoint or the new one, never a partial write. Leaves are stored by index, with a table of
+  their tree paths, shapes and dtypes that ``load_checkpoint`` checks; zero-size leaves (orbax cannot store them)
+  are recorded in the table only and rebuilt on load.
+
+  Args:
+    path: checkpoint directory (created; an existing one is replaced).
+    train_state: pytree of arrays, e.g. TrainState or TrainState[M].
+    meta: JSON-serializable metadata (config, seed ids, chunk index ...); returned by ``load_checkpoint``.
+  """
+  import orbax.checkpoint as ocp  # heavy import, only needed here
+
+  path = os.path.abspath(os.fspath(path))
+  table = _leaf_table(train_state)
+  leaves = jax.tree_util.tree_leaves(train_state)
+  arrays = {f"leaf_{i:05d}": x for i, x in enumerate(leaves) if np.size(x) > 0}
+  record = {"format": _FORMAT, "leaves": table, "meta": meta}
+  json.dumps(record)  # fail before writing anything if meta is not JSON-serializable
+
+  parent = os.path.dirname(path)
+  os.makedirs(parent, exist_ok=True)
+  tmp = os.path.join(parent, f".{os.path.basename(path)}.tmp-{uuid.uuid4().hex[:8]}")
+  checkpointer = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+  try:
+    checkpointer.save(tmp, args=ocp.args.Composite(
+        state=ocp.args.StandardSave(arrays), record=ocp.args.JsonSave(record)))
+  finally:
+    checkpointer.close()
+  old = None
+  if os.path.exists(path):
+    old = os.path.join(parent, f".{os.path.basename(path)}.old-{uuid.uuid4().hex[:8]}")
+    os.rename(path, old)
+  os.rename(tmp, path)
+  if old is not None:
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def load_checkpoint(path: str | os.PathLike, like_state: PyTree,
+                    expected_meta: dict | None = None) -> tuple[PyTree, dict]:
+  """Restore a checkpoint written by ``save_checkpoint`` into the structure of ``like_state``.
+
+  Args:
+    path: checkpoint directory.
+    like_state: a state of the expected structure (arrays or ``jax.ShapeDtypeStruct``, e.g. from
+      ``jax.eval_shape(batched.init, keys)``).
+    expected_meta: optional entries that the stored meta must equal (e.g. ``{"sac": to_dict(cfg.sac)}``).
+
+  Returns:
+    ``(state, meta)``: the restored state (same tree as ``like_state``) and the stored meta dict.
+
+  Raises:
+    FileNotFoundError: no checkpoint at ``path``.
+    ValueError: the checkpoint does not match ``like_state`` (tree paths, shapes or dtypes) or ``expected_meta``;
+      the message names the first differing fields.
+  """
+  import orbax.checkpoint as ocp
+
+  path = os.path.abspath(os.fspath(path))
+  if not os.path.isdir(path):
+    raise FileNotFoundError(f"no checkpoint directory at {path}")
+  checkpointer = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+  try:
+    record = checkpointer.restore(path, args=ocp.args.Composite(record=ocp.args.JsonRestore()))["record"]
+    if not isinstance(record, dict) or record.get("format") != _FORMAT:
+      raise ValueError(f"{path} is not a mjx_grasp train-state checkpoint (format {_FORMAT!r} expected)")
+    meta = record["meta"]
+    _check_meta(path, meta, expected_meta)
+    stored, wanted = record["leaves"], _leaf_table(like_state)
+    _check_leaves(path, stored, wanted)
+
+    device = jax.devices()[0]
+    abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(tuple(w["shape"]), np.dtype(w["dtype"]),
+                                                      sharding=jax.sharding.SingleDeviceSharding(device))
+                for i, w in enumerate(wanted) if math.prod(w["shape"]) > 0}
+    arrays = checkpointer.restore(path, args=ocp.args.Composite(
+        state=ocp.args.StandardRestore(abstract)))["state"] if abstract else {}
+  finally:
+    checkpointer.close()
+  leaves = [arrays[f"leaf_{i:05d}"] if f"leaf_{i:05d}" in arrays
+            else jnp.zeros(tuple(w["shape"]), np.dtype(w["dtype"])) for i, w in enumerate(wanted)]
+  treedef = jax.tree_util.tree_structure(like_state)
+  return jax.tree_util.tree_unflatten(treedef, leaves), meta
+
+
+def _check_meta(path: str, meta: dict, expected: dict | None) -> None:
+  if not expected:
+    return
+  bad = [k for k in expected if _jsonable(expected[k]) != meta.get(k)]
+  if bad:
+    k = bad[0]
+    raise ValueError(f"checkpoint {path} does not match the expected run: meta field {k!r} is {meta.get(k)!r}, "
+                     f"expected {_jsonable(expected[k])!r} (mismatched fields: {bad})")
+
+
+def _jsonable(x: Any) -> Any:
+  if dataclasses.is_dataclass(x) and not isinstance(x, type):
+    x = dataclasses.asdict(x)
+  return json.loads(json.dumps(x))
+
+
+def _check_leaves(path: str, stored: list[dict], wanted: list[dict]) -> None:
+  if len(stored) != len(wanted):
+    s_paths, w_paths = {l["path"] for l in stored}, {l["path"] for l in wanted}
+    raise ValueError(
+        f"checkpoint {path} has {len(stored)} arrays but the expected train state has {len(wanted)} (different "
+        f"config or code?); only in checkpoint: {sorted(s_paths - w_paths)[:5]}, only expected: "
+        f"{sorted(w_paths - s_paths)[:5]}")
+  diffs = [(s, w) for s, w in zip(stored, wanted) if s != w]
+  if diffs:
+    lines = [f"{w['path']}: checkpoint {s['path'] if s['path'] != w['path'] else ''}shape {tuple(s['shape'])} "
+             f"{s['dtype']} vs expected shape {tuple(w['shape'])} {w['dtype']}" for s, w in diffs[:5]]
+    raise ValueError(f"checkpoint {path} does not match the expected train state (different config, number of "
+                     f"models or code?) in {len(diffs)} arrays:\n  " + "\n  ".join(lines))

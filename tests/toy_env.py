@@ -1,0 +1,108 @@
+"""A tiny env with the interface of ``mjx_grasp.rollout``: a 2-D point must reach a target.
+
+Cheap to compile, so the SAC tests exercise the full training path in seconds. The point starts in [-1, 1]^2, an
+action in [-1, 1]^2 moves it by at most ``speed`` per axis, and the reward is ``params['reward_scale']`` times the
+progress towards the target plus a bonus of 1 on arrival. An episode ends on arrival (``lift_success``; arriving
+within ``hold_steps`` steps is ``hold_success``) or after ``max_steps`` steps. ``object_type`` is drawn uniformly
+from 3 types so logs are exercised, and a fixed fraction of episodes (decided by the reset key, so deterministic)
+turns non-finite at step ``blowup_step``, to test that such transitions are discarded.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class ToyState:
+  """One toy env's state.
+
+  Attributes:
+    pos: (2,) point position.
+    target: (2,) target position.
+    obs: (4,) ``[target - pos, pos]``.
+    reward: () float32.
+    done: () bool.
+    nonfinite: () bool.
+    episode_return: () float32.
+    lift_success: () bool, reached the target.
+    hold_success: () bool, reached the target within ``hold_steps`` steps.
+    object_type: () int32 in 0..2.
+    step_count: () int32.
+    reward_terms: (2,) float32, [progress, arrival bonus] of the last step.
+    blowup: () bool, this episode turns non-finite at ``blowup_step``.
+  """
+
+  pos: jax.Array
+  target: jax.Array
+  obs: jax.Array
+  reward: jax.Array
+  done: jax.Array
+  nonfinite: jax.Array
+  episode_return: jax.Array
+  lift_success: jax.Array
+  hold_success: jax.Array
+  object_type: jax.Array
+  step_count: jax.Array
+  reward_terms: jax.Array
+  blowup: jax.Array
+
+
+class ToyEnv:
+  """2-D reach task; ``reset``/``step`` for ONE env, with a per-configuration ``params`` dict."""
+
+  observation_size = 4
+  action_size = 2
+
+  def __init__(self, uses_params: bool = True, max_steps: int = 10, hold_steps: int = 5, speed: float = 0.25,
+               radius: float = 0.15, blowup_prob: float = 0.04, blowup_step: int = 3):
+    self.uses_params = uses_params
+    self.max_steps = max_steps
+    self.hold_steps = hold_steps
+    self.speed = speed
+    self.radius = radius
+    self.blowup_prob = blowup_prob
+    self.blowup_step = blowup_step
+
+  @staticmethod
+  def default_params(reward_scale: float = 1.0) -> dict:
+    return {"reward_scale": jnp.asarray(reward_scale, jnp.float32)}
+
+  def _scale(self, params):
+    return params["reward_scale"] if self.uses_params else jnp.float32(1.0)
+
+  def reset(self, key: jax.Array, params: dict | None = None) -> ToyState:
+    del params  # the case distribution does not depend on the configuration here
+    k_pos, k_target, k_type, k_blow = jax.random.split(key, 4)
+    pos = jax.random.uniform(k_pos, (2,), jnp.float32, -1.0, 1.0)
+    target = jax.random.uniform(k_target, (2,), jnp.float32, -1.0, 1.0)
+    return ToyState(
+        pos=pos, target=target, obs=jnp.concatenate([target - pos, pos]),
+        reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), bool), nonfinite=jnp.zeros((), bool),
+        episode_return=jnp.zeros((), jnp.float32), lift_success=jnp.zeros((), bool),
+        hold_success=jnp.zeros((), bool), object_type=jax.random.randint(k_type, (), 0, 3).astype(jnp.int32),
+        step_count=jnp.zeros((), jnp.int32), reward_terms=jnp.zeros((2,), jnp.float32),
+        blowup=jax.random.uniform(k_blow) < self.blowup_prob)
+
+  def step(self, state: ToyState, action: jax.Array, params: dict | None = None) -> ToyState:
+    pos = state.pos + self.speed * jnp.clip(action, -1.0, 1.0)
+    old_dist = jnp.linalg.norm(state.target - state.pos)
+    dist = jnp.linalg.norm(state.target - pos)
+    reached = dist < self.radius
+    step_count = state.step_count + 1
+    progress = old_dist - dist
+    bonus = reached.astype(jnp.float32)
+    reward = self._scale(params) * (progress + bonus)
+    nonfinite = state.blowup & (step_count == self.blowup_step)
+    # A blow-up poisons the state the way diverged physics would.
+    nan = jnp.where(nonfinite, jnp.nan, 0.0)
+    pos = pos + nan
+    reward = reward + nan
+    episode_return = state.episode_return + reward
+    return state.replace(
+        pos=pos, obs=jnp.concatenate([state.target - pos, pos]), reward=reward,
+        done=(reached | (step_count >= self.max_steps)) & ~nonfinite, nonfinite=nonfinite,
+        episode_return=episode_return, lift_success=reached, hold_success=reached & (step_count <= self.hold_steps),
+        step_count=step_count, reward_terms=jnp.stack([progress, bonus]) + nan)
