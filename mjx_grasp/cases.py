@@ -266,10 +266,10 @@ def sample_training_case(
   lo = jnp.asarray(lo, jnp.float32)[object_type]
   hi = jnp.asarray(hi, jnp.float32)[object_type]
   # Unused dimensions have lo = hi = 0, so they come out exactly 0.
-  sizes = jax.random.uniform(k_size, (num_candidates, 3), minval=lo, maxval=hi)
-  masses = jax.random.uniform(k_mass, (num_candidates,), minval=ranges.mass[0], maxval=ranges.mass[1])
+  sizes = jax.random.uniform(k_size, (num_candidates, 3), jnp.float32, minval=lo, maxval=hi)
+  masses = jax.random.uniform(k_mass, (num_candidates,), jnp.float32, ranges.mass[0], ranges.mass[1])
   bound = jnp.asarray(ranges.wrist_bounds(), jnp.float32)
-  errors = jax.random.uniform(k_err, (num_candidates, 6), minval=-bound, maxval=bound)
+  errors = jax.random.uniform(k_err, (num_candidates, 6), jnp.float32, minval=-bound, maxval=bound)
 
   y_max = max_wrist_y(object_height(object_type, sizes), ranges)  # (n,)
   valid = errors[:, 1] <= y_max
@@ -300,8 +300,8 @@ def _vector_candidates(key: jax.Array, length: jax.Array, bound: float, n: int) 
     (vectors (n, 3) float32, ok (n,) bool): ok where the square root is real and |second| <= B.
   """
   k_sign, k_u = jax.random.split(key)
-  signs = jnp.where(jax.random.bernoulli(k_sign, 0.5, (n, 3)), 1.0, -1.0)
-  u = jax.random.uniform(k_u, (n, 2))
+  signs = jnp.where(jax.random.bernoulli(k_sign, 0.5, (n, 3)), jnp.float32(1), jnp.float32(-1))
+  u = jax.random.uniform(k_u, (n, 2), jnp.float32)
   # U between 0 and s*L, clipped: the clip puts a point mass at +-B, as in the original (and the authors' file).
   first = jnp.clip(signs[:, 0] * u[:, 0] * length, -bound, bound)
   third = jnp.clip(signs[:, 2] * u[:, 1] * length, -bound, bound)

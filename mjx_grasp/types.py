@@ -32,12 +32,19 @@ def object_type_index(name: str) -> int:
 
 
 class Stage(enum.IntEnum):
-  """Episode stages (stored as int32 in EnvState.stage)."""
+  """Episode stages (stored as int32 in EnvState.stage).
+
+  APPROACH, CLOSE and SETTLE make up the reset (the hand moves to the erroneous grasp pose, closes until contact
+  and settles); the policy acts in REFINE, LIFT and HOLD.
+  """
 
   REFINE = 0
   LIFT = 1
   HOLD = 2
   DONE = 3
+  APPROACH = 4
+  CLOSE = 5
+  SETTLE = 6
 
 
 @struct.dataclass

@@ -162,9 +162,10 @@ def test_authors_file_loads_and_matches_listed_objects():
     assert objects.shape[0] == len(listed) == 10, name
     assert np.all(ts.dims[sel, n_used:] == 0)
     for obj in np.asarray(listed):
-      # Rounded listing: sizes to 1e-4 m, mass to 1e-3 kg.
+      # Rounded listing: sizes to 1e-4 m, mass to 1e-3 kg (one listed mass, 0.380 for 0.37945, is off by one
+      # in the last digit, hence the mass slack of 1e-3).
       close = np.all(np.abs(objects[:, :n_used] - obj[:n_used]) <= 5.1e-5, axis=1)
-      close &= np.abs(objects[:, -1] - obj[-1]) <= 5.1e-4
+      close &= np.abs(objects[:, -1] - obj[-1]) <= 1e-3
       assert close.sum() == 1, (name, obj)
   g = ts.to_grasp_cases()
   assert g.batch_shape == (240,)
@@ -252,7 +253,7 @@ def test_clearance_violation(tmp_path, csv_rows, test_set):
   assert flippable.size > 0
   i = int(flippable[0])
   y = test_set.wrist_error[i, 1]
-  path = _write(tmp_path, _modified(csv_rows, i + 1, "wrist_y", repr(-y)))
+  path = _write(tmp_path, _modified(csv_rows, i + 1, "wrist_y", repr(float(-y))))
   _expect_error(path, f"data row {i + 1}", "wrist_y", "vertical-clearance")
 
 

@@ -75,16 +75,16 @@ class ToyEnv:
 
   def reset(self, key: jax.Array, params: dict | None = None) -> ToyState:
     del params  # the case distribution does not depend on the configuration here
-    k_pos, k_target, k_type, k_blow = jax.random.split(key, 4)
-    pos = jax.random.uniform(k_pos, (2,), jnp.float32, -1.0, 1.0)
-    target = jax.random.uniform(k_target, (2,), jnp.float32, -1.0, 1.0)
+    # One draw for the whole case keeps the compiled reset small.
+    u = jax.random.uniform(key, (6,), jnp.float32)
+    pos, target = 2.0 * u[0:2] - 1.0, 2.0 * u[2:4] - 1.0
     return ToyState(
         pos=pos, target=target, obs=jnp.concatenate([target - pos, pos]),
         reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), bool), nonfinite=jnp.zeros((), bool),
         episode_return=jnp.zeros((), jnp.float32), lift_success=jnp.zeros((), bool),
-        hold_success=jnp.zeros((), bool), object_type=jax.random.randint(k_type, (), 0, 3).astype(jnp.int32),
+        hold_success=jnp.zeros((), bool), object_type=jnp.minimum(jnp.floor(3.0 * u[4]), 2).astype(jnp.int32),
         step_count=jnp.zeros((), jnp.int32), reward_terms=jnp.zeros((2,), jnp.float32),
-        blowup=jax.random.uniform(k_blow) < self.blowup_prob)
+        blowup=u[5] < self.blowup_prob)
 
   def step(self, state: ToyState, action: jax.Array, params: dict | None = None) -> ToyState:
     pos = state.pos + self.speed * jnp.clip(action, -1.0, 1.0)

@@ -1,0 +1,409 @@
+"""The grasp-refinement episode for ONE env: ``reset(key, case)`` and ``step(state, action)`` (SPEC §3, §5, §6).
+
+Every call of ``step`` simulates one policy period (1/3 s) for every env, whatever its stage, so a vmapped batch
+does equal work per env. The reset is spread over the first steps of an episode: the hand approaches the
+erroneous grasp pose, closes until contact (+0.1 rad per finger every 50 ms) and settles; during those steps the
+action is ignored (``acting`` is False) and no transition is recorded. The policy then acts in REFINE, LIFT and HOLD.
+
+Each period is 20 ticks of 1/60 s (the original's 60 Hz reward clock); a tick is ``substeps`` physics steps. The
+reward is the mean of 14 samples over the last 70% of the period; the observation averages the contacts of the
+last ~25 ms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from mjx_grasp import cases as cases_lib
+from mjx_grasp import hand, metrics, rewards, sensing, stages
+from mjx_grasp import model as model_lib
+from mjx_grasp.config import Config
+from mjx_grasp.types import Contacts, GraspCase, Stage
+
+TICK = 1.0 / 60.0
+TICKS_PER_STEP = 20
+#: Approach: the hand starts this far behind the grasp pose along its approach axis and servos in over this time.
+APPROACH_DISTANCE = 0.05
+APPROACH_TICKS = 30
+SETTLE_TICKS = 30  # 0.5 s
+CLOSE_PERIOD_TICKS = 3  # 20 Hz
+CLOSE_TIMEOUT_TICKS = 360  # 6 s
+OBS_WINDOW = 0.025
+
+
+@struct.dataclass
+class EnvParams:
+  """Per-model data that may differ inside one vmapped batch (configurations sharing shapes)."""
+
+  reward_framework: jax.Array  # () int32 index into REWARD_FRAMEWORKS
+
+
+@struct.dataclass
+class EnvState:
+  """State of one env. Shapes are for one env; a batch adds leading axes.
+
+  Attributes:
+    data: MJX physics data.
+    case: the episode's GraspCase (its wrist error may have been regenerated after a knock-over).
+    key: () PRNG key of the episode (wrist-error regeneration, sensor noise).
+    stage: () int32 Stage.
+    stage_step: () int32 policy steps completed in the current policy stage.
+    phase_tick: () int32 ticks spent in the current reset phase (APPROACH, CLOSE, SETTLE).
+    step_count: () int32 policy steps taken in this episode.
+    wrist_pose: (4, 4) commanded shell pose without the lift offset (policy increments right-multiply it).
+    approach_pose: (4, 4) shell pose the approach starts from.
+    lift_z: () float, scripted lift offset in world z so far.
+    motor: (3,) finger motor commands, rad.
+    touched: (3,) bool, fingers that touched the object while closing.
+    obj_start: (3,) object position when refinement began.
+    obj_rest: (7,) object pose (pos, quat) at reset, for the knock-over check.
+    retries: () int32 knocked-over wrist-error regenerations in this episode.
+    obs: (obs_size,) observation in [0, 1].
+    reward: () reward of the last step.
+    reward_terms: (7,) mean over the last step's samples of rewards.TERM_NAMES.
+    episode_return: () sum of rewards of the episode.
+    acting: () bool, the next step consumes the policy's action.
+    done: () bool, the episode ended with the last step.
+    nonfinite: () bool, the physics state became non-finite (the episode ends, it is not scored).
+    invalid: () bool, the object was knocked over on every retry (the episode ends, it is not scored).
+    lift_success, hold_success: () bool.
+    object_type: () int32, copy of case.object_type for logging.
+  """
+
+  data: mjx.Data
+  case: GraspCase
+  key: jax.Array
+  stage: jax.Array
+  stage_step: jax.Array
+  phase_tick: jax.Array
+  step_count: jax.Array
+  wrist_pose: jax.Array
+  approach_pose: jax.Array
+  lift_z: jax.Array
+  motor: jax.Array
+  touched: jax.Array
+  obj_start: jax.Array
+  obj_rest: jax.Array
+  retries: jax.Array
+  obs: jax.Array
+  reward: jax.Array
+  reward_terms: jax.Array
+  episode_return: jax.Array
+  acting: jax.Array
+  done: jax.Array
+  nonfinite: jax.Array
+  invalid: jax.Array
+  lift_success: jax.Array
+  hold_success: jax.Array
+  object_type: jax.Array
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Rigid transforms (4x4).
+
+
+def rot_x(a):
+  c, s = jnp.cos(a), jnp.sin(a)
+  return jnp.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rot_y(a):
+  c, s = jnp.cos(a), jnp.sin(a)
+  return jnp.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def rot_z(a):
+  c, s = jnp.cos(a), jnp.sin(a)
+  return jnp.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def euler_sxyz(rpy: jax.Array) -> jax.Array:
+  """Static-axes x-y-z Euler angles (tf 'sxyz'): R = Rz(yaw) Ry(pitch) Rx(roll)."""
+  return rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0])
+
+
+def matrix_rpy(r: jax.Array) -> jax.Array:
+  """Inverse of euler_sxyz (tf2 getRPY); the wrist's yaw, pitch and roll joint targets."""
+  yaw = jnp.arctan2(r[1, 0], r[0, 0])
+  pitch = jnp.arctan2(-r[2, 0], jnp.sqrt(r[2, 1] ** 2 + r[2, 2] ** 2))
+  roll = jnp.arctan2(r[2, 1], r[2, 2])
+  return jnp.stack([roll, pitch, yaw])
+
+
+def transform(rot: jax.Array, pos: jax.Array) -> jax.Array:
+  top = jnp.concatenate([rot, pos[:, None]], axis=1)
+  return jnp.concatenate([top, jnp.array([[0.0, 0.0, 0.0, 1.0]])], axis=0)
+
+
+def translation(p: jax.Array) -> jax.Array:
+  return transform(jnp.eye(3), p)
+
+
+def grasp_shell_pose(case: GraspCase) -> jax.Array:
+  """Shell pose of the planned side grasp composed with the case's wrist error (OI §3.1, step 5)."""
+  z = model_lib.object_rest_height(case.object_type, case.size)
+  center = jnp.array([hand.OBJECT_XY[0], hand.OBJECT_XY[1], 0.0]) + jnp.array([0.0, 0.0, 1.0]) * z
+  tcp_truth = transform(euler_sxyz(jnp.asarray(hand.GRASP_RPY)), center - jnp.array([0.0, hand.GRASP_OFFSET, 0.0]))
+  err = case.wrist_error
+  tcp = tcp_truth @ translation(err[:3]) @ transform(euler_sxyz(err[3:]), jnp.zeros(3))
+  return tcp @ translation(-jnp.asarray(hand.TCP_IN_SHELL))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspEnv:
+  """The grasp-refinement env of one configuration's shapes. Functions are for one env; vmap outside.
+
+  Attributes:
+    cfg: the configuration (static: shapes, gains, weights, schedule).
+    scene: model, MJX model and name indices.
+  """
+
+  cfg: Config
+  scene: model_lib.Scene
+  uses_params: bool = True
+
+  @classmethod
+  def create(cls, cfg: Config) -> "GraspEnv":
+    substeps = TICK / cfg.sim.timestep
+    if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
+      allowed = ", ".join(f"1/{60 * n}" for n in (2, 4, 5, 6, 8, 10))
+      raise ValueError(f"sim.timestep must divide the 1/60 s reward tick, e.g. {allowed}; got {cfg.sim.timestep}")
+    return cls(cfg=cfg, scene=model_lib.build(cfg.sim))
+
+  # -- sizes -----------------------------------------------------------------------------------------------------
+  @property
+  def channels(self) -> sensing.Channels:
+    return sensing.channels(self.cfg.env.sensing)
+
+  @property
+  def observation_size(self) -> int:
+    return self.channels.obs_size
+
+  @property
+  def action_size(self) -> int:
+    return 9
+
+  @property
+  def substeps(self) -> int:
+    return int(round(TICK / self.cfg.sim.timestep))
+
+  def default_params(self) -> EnvParams:
+    return EnvParams(reward_framework=jnp.int32(rewards.framework_index(self.cfg.env.reward.framework)))
+
+  # -- physics helpers -------------------------------------------------------------------------------------------
+  def _ctrl(self, pose: jax.Array, motor: jax.Array) -> jax.Array:
+    idx = self.scene.index
+    ctrl = jnp.zeros(self.scene.mj_model.nu)
+    ctrl = ctrl.at[idx.wrist_act].set(jnp.concatenate([pose[:3, 3], matrix_rpy(pose[:3, :3])[::-1]]))
+    per_joint = jnp.stack([motor * hand.MOTOR_TO_PROXIMAL, motor * hand.MOTOR_TO_FLEX, motor * hand.MOTOR_TO_FLEX], 1)
+    ctrl = ctrl.at[idx.finger_act.reshape(-1)].set(per_joint.reshape(-1))
+    return ctrl.at[idx.preshape_act].set(0.0)
+
+  def _initial_data(self, mx: mjx.Model, case: GraspCase, pose: jax.Array) -> mjx.Data:
+    idx = self.scene.index
+    d = mjx.make_data(mx)
+    qpos = d.qpos
+    # Wrist joints: x, y, z, then yaw, pitch, roll (chain order); R = Rz(yaw) Ry(pitch) Rx(roll).
+    qpos = qpos.at[idx.wrist_qpos].set(jnp.concatenate([pose[:3, 3], matrix_rpy(pose[:3, :3])[::-1]]))
+    z = model_lib.object_rest_height(case.object_type, case.size)
+    obj = jnp.array([hand.OBJECT_XY[0], hand.OBJECT_XY[1], 0.0, 1.0, 0.0, 0.0, 0.0]).at[2].set(z)
+    qpos = qpos.at[idx.object_qpos:idx.object_qpos + 7].set(obj)
+    d = d.replace(qpos=qpos, ctrl=self._ctrl(pose, jnp.zeros(3)))
+    return mjx.forward(mx, d)
+
+  def _physics_reset(self, key: jax.Array, case: GraspCase, retries: jax.Array) -> dict:
+    mx = model_lib.apply_case(self.scene, case)
+    final = grasp_shell_pose(case)
+    # Back off along the shell's approach axis (+z points at the object).
+    start = final @ translation(jnp.array([0.0, 0.0, -APPROACH_DISTANCE]))
+    d = self._initial_data(mx, case, start)
+    return dict(data=d, wrist_pose=final, approach_pose=start, obj_rest=d.qpos[self.scene.index.object_qpos:][:7],
+                retries=retries)
+
+  def reset(self, key: jax.Array, case: GraspCase, params: EnvParams | None = None) -> EnvState:
+    """Start an episode for ``case`` (the reset's approach, closing and settling run in the next steps)."""
+    key, sub = jax.random.split(key)
+    phys = self._physics_reset(sub, case, jnp.int32(0))
+    f = jnp.float32
+    return EnvState(
+        case=case, key=key, stage=jnp.int32(Stage.APPROACH), stage_step=jnp.int32(0), phase_tick=jnp.int32(0),
+        step_count=jnp.int32(0), lift_z=f(0.0), motor=jnp.zeros(3), touched=jnp.zeros(3, bool),
+        obj_start=phys["obj_rest"][:3], obs=jnp.zeros(self.observation_size), reward=f(0.0),
+        reward_terms=jnp.zeros(len(rewards.TERM_NAMES)), episode_return=f(0.0), acting=jnp.bool_(False),
+        done=jnp.bool_(False), nonfinite=jnp.bool_(False), invalid=jnp.bool_(False),
+        lift_success=jnp.bool_(False), hold_success=jnp.bool_(False), object_type=case.object_type, **phys)
+
+  def reset_training(self, key: jax.Array, params: EnvParams | None = None) -> EnvState:
+    """Reset with a fresh training case drawn from ``key``."""
+    k1, k2 = jax.random.split(key)
+    return self.reset(k2, cases_lib.sample_training_case(k1), params)
+
+  # -- sensing ----------------------------------------------------------------------------------------------------
+  def contacts(self, d: mjx.Data) -> Contacts:
+    idx = self.scene.index
+    return sensing.pad_contacts(d.sensordata, idx.pad_sensor_adr, idx.sensor_slots, d.xmat[idx.pad_frame_bodies])
+
+  def on_support(self, d: mjx.Data) -> jax.Array:
+    """The object touches the ground or the mount."""
+    return jnp.any(d.sensordata[self.scene.index.support_found_adr] > 0)
+
+  def quality(self, c: Contacts, d: mjx.Data, case: GraspCase) -> metrics.GraspQuality:
+    r = self.cfg.env.reward
+    center = d.xpos[self.scene.index.object_body]
+    return metrics.grasp_quality(c.pos, c.normal, c.force, c.active, center, metrics.gravity_wrench(case.mass),
+                                 mu=r.mu, num_edges=r.num_edges)
+
+  # -- step -------------------------------------------------------------------------------------------------------
+  def _tick(self, mx: mjx.Model, carry: dict, tick_index: jax.Array, params: EnvParams, n_obs: int):
+    """One 1/60 s tick: reset-phase logic, controls, substeps, a reward sample (last 70%) and the obs window."""
+    st = carry
+    stage = st["stage"]
+    ecfg = self.cfg.env
+    in_approach = stage == Stage.APPROACH
+    in_close = stage == Stage.CLOSE
+    in_settle = stage == Stage.SETTLE
+    alpha = jnp.clip((st["phase_tick"] + 1) / APPROACH_TICKS, 0.0, 1.0)
+    start, final = st["approach_pose"], st["wrist_pose"]
+    approach_pose = final.at[:3, 3].set(start[:3, 3] + alpha * (final[:3, 3] - start[:3, 3]))
+    close_now = in_close & (st["phase_tick"] % CLOSE_PERIOD_TICKS == 0)
+    motor = jnp.where(close_now & ~st["touched"], st["motor"] + ecfg.close_increment, st["motor"])
+    motor = jnp.clip(motor, 0.0, hand.MOTOR_MAX)
+    lift_rate = ecfg.lift_height / (ecfg.lift_steps * TICKS_PER_STEP)
+    lift_z = jnp.where(stage == Stage.LIFT, jnp.minimum(st["lift_z"] + lift_rate, ecfg.lift_height), st["lift_z"])
+    pose = jnp.where(in_approach, approach_pose, final)
+    pose = translation(jnp.array([0.0, 0.0, 1.0]) * lift_z) @ pose
+    d = st["data"].replace(ctrl=self._ctrl(pose, motor))
+    first_obs_substep = TICKS_PER_STEP * self.substeps - n_obs
+
+    def substep(c, k):
+      d, acc = c
+      d = mjx.step(mx, d)
+      w = (tick_index * self.substeps + k >= first_obs_substep).astype(jnp.float32)
+      return (d, sensing.accumulate(acc, self.contacts(d), w)), None
+
+    (d, acc), _ = jax.lax.scan(substep, (d, st["window"]), jnp.arange(self.substeps))
+    c = self.contacts(d)
+    finger_touch = jnp.stack([c.active[1] | c.active[2], c.active[3] | c.active[4], c.active[5] | c.active[6]])
+    touched = st["touched"] | (in_close & finger_touch)
+    # OI §3.1 step 6: stop once every finger touched (or touched / is past 3.5 rad), or after 6 s.
+    tick_next = st["phase_tick"] + 1
+    approach_done = in_approach & (tick_next >= APPROACH_TICKS)
+    close_done = in_close & (jnp.all(touched | (motor >= 3.5)) | (tick_next >= CLOSE_TIMEOUT_TICKS))
+    settle_done = in_settle & (tick_next >= SETTLE_TICKS)
+    new_stage = jnp.select([approach_done, close_done], [Stage.CLOSE, Stage.SETTLE], stage)
+    # SETTLE stays until the period ends; the env then starts refining (or retries after a knock-over).
+    phase_tick = jnp.where(new_stage != stage, 0, tick_next)
+    sampled = tick_index >= st["first_sample_tick"]
+    q = self.quality(c, d, st["case"])
+    _, terms = rewards.sample_reward(params.reward_framework, q.epsilon_f, q.epsilon_tau, q.delta_cur, q.delta_task,
+                                     stage == Stage.REFINE, ecfg.reward)
+    return dict(st, data=d, window=acc, motor=motor, lift_z=lift_z, touched=touched,
+                stage=new_stage.astype(jnp.int32), phase_tick=phase_tick.astype(jnp.int32),
+                ready=st["ready"] | settle_done, terms_sum=st["terms_sum"] + terms * sampled), None
+
+  def step(self, state: EnvState, action: jax.Array, params: EnvParams | None = None) -> EnvState:
+    """Advance one policy period (1/3 s). ``action`` in [-1, 1]^9 is used only when ``state.acting``."""
+    params = self.default_params() if params is None else params
+    ecfg = self.cfg.env
+    mx = model_lib.apply_case(self.scene, state.case)
+    acting = state.acting
+    a = jnp.clip(action, -1.0, 1.0) * acting
+    # Wrist increments in the shell frame about the shell origin (OI §4.2); fingers add to the commanded motor.
+    delta = translation(a[:3] * ecfg.max_wrist_translation) @ transform(
+        euler_sxyz(a[3:6] * np.deg2rad(ecfg.max_wrist_rotation_deg)), jnp.zeros(3))
+    wrist_pose = state.wrist_pose @ delta
+    motor = jnp.clip(state.motor + a[6:9] * np.deg2rad(ecfg.max_finger_increment_deg), 0.0, hand.MOTOR_MAX)
+    carry = dict(data=state.data, case=state.case, stage=state.stage, phase_tick=state.phase_tick,
+                 approach_pose=state.approach_pose, wrist_pose=wrist_pose, motor=motor, lift_z=state.lift_z,
+                 touched=state.touched, ready=jnp.bool_(False), terms_sum=jnp.zeros(len(rewards.TERM_NAMES)))
+    n_free = TICKS_PER_STEP - int(round(ecfg.reward.window_fraction * TICKS_PER_STEP))
+    n_sampled = TICKS_PER_STEP - n_free
+    n_obs = max(1, int(round(OBS_WINDOW / self.cfg.sim.timestep)))
+    carry["first_sample_tick"] = jnp.int32(n_free)
+    carry["window"] = sensing.empty_window()
+    carry, _ = jax.lax.scan(lambda c, i: self._tick(mx, c, i, params, n_obs), carry, jnp.arange(TICKS_PER_STEP))
+    d = carry["data"]
+    idx = self.scene.index
+
+    # Observation: contacts averaged over the last OBS_WINDOW seconds.
+    c_avg = sensing.window_mean(carry["window"], n_obs)
+    c_shell = sensing.to_shell_frame(c_avg, d.xpos[idx.shell_body], d.xmat[idx.shell_body])
+    fq = d.qpos[idx.finger_qpos]
+    joints = sensing.joint_features(fq, d.qpos[idx.preshape_qpos])
+    key, k_noise, k_retry = jax.random.split(state.key, 3)
+    obs = sensing.observation(self.channels, joints, c_shell, k_noise)
+
+    # Reward: mean of the samples; beta's terminal bonus below.
+    terms = carry["terms_sum"] / n_sampled
+    reward = terms[-1]
+
+    # Policy-stage bookkeeping.
+    obj_pos = d.qpos[idx.object_qpos:idx.object_qpos + 3]
+    lifted = ~self.on_support(d)
+    adv = stages.advance(state.stage, state.stage_step, ecfg,
+                         moved_too_far=jnp.linalg.norm(obj_pos - state.obj_start) > ecfg.obj_shift_tol,
+                         joint_limit_hit=jnp.any(fq[:, 0] >= ecfg.joint_limit), lifted=lifted)
+    policy_stage = acting
+    stage = jnp.where(policy_stage, adv["stage"], carry["stage"])
+    stage_step = jnp.where(policy_stage, adv["stage_step"], state.stage_step)
+    lift_success = state.lift_success | (policy_stage & adv["lift_success"])
+    hold_success = policy_stage & adv["hold_success"]
+    done = policy_stage & adv["done"]
+    reward = jnp.where(policy_stage, reward + rewards.terminal_bonus(params.reward_framework, hold_success), 0.0)
+
+    # End of the reset: knock-over check, then REFINE or a new wrist error with the same norms.
+    ready = carry["ready"] & ~policy_stage
+    rest = state.obj_rest
+    moved = jnp.linalg.norm(obj_pos - rest[:3])
+    q_now = d.qpos[idx.object_qpos + 3:idx.object_qpos + 7]
+    tilt = 2.0 * jnp.arccos(jnp.clip(jnp.abs(jnp.sum(q_now * rest[3:])), 0.0, 1.0))
+    knocked = ready & ((moved > ecfg.knock_shift) | (tilt > np.deg2rad(ecfg.knock_rotation_deg)))
+    give_up = knocked & (state.retries >= ecfg.knock_retries)
+    retry = knocked & ~give_up
+    start_refine = ready & ~knocked
+    # A scripted run (refine_steps = 0) goes straight to the lift.
+    first_stage = Stage.REFINE if ecfg.refine_steps > 0 else Stage.LIFT
+    stage = jnp.where(start_refine, first_stage, stage)
+    stage = jnp.where(give_up, Stage.DONE, stage)
+    stage_step = jnp.where(start_refine, 0, stage_step)
+
+    err = state.case.wrist_error
+    height = 2.0 * model_lib.object_half_height(state.case.object_type, state.case.size)
+    new_err = cases_lib.sample_wrist_error_with_norms(k_retry, jnp.linalg.norm(err[:3]), jnp.linalg.norm(err[3:]),
+                                                      height=height)
+    retry_case = state.case.replace(wrist_error=new_err.astype(err.dtype))
+    case = jax.tree_util.tree_map(lambda a, b: jnp.where(retry, a, b), retry_case, state.case)
+    re = self._physics_reset(k_retry, retry_case, state.retries + 1)
+
+    nonfinite = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(obs)))
+    obs = jnp.where(jnp.isfinite(obs), obs, 0.0)
+    pick = lambda new, old: jax.tree_util.tree_map(lambda x, y: jnp.where(retry, x, y), new, old)
+    data = pick(re["data"], d)
+    episode_over = done | give_up | nonfinite
+    next_acting = ((stage == Stage.REFINE) | (stage == Stage.LIFT) | (stage == Stage.HOLD)) & ~episode_over
+    reward = jnp.where(nonfinite, 0.0, reward)
+    return state.replace(
+        data=data, case=case, key=key, stage=jnp.where(episode_over, Stage.DONE, stage).astype(jnp.int32),
+        stage_step=stage_step.astype(jnp.int32),
+        phase_tick=jnp.where(retry | start_refine, 0, carry["phase_tick"]).astype(jnp.int32),
+        step_count=state.step_count + policy_stage.astype(jnp.int32),
+        wrist_pose=jnp.where(retry, re["wrist_pose"], carry["wrist_pose"]),
+        approach_pose=jnp.where(retry, re["approach_pose"], state.approach_pose),
+        lift_z=carry["lift_z"], motor=jnp.where(retry, 0.0, carry["motor"]),
+        touched=jnp.where(retry, False, carry["touched"]),
+        obj_start=jnp.where(start_refine, obj_pos, state.obj_start),
+        obj_rest=jnp.where(retry, re["obj_rest"], state.obj_rest), retries=jnp.where(retry, re["retries"], state.retries),
+        obs=obs, reward=reward, reward_terms=jnp.where(policy_stage, terms, 0.0),
+        episode_return=state.episode_return + reward, acting=next_acting, done=episode_over,
+        nonfinite=nonfinite, invalid=give_up, lift_success=lift_success & ~nonfinite,
+        hold_success=hold_success & ~nonfinite, object_type=case.object_type)

@@ -1,0 +1,724 @@
+"""Analytic grasp quality metrics of Koenig et al. (IROS 2022), exact and jit/vmap/grad-able.
+
+Every function takes ONE grasp: ``n`` contact slots of which a boolean ``mask`` marks the ones in use (fixed shapes,
+so a batch of grasps is a plain :func:`jax.vmap`). Slots that are masked out may hold anything, NaN included; they
+never reach arithmetic that a gradient could see.
+
+Conventions (all arrays in one common frame, e.g. world or hand frame):
+  * ``normals[i]`` points from the hand into the object; it need not be unit length. A zero normal (squared norm at
+    most ``finfo.tiny``) or a non-finite one makes its slot inactive.
+  * ``forces[i]`` is the force the hand applies to the object, so a pushing contact has ``f . n > 0``.
+  * A task wrench ``(f, tau)`` is the wrench the contacts must apply to the object, e.g. ``(0, 0, m g, 0, 0, 0)``
+    against gravity (:func:`gravity_wrench`); torques are taken about ``center`` (the object's centre of mass).
+  * If any input of an active slot (or ``center``, a task wrench, ``mu``) is not finite, every metric is 0 and
+    :attr:`GraspQuality.finite_input` is False.
+
+Metrics:
+  * :func:`epsilon_f`, :func:`epsilon_tau`: Mirtich-Canny decoupled force / torque epsilon (paper eqs. 1-2).
+  * :func:`delta_cur`: force-weighted mean friction-cone margin of the current forces (paper eq. 3).
+  * :func:`delta_task`: the same margin after adding the least-norm contact forces ``G^+ w`` for each task wrench,
+    minimised over the task wrenches (paper eq. 4).
+  * :func:`grasp_quality`: all four at once, with the flags that say why a value is 0.
+
+This module imports only jax, numpy and the standard library, so it can be used without MuJoCo.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.typing import ArrayLike
+
+__all__ = [
+    "STANDARD_GRAVITY",
+    "GraspQuality",
+    "contact_frames",
+    "delta_cur",
+    "delta_task",
+    "epsilon_f",
+    "epsilon_tau",
+    "friction_cone_edges",
+    "grasp_matrix",
+    "grasp_quality",
+    "gravity_wrench",
+    "hull_primitive_count",
+]
+
+#: Gravitational acceleration used by the original code for the weight task wrench, m/s^2.
+STANDARD_GRAVITY = 9.81
+
+# Numerical tolerances, in units of the dtype's machine epsilon times the scale of the point set. A triple whose
+# triangle height is below _DEGENERATE_ULPS * eps * scale is numerically collinear: the plane it spans is noise.
+# The origin counts as strictly inside the hull only if its distance to every candidate facet exceeds
+# _INSIDE_ULPS * eps * scale; below that, rounding cannot tell "inside" from "on the boundary" (planar hulls).
+_DEGENERATE_ULPS = 64.0
+_INSIDE_ULPS = 64.0
+# Relative singular-value cutoff of the grasp-matrix pseudoinverse, in machine epsilons. A constant (not numpy's
+# max(M, N) * eps) keeps delta_task independent of how many padded slots the grasp carries.
+_PINV_ULPS = 256.0
+# 1 + n_z below sqrt(eps) switches the tangent basis to its second chart (see contact_frames).
+_ANTIPODE_SWITCH_POWER = 0.5
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class GraspQuality:
+  """All grasp metrics of one grasp, with flags that explain zeros.
+
+  Every field is a scalar array for one grasp; vmapped calls add leading batch axes.
+
+  Attributes:
+    epsilon_f: () float, force epsilon (distance from the origin to the nearest facet of the force hull), >= 0.
+    epsilon_tau: () float, torque epsilon, same for the torque hull, N*m per unit edge force, >= 0.
+    delta_cur: () float, slip margin of the current contact forces, N (can be negative).
+    delta_task: () float, slip margin after adding the task forces, minimum over task wrenches, N.
+    num_contacts: () int32, active contacts (mask set and a usable normal).
+    enough_contacts: () bool, num_contacts >= 2 (the epsilons need two contacts).
+    force_origin_inside: () bool, the origin lies strictly inside the force hull.
+    torque_origin_inside: () bool, the origin lies strictly inside the torque hull.
+    finite_input: () bool, every input that takes part is finite; if False every metric is 0.
+  """
+
+  epsilon_f: jax.Array
+  epsilon_tau: jax.Array
+  delta_cur: jax.Array
+  delta_task: jax.Array
+  num_contacts: jax.Array
+  enough_contacts: jax.Array
+  force_origin_inside: jax.Array
+  torque_origin_inside: jax.Array
+  finite_input: jax.Array
+
+  def replace(self, **changes: Any) -> "GraspQuality":
+    """Returns a copy with the given fields replaced."""
+    return dataclasses.replace(self, **changes)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Small numerical helpers.
+
+
+def _float_dtype(*xs: ArrayLike) -> Any:
+  dtype = jnp.result_type(*xs)
+  if not jnp.issubdtype(dtype, jnp.floating):
+    dtype = jnp.result_type(float)
+  return dtype
+
+
+def _check_points(name: str, x: jax.Array, n: int | None = None) -> None:
+  if x.ndim != 2 or x.shape[-1] != 3 or (n is not None and x.shape[0] != n):
+    want = "(n, 3)" if n is None else f"({n}, 3)"
+    raise ValueError(f"{name} must have shape {want} for one grasp (vmap for batches), got {x.shape}")
+
+
+def _check_mask(mask: jax.Array, n: int) -> None:
+  if mask.shape != (n,):
+    raise ValueError(f"mask must have shape ({n},) (one flag per contact slot), got {mask.shape}")
+
+
+def _check_num_edges(num_edges: int) -> None:
+  if not isinstance(num_edges, (int, np.integer)) or isinstance(num_edges, bool) or num_edges < 1:
+    raise ValueError(f"num_edges must be a positive Python int (it fixes array shapes), got {num_edges!r}")
+
+
+def _sum_sq(x: jax.Array) -> jax.Array:
+  return jnp.sum(x * x, axis=-1)
+
+
+def _safe_norm(x: jax.Array) -> jax.Array:
+  """Euclidean norm over the last axis whose gradient at 0 is 0 instead of NaN."""
+  sq = _sum_sq(x)
+  pos = sq > 0
+  return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1)), 0)
+
+
+def _rows_finite(x: jax.Array) -> jax.Array:
+  return jnp.all(jnp.isfinite(x), axis=-1)
+
+
+def _clean(x: jax.Array, keep: jax.Array) -> jax.Array:
+  """Zeros the rows not kept and every non-finite entry, before any arithmetic touches them.
+
+  This is the first half of the double-where trick: the cotangent of a replaced entry is exactly 0, so a NaN in a
+  masked slot can reach neither the value nor the gradient.
+  """
+  keep = keep[..., None] if keep.ndim == x.ndim - 1 else keep
+  return jnp.where(keep & jnp.isfinite(x), x, 0)
+
+
+def _unit_normals(normals: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """Normalizes (n, 3) normals; returns (unit normals, usable flag). Unusable rows are returned as +z."""
+  finite = _rows_finite(normals)
+  nrm = jnp.where(finite[:, None], normals, 0)
+  sq = _sum_sq(nrm)
+  ok = finite & (sq > jnp.finfo(nrm.dtype).tiny)
+  inv = jax.lax.rsqrt(jnp.where(ok, sq, 1))
+  unit = jnp.where(ok[:, None], nrm * inv[:, None], jnp.array([0, 0, 1], nrm.dtype))
+  return unit, ok
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Contact frames and friction cones.
+
+
+def _tangent_basis(n: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """Right-handed tangent basis (t1, t2) of unit normals n (..., 3), with (n, t1, t2) orthonormal.
+
+  Chart 1 is the shortest-arc rotation R taking world z to n (Frisvad 2012): t1 = R x, t2 = R y. It is smooth and
+  rotation-equivariant about z everywhere except at n = -z, where it is singular. Within sqrt(eps) of that point
+  (1 + n_z < sqrt(eps)) chart 2, the shortest-arc rotation from -z (Duff et al. 2017, lower branch), takes over;
+  it is smooth there. A tangent field on the sphere cannot be continuous everywhere, so some jump is unavoidable; this
+  places it on a tiny circle around n = -z (a hand pushing straight down), away from the horizontal normals of side
+  grasps. One Gram-Schmidt pass removes the rounding that chart 1 accumulates as it nears its pole.
+  """
+  nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
+  eps = jnp.finfo(n.dtype).eps
+  use1 = (1 + nz) > eps**_ANTIPODE_SWITCH_POWER
+  a1 = 1 / jnp.where(use1, 1 + nz, 1)
+  t1_c1 = jnp.stack([1 - nx * nx * a1, -nx * ny * a1, -nx], axis=-1)
+  a2 = 1 / jnp.where(use1, 1, 1 - nz)
+  t1_c2 = jnp.stack([1 - nx * nx * a2, -nx * ny * a2, nx], axis=-1)
+  t1 = jnp.where(use1[..., None], t1_c1, t1_c2)
+  t1 = t1 - jnp.sum(t1 * n, axis=-1, keepdims=True) * n
+  t1 = t1 * jax.lax.rsqrt(jnp.maximum(_sum_sq(t1), jnp.finfo(n.dtype).tiny))[..., None]
+  t2 = jnp.cross(n, t1)
+  return t1, t2
+
+
+def contact_frames(normals: ArrayLike) -> jax.Array:
+  """Contact frames R_i whose columns are (unit normal, t1, t2).
+
+  The tangent basis is a fixed function of the normal: the shortest-arc rotation taking world z to n applied to
+  world x and y (smooth except in a sqrt(eps) neighbourhood of n = -z, where a second chart takes over). Unusable
+  normals (zero or non-finite) get the zero matrix.
+
+  Args:
+    normals: (n, 3) contact normals, any nonzero length.
+
+  Returns:
+    (n, 3, 3) rotation matrices, ``R[i] @ e_1 = n_i / |n_i|``.
+
+  Example:
+    >>> import jax.numpy as jnp
+    >>> R = contact_frames(jnp.array([[1.0, 0.0, 0.0]]))
+    >>> (R[0].round(3) + 0.0).tolist()  # columns: n = x, t1 = -z, t2 = y
+    [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+  """
+  normals = jnp.asarray(normals)
+  normals = normals.astype(_float_dtype(normals))
+  _check_points("normals", normals)
+  unit, ok = _unit_normals(normals)
+  t1, t2 = _tangent_basis(unit)
+  frames = jnp.stack([unit, t1, t2], axis=-1)
+  return jnp.where(ok[:, None, None], frames, 0)
+
+
+def _cone_edges(unit: jax.Array, mu: jax.Array, num_edges: int) -> jax.Array:
+  t1, t2 = _tangent_basis(unit)
+  # cos(atan(mu)) and sin(atan(mu)) without the trig: they stay exact and differentiable in mu.
+  inv = jax.lax.rsqrt(1 + mu * mu)
+  cos_b, sin_b = inv, mu * inv
+  phi = 2 * np.pi * np.arange(num_edges) / num_edges
+  c = jnp.asarray(np.cos(phi), unit.dtype)
+  s = jnp.asarray(np.sin(phi), unit.dtype)
+  tangential = c[None, :, None] * t1[:, None, :] + s[None, :, None] * t2[:, None, :]
+  return cos_b * unit[:, None, :] + sin_b * tangential
+
+
+def friction_cone_edges(normals: ArrayLike, *, mu: ArrayLike = 1.0, num_edges: int = 4) -> jax.Array:
+  """Unit edge directions of the discretized Coulomb friction cone around each normal.
+
+  f_ij = cos(beta) n_i + sin(beta) (cos(phi_j) t1_i + sin(phi_j) t2_i),  beta = atan(mu),  phi_j = 2 pi j / m,
+
+  with n_i = normals[i] / |normals[i]| and (t1_i, t2_i) the tangent basis of :func:`contact_frames`. This is a true
+  cone of half-angle beta for every normal (the paper's mathematics), equal as a set of edges to the original code's
+  intended rotation A^-1 Rz(phi_j) Rx(beta) A n_i with A the shortest arc from n_i to world z.
+
+  Args:
+    normals: (n, 3) contact normals, any nonzero length.
+    mu: Coulomb friction coefficient, >= 0 (scalar, may be traced).
+    num_edges: m, the number of edges per cone (static).
+
+  Returns:
+    (n, m, 3) unit edges. Rows of unusable normals (zero or non-finite) are 0.
+
+  Example:
+    >>> import jax.numpy as jnp
+    >>> e = friction_cone_edges(jnp.array([[0.0, 0.0, 2.0]]), mu=1.0)
+    >>> e.shape, bool(jnp.allclose(e[0] @ jnp.array([0.0, 0.0, 1.0]), jnp.sqrt(0.5)))
+    ((1, 4, 3), True)
+  """
+  _check_num_edges(num_edges)
+  normals = jnp.asarray(normals)
+  dtype = _float_dtype(normals, mu)
+  normals = normals.astype(dtype)
+  _check_points("normals", normals)
+  unit, ok = _unit_normals(normals)
+  edges = _cone_edges(unit, jnp.asarray(mu, dtype), num_edges)
+  return jnp.where(ok[:, None, None], edges, 0)
+
+
+def hull_primitive_count(num_contacts: int, num_edges: int = 4) -> dict[str, int]:
+  """Static sizes of the exact hull formulation for ``num_contacts`` slots (for memory planning).
+
+  Returns:
+    ``points`` (= n m), ``triples`` (candidate facets, C(n m, 3)) and ``flops_per_hull`` (multiply-adds of the
+    support evaluation, 3 per point and triple).
+  """
+  p = int(num_contacts) * int(num_edges)
+  t = p * (p - 1) * (p - 2) // 6
+  return {"points": p, "triples": t, "flops_per_hull": 3 * p * t}
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Exact distance from the origin to the nearest facet of a 3-D convex hull.
+
+
+@functools.lru_cache(maxsize=None)
+def _triples(num_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  idx = np.array(list(itertools.combinations(range(num_points), 3)), dtype=np.int32).reshape(-1, 3)
+  return idx[:, 0], idx[:, 1], idx[:, 2]
+
+
+def _hull_margin(points: jax.Array, valid: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """Signed inradius about the origin of conv(points[valid]).
+
+  Write a full-dimensional polytope as P = {x : u_k . x <= b_k} (|u_k| = 1, one row per facet) with support
+  function h(u) = max_{p in P} p . u. Every facet normal gives h(u_k) = b_k. If the origin is strictly inside P,
+  r = min_k b_k > 0 is the distance to the nearest facet, the ball of radius r about the origin lies in P, and hence
+  h(u) >= r for EVERY unit u. The facets of a 3-D hull are spanned by three of its points, so r is exactly the
+  minimum of h(u) and h(-u) over the normals u of all point triples: facet triples attain it and all other triples
+  only add upper bounds. If the origin is not strictly inside, some facet has b_k <= 0 and so does the minimum.
+  If the valid points span only a plane through the origin, the in-plane triples give h = 0; a plane that misses
+  the origin gives a negative value; collinear points leave no triple. All three come out <= 0 (up to rounding),
+  as qhull, which fails on such input (the original code then returns 0), would have it.
+
+  Args:
+    points: (N, 3) finite points, rows not valid are ignored.
+    valid: (N,) bool.
+
+  Returns:
+    (margin, inside): margin = min over candidate facets of the origin's distance to them (negative when the origin is
+    outside, 0 when there is no candidate), inside = margin exceeds the rounding tolerance.
+  """
+  num = points.shape[0]
+  dtype = points.dtype
+  eps = jnp.finfo(dtype).eps
+  if num < 3:
+    return jnp.zeros((), dtype), jnp.zeros((), bool)
+  i, j, k = _triples(num)
+  scale = jax.lax.stop_gradient(jnp.max(jnp.where(valid, _safe_norm(points), 0)))
+
+  a, b, c = points[i], points[j], points[k]
+  ab, ac, bc = b - a, c - a, c - b
+  cr = jnp.cross(ab, ac)
+  cr_sq = _sum_sq(cr)
+  longest_sq = jnp.maximum(jnp.maximum(_sum_sq(ab), _sum_sq(ac)), _sum_sq(bc))
+  # Triangle height |cr| / longest edge compared with the coordinate noise level; squared to avoid roots.
+  thresh = jax.lax.stop_gradient((_DEGENERATE_ULPS * eps * scale) ** 2 * longest_sq)
+  ok = valid[i] & valid[j] & valid[k] & (cr_sq > thresh) & (cr_sq > jnp.finfo(dtype).tiny)
+  u = cr * jax.lax.rsqrt(jnp.where(ok, cr_sq, 1))[:, None]
+
+  # Written as broadcast products rather than a matmul so XLA fuses them into the two reductions and never stores the
+  # (triples, points) matrix of dot products.
+  dots = (u[:, None, 0] * points[None, :, 0] + u[:, None, 1] * points[None, :, 1]
+          + u[:, None, 2] * points[None, :, 2])
+  hi = jnp.max(jnp.where(valid[None, :], dots, -jnp.inf), axis=1)
+  lo = jnp.min(jnp.where(valid[None, :], dots, jnp.inf), axis=1)
+  cand = jnp.where(ok, jnp.minimum(hi, -lo), jnp.inf)
+  margin = jnp.min(cand)
+  has = jnp.isfinite(margin)
+  margin = jnp.where(has, margin, 0)
+  inside = has & (margin > _INSIDE_ULPS * eps * scale)
+  return margin, inside
+
+
+def _torque_points(edges: jax.Array, positions: jax.Array, center: jax.Array) -> jax.Array:
+  r = positions - center[None, :]
+  return jnp.cross(r[:, None, :], edges)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Shared preprocessing of one grasp.
+
+
+@dataclasses.dataclass(frozen=True)
+class _Prepared:
+  positions: jax.Array  # (n, 3), cleaned
+  unit_normals: jax.Array  # (n, 3), +z where not active
+  forces: jax.Array  # (n, 3), cleaned
+  center: jax.Array  # (3,), cleaned
+  active: jax.Array  # (n,) bool: mask and usable normal
+  finite: jax.Array  # () bool: all inputs of masked-in slots finite
+  dtype: Any
+
+
+def _prepare(normals: ArrayLike, mask: ArrayLike, *, positions: ArrayLike | None = None,
+             forces: ArrayLike | None = None, center: ArrayLike | None = None,
+             extra: tuple[ArrayLike, ...] = ()) -> _Prepared:
+  normals = jnp.asarray(normals)
+  arrays = [normals] + [jnp.asarray(x) for x in (positions, forces, center) if x is not None]
+  dtype = _float_dtype(*arrays, *extra)
+  normals = normals.astype(dtype)
+  _check_points("normals", normals)
+  n = normals.shape[0]
+  mask = jnp.asarray(mask)
+  _check_mask(mask, n)
+  mask = mask.astype(bool)
+
+  finite = jnp.all(_rows_finite(normals) | ~mask)
+  for x in extra:
+    finite &= jnp.all(jnp.isfinite(jnp.asarray(x)))
+
+  def slot_array(name, x):
+    nonlocal finite
+    if x is None:
+      return jnp.zeros((n, 3), dtype)
+    x = jnp.asarray(x).astype(dtype)
+    _check_points(name, x, n)
+    finite &= jnp.all(_rows_finite(x) | ~mask)
+    return _clean(x, mask)
+
+  positions_c = slot_array("positions", positions)
+  forces_c = slot_array("forces", forces)
+  if center is None:
+    center_c = jnp.zeros((3,), dtype)
+  else:
+    center_a = jnp.asarray(center).astype(dtype)
+    if center_a.shape != (3,):
+      raise ValueError(f"center must have shape (3,), got {center_a.shape}")
+    finite &= jnp.all(jnp.isfinite(center_a))
+    center_c = jnp.where(jnp.isfinite(center_a), center_a, 0)
+
+  unit, usable = _unit_normals(normals)
+  active = mask & usable
+  return _Prepared(positions_c, unit, forces_c, center_c, active, finite, dtype)
+
+
+def _mu(mu: ArrayLike, dtype: Any) -> jax.Array:
+  mu = jnp.asarray(mu, dtype)
+  if mu.shape != ():
+    raise ValueError(f"mu must be a scalar, got shape {mu.shape}")
+  return jnp.where(jnp.isfinite(mu), mu, 0)
+
+
+def _epsilons(prep: _Prepared, mu: jax.Array, num_edges: int, *, force: bool, torque: bool):
+  """(eps_f, eps_tau, inside_f, inside_tau, enough), computing only the hulls asked for."""
+  edges = _cone_edges(prep.unit_normals, mu, num_edges)
+  valid = jnp.repeat(prep.active, num_edges)
+  enough = jnp.sum(prep.active) >= 2
+  ok = enough & prep.finite
+  zero = jnp.zeros((), prep.dtype)
+  out_f = out_t = (zero, jnp.zeros((), bool))
+  if force:
+    m, inside = _hull_margin(edges.reshape(-1, 3), valid)
+    inside &= prep.finite
+    out_f = (jnp.where(ok & inside, m, 0), inside)
+  if torque:
+    tau = _torque_points(edges, prep.positions, prep.center)
+    m, inside = _hull_margin(tau.reshape(-1, 3), valid)
+    inside &= prep.finite
+    out_t = (jnp.where(ok & inside, m, 0), inside)
+  return out_f[0], out_t[0], out_f[1], out_t[1], enough
+
+
+def epsilon_f(normals: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0, num_edges: int = 4) -> jax.Array:
+  """Force epsilon of Mirtich and Canny (paper eq. 1).
+
+  eps_f = min_{f in boundary(W_f)} |f|,  W_f = ConvexHull(U_i {f_i1, ..., f_im}),
+
+  the distance from the origin to the nearest facet of the hull of the unit friction-cone edges
+  (:func:`friction_cone_edges`) of all active contacts: the largest ball about the origin inside W_f. It is 0 if the
+  origin is not strictly inside W_f (also when W_f is flat or a segment) or with fewer than 2 active contacts.
+
+  The value is exact (not sampled): it is the minimum, over the planes through every triple of primitives, of the
+  origin's distance to the supporting plane of W_f with that normal; it equals qhull's nearest-facet distance to
+  rounding. Cost per call: C(n m, 3) triples times n m points (3276 x 28 for 7 contacts and 4 edges).
+
+  Args:
+    normals: (n, 3) contact normals pointing from the hand into the object, any nonzero length.
+    mask: (n,) bool, which slots hold a contact.
+    mu: friction coefficient (cone half-angle atan(mu)).
+    num_edges: m, edges per friction cone (static).
+
+  Returns:
+    () float, >= 0, dimensionless (edges are unit vectors).
+
+  Example:
+    >>> import jax.numpy as jnp
+    >>> normals = jnp.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])  # antipodal pinch
+    >>> round(float(epsilon_f(normals, jnp.array([True, True]))), 4)  # nearest facet: plane y + z = 1/sqrt(2)
+    0.5
+  """
+  _check_num_edges(num_edges)
+  prep = _prepare(normals, mask, extra=(mu,))
+  return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=True, torque=False)[0]
+
+
+def epsilon_tau(positions: ArrayLike, normals: ArrayLike, mask: ArrayLike, center: ArrayLike, *,
+                mu: ArrayLike = 1.0, num_edges: int = 4) -> jax.Array:
+  """Torque epsilon of Mirtich and Canny (paper eq. 2).
+
+  eps_tau = min_{tau in boundary(W_tau)} |tau|,  W_tau = ConvexHull(U_ij {(p_i - c) x f_ij}),
+
+  with f_ij the unit cone edges and c = ``center``; no characteristic-length scaling. Same hull computation and zero
+  rules as :func:`epsilon_f`.
+
+  Args:
+    positions: (n, 3) contact positions, m.
+    normals: (n, 3) contact normals pointing from the hand into the object.
+    mask: (n,) bool, which slots hold a contact.
+    center: (3,) reference point of the torques (object centre of mass), m.
+    mu: friction coefficient.
+    num_edges: m, edges per friction cone (static).
+
+  Returns:
+    () float, >= 0, in m (torque per unit edge force).
+
+  Example:
+    >>> import jax.numpy as jnp
+    >>> # Three fingers 120 degrees apart on a sphere of radius 0.05 m, pointing at its centre.
+    >>> ang = jnp.array([0.0, 2.0944, 4.1888])
+    >>> p = 0.05 * jnp.stack([jnp.cos(ang), jnp.sin(ang), jnp.zeros(3)], axis=1)
+    >>> e = epsilon_tau(p, -p, jnp.ones(3, bool), jnp.zeros(3))
+    >>> bool(e > 0)
+    True
+  """
+  _check_num_edges(num_edges)
+  prep = _prepare(normals, mask, positions=positions, center=center, extra=(mu,))
+  return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=False, torque=True)[1]
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Force-based metrics.
+
+
+def _skew(r: jax.Array) -> jax.Array:
+  """(..., 3) -> (..., 3, 3) with skew(r) @ x = r x x."""
+  x, y, z = r[..., 0], r[..., 1], r[..., 2]
+  o = jnp.zeros_like(x)
+  return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2)
+
+
+def grasp_matrix(positions: ArrayLike, normals: ArrayLike, center: ArrayLike, *,
+                 mask: ArrayLike | None = None) -> jax.Array:
+  """Hard-finger grasp matrix of Prattichizzo and Trinkle.
+
+  G = [G_1 ... G_n],  G_i = [[R_i], [S(p_i - c) R_i]]  (6 x 3),
+
+  with R_i the contact frame of :func:`contact_frames` (columns normal, t1, t2) and S(r) x = r x x. G maps contact
+  forces in contact coordinates, lambda = (lambda_1, ..., lambda_n), lambda_i = R_i^T f_i, to the wrench
+  (sum_i f_i, sum_i (p_i - c) x f_i) they apply to the object.
+
+  Args:
+    positions: (n, 3) contact positions.
+    normals: (n, 3) contact normals, any nonzero length.
+    center: (3,) reference point of the torques.
+    mask: optional (n,) bool; columns of slots not in use are 0.
+
+  Returns:
+    (6, 3 n). Columns of slots that are masked out, have an unusable normal, or a non-finite position are 0.
+
+  Example:
+    >>> import jax.numpy as jnp
+    >>> G = grasp_matrix(jnp.array([[0.1, 0.0, 0.0]]), jnp.array([[-1.0, 0.0, 0.0]]), jnp.zeros(3))
+    >>> G.shape
+    (6, 3)
+  """
+  normals = jnp.asarray(normals)
+  n = normals.shape[0] if normals.ndim == 2 else -1
+  mask = jnp.ones((max(n, 0),), bool) if mask is None else mask
+  prep = _prepare(normals, mask, positions=positions, center=center)
+  keep = prep.active & _rows_finite(jnp.asarray(positions).astype(prep.dtype))
+  frames = contact_frames(normals.astype(prep.dtype))
+  r = prep.positions - prep.center[None, :]
+  blocks = jnp.concatenate([frames, _skew(r) @ frames], axis=1)  # (n, 6, 3)
+  blocks = jnp.where(keep[:, None, None], blocks, 0)
+  return jnp.transpose(blocks, (1, 0, 2)).reshape(6, 3 * normals.shape[0])
+
+
+def _delta(unit: jax.Array, forces: jax.Array, active: jax.Array, mu: jax.Array) -> jax.Array:
+  """Paper eq. 3 on cleaned inputs; see delta_cur."""
+  f_n = jnp.sum(forces * unit, axis=-1)
+  # |f - f_n n| equals sqrt(|f|^2 - f_n^2) but does not cancel catastrophically when f is nearly normal.
+  f_t = _safe_norm(forces - f_n[:, None] * unit)
+  f_abs = _safe_norm(forces)
+  num = jnp.sum(jnp.where(active & (f_n >= 0), f_abs * (mu * f_n - f_t), 0))
+  den = jnp.sum(jnp.where(active, f_abs, 0))
+  pos = den > 0
+  return jnp.where(pos, num / jnp.where(pos, den, 1), 0)
+
+
+def delta_cur(normals: ArrayLike, forces: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0) -> jax.Array:
+  """Slip margin of the current contact forces (paper eq. 3, original ``getSlipMargin``).
+
+  delta = sum_i |f_i| (mu f_n,i - f_t,i) [f_n,i >= 0] / sum_i |f_i|,
+  f_n,i = f_i . n_i / |n_i|,  f_t,i = sqrt(|f_i|^2 - f_n,i^2),
+
+  over active contacts. A contact pulling on the object (f_n < 0) adds nothing to the numerator but its |f_i| still
+  counts in the denominator, as in the original code. The margin of a contact is negative when its force lies
+  outside the friction cone. 0 without contacts or when the total force is 0.
+
+  Args:
+    normals: (n, 3) contact normals pointing from the hand into the object, any nonzero length.
+    forces: (n, 3) forces the hand applies to the object, N.
+    mask: (n,) bool, which slots hold a contact.
+    mu: friction coefficient.
+
+  Returns:
+    () float, N.
+
+  Example:
+    >>> import jax.numpy as jnp
+    >>> n = jnp.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    >>> f = jnp.array([[2.0, 0.0, 1.0], [-2.0, 0.0, 1.0]])  # squeeze 2 N, lift 1 N each
+    >>> round(float(delta_cur(n, f, jnp.array([True, True]))), 4)
+    1.0
+  """
+  prep = _prepare(normals, mask, forces=forces, extra=(mu,))
+  d = _delta(prep.unit_normals, prep.forces, prep.active, _mu(mu, prep.dtype))
+  return jnp.where(prep.finite, d, 0)
+
+
+def _task_forces(prep: _Prepared, task_wrenches: jax.Array) -> jax.Array:
+  """(k, n, 3) world-frame contact forces f_add = G^+ w for each task wrench."""
+  n = prep.positions.shape[0]
+  r = prep.positions - prep.center[None, :]
+  eye = jnp.broadcast_to(jnp.eye(3, dtype=prep.dtype), (n, 3, 3))
+  # G in world coordinates, [[I], [S(r_i)]] per contact. The contact-frame G of grasp_matrix is this times the
+  # orthogonal blockdiag(R_i), so pinv(G_contact) = blockdiag(R_i)^T pinv(G_world) and R_i lambda_i is the same world
+  # force: delta_task does not depend on the tangent basis, nor on a frame for slots without a usable normal.
+  blocks = jnp.concatenate([eye, _skew(r)], axis=1)
+  blocks = jnp.where(prep.active[:, None, None], blocks, 0)
+  g = jnp.transpose(blocks, (1, 0, 2)).reshape(6, 3 * n)
+  rtol = _PINV_ULPS * jnp.finfo(prep.dtype).eps
+  g_pinv = jnp.linalg.pinv(g, rtol=rtol)  # (3n, 6)
+  return (task_wrenches @ g_pinv.T).reshape(-1, n, 3)
+
+
+def _as_task_wrenches(task_wrenches: ArrayLike, dtype: Any) -> jax.Array:
+  w = jnp.asarray(task_wrenches).astype(dtype)
+  if w.ndim == 1:
+    w = w[None, :]
+  if w.ndim != 2 or w.shape[-1] != 6 or w.shape[0] < 1:
+    raise ValueError(f"task_wrenches must have shape (k, 6) or (6,) with k >= 1, got {w.shape}")
+  return w
+
+
+def delta_task(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, mask: ArrayLike, center: ArrayLike,
+               task_wrenches: ArrayLike, *, mu: ArrayLike = 1.0) -> jax.Array:
+  """Slip margin after the contacts take up the task wrenches (paper eq. 4).
+
+  f_add = G^+ w,  f_task,i = f_cur,i + f_add,i,  delta_task = min_{w in T} delta(f_task),
+
+  with G the hard-finger grasp matrix of the active contacts (:func:`grasp_matrix`; masked slots contribute zero
+  columns, so they get no force), G^+ its Moore-Penrose pseudoinverse (the least-norm contact forces that produce w,
+  or the least-squares ones if w is out of reach), and delta the formula of :func:`delta_cur`.
+
+  Args:
+    positions: (n, 3) contact positions, m.
+    normals: (n, 3) contact normals pointing from the hand into the object.
+    forces: (n, 3) current forces the hand applies to the object, N.
+    mask: (n,) bool, which slots hold a contact.
+    center: (3,) reference point of the torques (object centre of mass), m.
+    task_wrenches: (k, 6) or (6,) wrenches (force N, torque N m about ``center``) the contacts must apply to the
+      object, e.g. ``gravity_wrench(mass)``.
+    mu: friction coefficient.
+
+  Returns:
+    () float, N.
+
+  Example:
+    >>> import jax.numpy as jnp
+    >>> n = jnp.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    >>> p = -0.05 * n  # pinch a 5 cm-radius object at its equator
+    >>> f = 5.0 * n    # squeeze with 5 N, no lift yet
+    >>> d = delta_task(p, n, f, jnp.array([True, True]), jnp.zeros(3), gravity_wrench(0.2))
+    >>> round(float(d), 3)  # each contact takes half the 1.962 N weight
+    4.019
+  """
+  prep = _prepare(normals, mask, positions=positions, forces=forces, center=center,
+                  extra=(mu, task_wrenches))
+  mu = _mu(mu, prep.dtype)
+  w = _as_task_wrenches(task_wrenches, prep.dtype)
+  w = jnp.where(jnp.isfinite(w), w, 0)
+  return jnp.where(prep.finite, _delta_task(prep, w, mu), 0)
+
+
+def _delta_task(prep: _Prepared, w: jax.Array, mu: jax.Array) -> jax.Array:
+  f_task = prep.forces[None] + _task_forces(prep, w)
+  deltas = jax.vmap(lambda f: _delta(prep.unit_normals, f, prep.active, mu))(f_task)
+  return jnp.min(deltas)
+
+
+def gravity_wrench(mass: ArrayLike, g: ArrayLike = STANDARD_GRAVITY) -> jax.Array:
+  """The task wrench that holds an object of ``mass`` against gravity along -z.
+
+  Args:
+    mass: () object mass, kg (leading batch axes are kept).
+    g: gravitational acceleration, m/s^2.
+
+  Returns:
+    (..., 1, 6) ``[[0, 0, mass * g, 0, 0, 0]]``: the upward force the contacts must apply, zero torque.
+
+  Example:
+    >>> [round(x, 4) for x in gravity_wrench(2.0)[0].tolist()]
+    [0.0, 0.0, 19.62, 0.0, 0.0, 0.0]
+  """
+  mass = jnp.asarray(mass)
+  fz = (mass * jnp.asarray(g)).astype(_float_dtype(mass, g))
+  z = jnp.zeros_like(fz)
+  return jnp.stack([z, z, fz, z, z, z], axis=-1)[..., None, :]
+
+
+def grasp_quality(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, mask: ArrayLike, center: ArrayLike,
+                  task_wrenches: ArrayLike, *, mu: ArrayLike = 1.0, num_edges: int = 4) -> GraspQuality:
+  """All metrics of one grasp, sharing the preprocessing and cone edges.
+
+  Args:
+    positions: (n, 3) contact positions, m.
+    normals: (n, 3) contact normals pointing from the hand into the object.
+    forces: (n, 3) forces the hand applies to the object, N.
+    mask: (n,) bool, which slots hold a contact.
+    center: (3,) object centre of mass, m.
+    task_wrenches: (k, 6) or (6,) task wrenches for delta_task.
+    mu: friction coefficient (cones of the epsilons and margins of the deltas).
+    num_edges: edges per friction cone (static).
+
+  Returns:
+    :class:`GraspQuality` of scalars; equal to calling each metric on its own.
+
+  Example:
+    >>> import jax, jax.numpy as jnp
+    >>> n = jnp.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    >>> p = -0.05 * n
+    >>> q = jax.jit(grasp_quality)(p, n, 3.0 * n, jnp.ones(3, bool), jnp.zeros(3), gravity_wrench(0.1))
+    >>> int(q.num_contacts), bool(q.force_origin_inside), bool(q.epsilon_f > 0)
+    (3, True, True)
+  """
+  _check_num_edges(num_edges)
+  prep = _prepare(normals, mask, positions=positions, forces=forces, center=center,
+                  extra=(mu, task_wrenches))
+  mu = _mu(mu, prep.dtype)
+  w = _as_task_wrenches(task_wrenches, prep.dtype)
+  w = jnp.where(jnp.isfinite(w), w, 0)
+  eps_f, eps_t, in_f, in_t, enough = _epsilons(prep, mu, num_edges, force=True, torque=True)
+  d_cur = jnp.where(prep.finite, _delta(prep.unit_normals, prep.forces, prep.active, mu), 0)
+  d_task = jnp.where(prep.finite, _delta_task(prep, w, mu), 0)
+  return GraspQuality(
+      epsilon_f=eps_f,
+      epsilon_tau=eps_t,
+      delta_cur=d_cur,
+      delta_task=d_task,
+      num_contacts=jnp.sum(prep.active).astype(jnp.int32),
+      enough_contacts=enough,
+      force_origin_inside=in_f,
+      torque_origin_inside=in_t,
+      finite_input=prep.finite,
+  )

@@ -1,0 +1,39 @@
+"""The refine -> lift -> hold schedule, termination and success rules (SPEC §6, OI §3.2)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mjx_grasp.config import EnvConfig
+from mjx_grasp.types import Stage
+
+
+def advance(stage: jax.Array, stage_step: jax.Array, cfg: EnvConfig, *, moved_too_far: jax.Array,
+            joint_limit_hit: jax.Array, lifted: jax.Array) -> dict[str, jax.Array]:
+  """Stage update after one policy step (called with the stage that was active during the step).
+
+  Args:
+    stage: () int32 policy stage of the step just taken (REFINE, LIFT or HOLD).
+    stage_step: () int32 steps already completed in that stage before this one.
+    moved_too_far: () bool, the object moved more than obj_shift_tol since the start of refinement.
+    joint_limit_hit: () bool, a proximal joint reached joint_limit.
+    lifted: () bool, the object touches neither ground nor mount now.
+
+  Returns:
+    dict with next ``stage``, ``stage_step``, ``done``, ``lift_success`` and ``hold_success`` (this step's verdicts).
+  """
+  n = stage_step + 1
+  refine, lift, hold = stage == Stage.REFINE, stage == Stage.LIFT, stage == Stage.HOLD
+  early = refine & (moved_too_far | joint_limit_hit)
+  refine_over = refine & (n >= cfg.refine_steps)
+  lift_over = lift & (n >= cfg.lift_steps)
+  lift_success = lift_over & lifted
+  dropped = (lift_over & ~lifted) | (hold & ~lifted)
+  hold_over = hold & (n >= cfg.hold_steps)
+  hold_success = hold_over & lifted
+  done = early | dropped | hold_over
+  next_stage = jnp.select([done, refine_over, lift_over], [Stage.DONE, Stage.LIFT, Stage.HOLD], stage)
+  next_step = jnp.where(next_stage == stage, n, 0)
+  return dict(stage=next_stage.astype(jnp.int32), stage_step=next_step.astype(jnp.int32), done=done,
+              lift_success=lift_success, hold_success=hold_success)

@@ -1,0 +1,234 @@
+"""SAC training core on a tiny toy env (CPU, tiny sizes): learning, seed batching, resume, masking, logs, checkpoints.
+
+Compiled functions are shared through module fixtures: one model-batched init and run_chunk (3 seeds), one
+unbatched ``train`` and two small rollout programs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+if not jax.config.jax_compilation_cache_dir:
+  jax.config.update("jax_compilation_cache_dir",
+                    os.environ.get("MJX_GRASP_JAX_CACHE", os.path.expanduser("~/.cache/mjx_grasp/jax")))
+
+sys.path.insert(0, os.path.dirname(__file__))
+from toy_env import ToyEnv  # noqa: E402
+
+from mjx_grasp import rollout  # noqa: E402
+from mjx_grasp import train as T  # noqa: E402
+from mjx_grasp.config import SACConfig  # noqa: E402
+
+NUM_SEEDS = 3
+CHUNK = 50  # iterations per chunk; a run is 2 chunks
+REWARD_SCALES = (1.0, 2.0, 1.0)  # a per-model env param, forwarded through the vmapped env_params path
+
+CFG = SACConfig(
+    learning_rate=1e-3, batch_size=16, discounting=0.9, tau=0.01, entropy_coef=0.01, hidden_layers=(16, 16),
+    num_envs=4, grad_steps_per_iter=8, learning_starts=32, total_env_steps=2 * CHUNK * 4, replay_size=512)
+
+
+@pytest.fixture(scope="module")
+def setup():
+  env = ToyEnv(uses_params=True)
+  fns = T.make_train(env, CFG)
+  batched = T.make_batched(fns)
+  keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(NUM_SEEDS))
+  params = {"reward_scale": jnp.asarray(REWARD_SCALES, jnp.float32)}
+  return env, fns, batched, keys, params
+
+
+@pytest.fixture(scope="module")
+def run(setup, tmp_path_factory):
+  """Two chunks of the batched run, with a checkpoint written after the first one."""
+  env, fns, batched, keys, params = setup
+  state0 = batched.init(keys, params)
+  state1, log1 = batched.run_chunk(state0, CHUNK, params)
+  ckpt = tmp_path_factory.mktemp("ckpt") / "chunk1"
+  meta = {"sac": dataclasses.asdict(CFG), "seeds": list(range(NUM_SEEDS)), "chunk": 1}
+  T.save_checkpoint(ckpt, state1, meta)
+  like = jax.eval_shape(batched.init, keys, params)
+  state2, log2 = batched.run_chunk(state1, CHUNK, params)  # state1 is donated from here on
+  return {"final": state2, "logs": [log1, log2], "ckpt": ckpt, "meta": meta, "like": like}
+
+
+def _evaluate(env, fns, policy_params, key, params, num_episodes=64, random=False):
+  """Mean return of complete (finite) episodes from fresh cases; deterministic policy or uniform random actions."""
+
+  def one_model(pp, k, p):
+    k_reset, k_act = jax.random.split(k)
+    states = rollout.reset_envs(env, k_reset, num_episodes, p)
+
+    def body(carry, k_step):
+      s, fin = carry
+      if random:
+        a = jax.random.uniform(k_step, (num_episodes, env.action_size), minval=-1.0, maxval=1.0)
+      else:
+        a = fns.policy_fn(pp, s.obs, deterministic=True)
+      s2 = jax.vmap(lambda s_, a_: env.step(s_, a_, p))(s, a)
+      s2 = rollout._where(fin, s, s2)  # finished episodes stay frozen
+      return (s2, fin | s2.done | s2.nonfinite), None
+
+    (s, _), _ = jax.lax.scan(body, (states, jnp.zeros(num_episodes, bool)), jax.random.split(k_act, env.max_steps))
+    ok = ~s.nonfinite
+    return jnp.sum(jnp.where(ok, s.episode_return, 0.0)) / jnp.sum(ok), jnp.mean(s.lift_success[ok])
+
+  return jax.jit(jax.vmap(one_model))(policy_params, key, params)
+
+
+def test_sac_learns_toy_task(setup, run):
+  env, fns, _, _, params = setup
+  final = run["final"]
+  eval_keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(NUM_SEEDS) + 1000)
+  learned, lift = _evaluate(env, fns, final.policy_params, eval_keys, params)
+  rand, rand_lift = _evaluate(env, fns, final.policy_params, eval_keys, params, random=True)
+  scales = np.asarray(REWARD_SCALES)
+  # Random actions earn about 0 (progress averages out, arrival is rare); a reaching policy earns about
+  # scale * (initial distance + 1).
+  assert np.all(np.asarray(learned) > np.asarray(rand) + 0.6 * scales), (learned, rand)
+  assert np.all(np.asarray(lift) > np.asarray(rand_lift) + 0.3), (lift, rand_lift)
+  assert np.all(np.isfinite(np.asarray(run["logs"][1].critic_loss)))
+  # The protocol's counters: E steps per iteration, gradient steps once learning_starts transitions are stored.
+  assert np.all(np.asarray(final.env_steps) == CFG.total_env_steps)
+  assert np.all(np.asarray(final.iteration) == 2 * CHUNK)
+  warm_iters = -(-CFG.learning_starts // CFG.num_envs) - 1  # iterations before the buffer reaches learning_starts
+  assert np.all(np.asarray(final.grad_steps) <= (2 * CHUNK - warm_iters) * CFG.grad_steps_per_iter)
+  assert np.all(np.asarray(final.grad_steps) >= (2 * CHUNK - warm_iters - 2) * CFG.grad_steps_per_iter)
+
+
+def test_seed_alone_equals_seed_in_batch(setup, run):
+  env, fns, _, keys, params = setup
+  k = 1
+  alone, log_alone = jax.jit(fns.train)(keys[k], jax.tree_util.tree_map(lambda x: x[k], params))
+  batched = jax.tree_util.tree_map(lambda x: x[k], run["final"])
+  for name in ("policy_params", "q_params", "target_q_params"):
+    jax.tree_util.tree_map(
+        lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5),
+        getattr(alone, name), getattr(batched, name))
+  done_batched = np.concatenate([np.asarray(l.done[k]) for l in run["logs"]])
+  np.testing.assert_array_equal(np.asarray(log_alone.done), done_batched)
+  assert int(alone.buffer_state.insert_position) == int(batched.buffer_state.insert_position)
+
+
+def test_resume_from_checkpoint_equals_uninterrupted(setup, run):
+  _, _, batched, _, params = setup
+  restored, meta = T.load_checkpoint(run["ckpt"], run["like"], expected_meta={"sac": CFG})
+  assert meta == run["meta"]
+  resumed, log2 = batched.run_chunk(restored, CHUNK, params)
+  jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)),
+                         resumed, run["final"])
+  jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)),
+                         log2, run["logs"][1])
+
+
+def test_nonfinite_transitions_never_enter_buffer(run):
+  final, logs = run["final"], run["logs"]
+  stored = sum(np.asarray(l.stored).sum(axis=(1, 2)) for l in logs)
+  nonfinite = sum(np.asarray(l.nonfinite).sum(axis=(1, 2)) for l in logs)
+  assert nonfinite.sum() > 0, "the toy env should have produced non-finite episodes"
+  insert = np.asarray(final.buffer_state.insert_position)
+  np.testing.assert_array_equal(insert, stored)
+  # Each non-finite episode loses exactly its blow-up transition.
+  np.testing.assert_array_equal(np.asarray(final.env_steps) - insert, nonfinite)
+  data = np.asarray(final.buffer_state.data)
+  for m in range(NUM_SEEDS):
+    assert np.all(np.isfinite(data[m, : insert[m]]))
+
+
+def test_episode_rows_match_done_flags(run):
+  logs = run["logs"]
+  names = ["eps_delta", "beta", "eps_delta"]
+  rows = T.episode_rows(logs, seed_ids=[0, 1, 2], config_names=names)
+  num_done = sum(int(np.asarray(l.done).sum()) for l in logs)
+  assert len(rows) == num_done > 0
+  for m in range(NUM_SEEDS):
+    mine = [r for r in rows if r["seed"] == m]
+    assert [r["episode"] for r in mine] == list(range(len(mine)))
+    assert all(r["config"] == names[m] for r in mine)
+    steps = [r["env_step"] for r in mine]
+    assert steps == sorted(steps) and 0 < steps[0] and steps[-1] <= CFG.total_env_steps
+  assert {r["object_type"] for r in rows} == {0, 1, 2}
+  bad = [r for r in rows if r["nonfinite"]]
+  assert bad and not any(r["lift_success"] or r["hold_success"] for r in bad)
+  good = [r for r in rows if not r["nonfinite"]]
+  assert all(np.isfinite(r["return"]) and 1 <= r["length"] <= 10 for r in good)
+  assert all(r["hold_success"] <= r["lift_success"] for r in good)
+
+
+def test_mismatched_checkpoint_raises(setup, run):
+  env, fns, batched, keys, params = setup
+  other = T.make_batched(T.make_train(env, dataclasses.replace(CFG, hidden_layers=(8, 8))))
+  with pytest.raises(ValueError, match="does not match"):
+    T.load_checkpoint(run["ckpt"], jax.eval_shape(other.init, keys, params))
+  two = jax.tree_util.tree_map(lambda x: x[:2], (keys, params))
+  with pytest.raises(ValueError, match="does not match"):
+    T.load_checkpoint(run["ckpt"], jax.eval_shape(batched.init, *two))
+  with pytest.raises(ValueError, match="learning_rate"):
+    T.load_checkpoint(run["ckpt"], run["like"], expected_meta={"sac": dataclasses.replace(CFG, learning_rate=0.1)})
+  with pytest.raises(FileNotFoundError):
+    T.load_checkpoint(run["ckpt"].parent / "missing", run["like"])
+
+
+def _scan_rollout(env, num_envs, num_steps, max_resets):
+  """Jitted random-action rollout returning, per step, the states before/after, the transitions and the states the
+  env alone would have reached (for the terminal-observation check)."""
+
+  def go(key):
+    k0, k_steps = jax.random.split(key)
+    p = env.default_params()
+    states = rollout.reset_envs(env, k0, num_envs, p)
+
+    def body(s, k):
+      k_a, k_r = jax.random.split(k)
+      a = jax.random.uniform(k_a, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+      plain = jax.vmap(lambda s_, a_: env.step(s_, a_, p))(s, a)
+      s2, tr = rollout.step_envs(env, s, a, k_r, p, max_resets=max_resets)
+      return s2, (s, s2, tr, plain)
+
+    _, out = jax.lax.scan(body, states, jax.random.split(k_steps, num_steps))
+    return out
+
+  return jax.jit(go)(jax.random.PRNGKey(7))
+
+
+def test_step_envs_resets_to_fresh_cases():
+  env = ToyEnv(uses_params=True, blowup_prob=0.2)
+  before, after, tr, plain = jax.tree_util.tree_map(np.asarray, _scan_rollout(env, 4, 40, None))
+  ended = tr.episode.done
+  assert ended.sum() >= 8
+  # No env ever waits, and every episode starts from a never-seen case.
+  assert tr.active.all()
+  targets = [tuple(t) for t in before.target.reshape(-1, 2)[before.step_count.reshape(-1) == 0]]
+  starts = {t for t in targets}
+  assert len(starts) == len(targets) == 4 + ended.sum() - ended[-1].sum()
+  # next_obs at an episode end is the finished episode's final observation, not the reset one.
+  valid = tr.valid
+  np.testing.assert_allclose(tr.next_obs[valid], plain.obs[valid])
+  fin = valid & ended
+  assert fin.any() and not np.allclose(tr.next_obs[fin], after.obs[fin])
+  np.testing.assert_array_equal(tr.discount[valid], np.where(plain.done[valid], 0.0, 1.0))
+  # Non-finite steps are flagged, not valid, and carry no NaN.
+  assert (tr.episode.nonfinite & ~tr.valid).sum() == tr.episode.nonfinite.sum() > 0
+  assert np.all(np.isfinite(tr.next_obs)) and np.all(np.isfinite(tr.reward))
+
+
+def test_step_envs_caps_resets_per_step():
+  env = ToyEnv(uses_params=True)
+  before, after, tr, _ = jax.tree_util.tree_map(np.asarray, _scan_rollout(env, 4, 40, 1))
+  pending_before = before.done | before.nonfinite
+  pending_after = after.done | after.nonfinite
+  fresh = (after.step_count == 0) & ~pending_after
+  assert fresh.sum(axis=1).max() <= 1  # at most one reset per step
+  assert pending_before.any(), "the cap should have made an env wait"
+  # A waiting env is not stepped, yields no transition and no second episode record.
+  np.testing.assert_array_equal(tr.active, ~pending_before)
+  assert not (tr.valid & pending_before).any() and not (tr.episode.done & pending_before).any()
+  # Every ended episode is eventually reset exactly once (or still waits at the end).
+  assert tr.episode.done.sum() == fresh.sum() + pending_after[-1].sum()
