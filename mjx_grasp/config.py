@@ -21,7 +21,7 @@ class SimConfig:
   """Physics settings (timestep study: docs/performance.md)."""
 
   impl: str = "jax"
-  timestep: float = 0.002
+  timestep: float = 1.0 / 480.0
   iterations: int = 4
   ls_iterations: int = 6
   integrator: str = "implicitfast"
@@ -169,6 +169,9 @@ def _parse(value: str, annotation: Any, key: str) -> Any:
   if hint in (int, "int"):
     return int(text)
   if hint in (float, "float"):
+    if "/" in text:  # fractions such as 1/480 for timesteps
+      num, den = text.split("/", 1)
+      return float(num) / float(den)
     return float(text)
   if hint in (str, "str"):
     return text

@@ -280,10 +280,34 @@ def hull_primitive_count(num_contacts: int, num_edges: int = 4) -> dict[str, int
 # Exact distance from the origin to the nearest facet of a 3-D convex hull.
 
 
+#: How the triple differences are formed: "gather" (index the points), "matmul" (multiply by constant +-1 selection
+#: matrices) or "auto" (matmul on CPU, where XLA emits gathers element by element and they dominate the run time;
+#: gather elsewhere, where it fuses into the consumer and avoids writing the differences to memory). Read at trace
+#: time; the result is the same bit for bit up to the order of rounding-free operations.
+_TRIPLE_SELECT = "auto"
+
+
 @functools.lru_cache(maxsize=None)
 def _triples(num_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
   idx = np.array(list(itertools.combinations(range(num_points), 3)), dtype=np.int32).reshape(-1, 3)
   return idx[:, 0], idx[:, 1], idx[:, 2]
+
+
+@functools.lru_cache(maxsize=None)
+def _triple_selectors(num_points: int, dtype_name: str) -> np.ndarray:
+  """(4, N, T) constant matrices mapping point coordinates to b - a, c - a, c - b and to a + b + c, per triple."""
+  i, j, k = _triples(num_points)
+  eye = np.eye(num_points, dtype=dtype_name)
+  si, sj, sk = eye[i], eye[j], eye[k]
+  return np.stack([sj - si, sk - si, sk - sj, si + sj + sk]).transpose(0, 2, 1).copy()
+
+
+def _use_matmul_select() -> bool:
+  if _TRIPLE_SELECT not in ("auto", "gather", "matmul"):
+    raise ValueError(f"_TRIPLE_SELECT must be 'auto', 'gather' or 'matmul', got {_TRIPLE_SELECT!r}")
+  if _TRIPLE_SELECT == "auto":
+    return jax.default_backend() == "cpu"
+  return _TRIPLE_SELECT == "matmul"
 
 
 def _hull_margin(points: jax.Array, valid: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -312,31 +336,78 @@ def _hull_margin(points: jax.Array, valid: jax.Array) -> tuple[jax.Array, jax.Ar
   eps = jnp.finfo(dtype).eps
   if num < 3:
     return jnp.zeros((), dtype), jnp.zeros((), bool)
-  i, j, k = _triples(num)
-  scale = jax.lax.stop_gradient(jnp.max(jnp.where(valid, _safe_norm(points), 0)))
+  # A duplicate of a valid point leaves the hull unchanged, so invalid rows become copies of the first valid one and
+  # the support evaluation needs no masking (the copies pass their gradient on to that point).
+  first = jnp.argmax(valid)
+  points = jnp.where(valid[:, None], points, points[first])
+  scale = jnp.max(jnp.where(valid, _safe_norm(jax.lax.stop_gradient(points)), 0))
 
-  a, b, c = points[i], points[j], points[k]
-  ab, ac, bc = b - a, c - a, c - b
-  cr = jnp.cross(ab, ac)
-  cr_sq = _sum_sq(cr)
-  longest_sq = jnp.maximum(jnp.maximum(_sum_sq(ab), _sum_sq(ac)), _sum_sq(bc))
-  # Triangle height |cr| / longest edge compared with the coordinate noise level; squared to avoid roots.
-  thresh = jax.lax.stop_gradient((_DEGENERATE_ULPS * eps * scale) ** 2 * longest_sq)
-  ok = valid[i] & valid[j] & valid[k] & (cr_sq > thresh) & (cr_sq > jnp.finfo(dtype).tiny)
-  u = cr * jax.lax.rsqrt(jnp.where(ok, cr_sq, 1))[:, None]
-
-  # Written as broadcast products rather than a matmul so XLA fuses them into the two reductions and never stores the
-  # (triples, points) matrix of dot products.
-  dots = (u[:, None, 0] * points[None, :, 0] + u[:, None, 1] * points[None, :, 1]
-          + u[:, None, 2] * points[None, :, 2])
-  hi = jnp.max(jnp.where(valid[None, :], dots, -jnp.inf), axis=1)
-  lo = jnp.min(jnp.where(valid[None, :], dots, jnp.inf), axis=1)
-  cand = jnp.where(ok, jnp.minimum(hi, -lo), jnp.inf)
-  margin = jnp.min(cand)
-  has = jnp.isfinite(margin)
-  margin = jnp.where(has, margin, 0)
+  # The search over all triples runs without gradient; the minimum is then recomputed from the 3 + 1 points that
+  # attain it. That is the exact gradient almost everywhere (a min/max of smooth pieces is differentiated through
+  # its active piece) for the cost of one candidate instead of C(N, 3), and the backward pass stores nothing.
+  cand, use_hi = _facet_candidates(jax.lax.stop_gradient(points), valid, scale)
+  t = jnp.argmin(cand)
+  has = jnp.isfinite(cand[t])
+  i, j, k = (jnp.asarray(x) for x in _triples(num))
+  a, b, c = points[i[t]], points[j[t]], points[k[t]]
+  cr = jnp.cross(b - a, c - a)
+  u = cr * jax.lax.rsqrt(jnp.where(has, jnp.sum(cr * cr), 1))
+  d = jnp.sum(points * u, axis=-1)
+  margin = jnp.where(has, jnp.where(use_hi[t], jnp.max(d), -jnp.min(d)), 0)
   inside = has & (margin > _INSIDE_ULPS * eps * scale)
   return margin, inside
+
+
+def _facet_candidates(points: jax.Array, valid: jax.Array, scale: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """Per point triple t with unit normal u_t: (min(h(u_t), h(-u_t)), or +inf if degenerate; h(u_t) <= h(-u_t)).
+
+  Everything is laid out component-first, (3, T) rather than (T, 3): XLA:CPU runs loops over a trailing axis of
+  length 3 an order of magnitude slower than flat (T,) loops.
+  """
+  num = points.shape[0]
+  dtype = points.dtype
+  eps = jnp.finfo(dtype).eps
+  pt = points.T  # (3, N)
+  if _use_matmul_select():
+    sel = jnp.asarray(_triple_selectors(num, jnp.dtype(dtype).name))
+    # HIGHEST: the products are by 0 and +-1 and must stay exact; TF32 or bf16 passes would round the points.
+    hp = jax.lax.Precision.HIGHEST
+    ab, ac, bc = (jnp.matmul(pt, sel[q], precision=hp) for q in range(3))
+    in_use = jnp.matmul(valid.astype(dtype), sel[3], precision=hp) > 2.5
+  else:
+    i, j, k = _triples(num)
+    pa, pb, pc = pt[:, i], pt[:, j], pt[:, k]
+    ab, ac, bc = pb - pa, pc - pa, pc - pb
+    in_use = valid[i] & valid[j] & valid[k]
+  cx = ab[1] * ac[2] - ab[2] * ac[1]
+  cy = ab[2] * ac[0] - ab[0] * ac[2]
+  cz = ab[0] * ac[1] - ab[1] * ac[0]
+  cr_sq = cx * cx + cy * cy + cz * cz
+  len_sq = [v[0] * v[0] + v[1] * v[1] + v[2] * v[2] for v in (ab, ac, bc)]
+  longest_sq = jnp.maximum(jnp.maximum(len_sq[0], len_sq[1]), len_sq[2])
+  # Triangle height |cr| / longest edge against the coordinate noise level (squared to avoid roots): below it the
+  # plane through the triple is rounding noise, and a noisy unit normal could report a spurious positive margin for
+  # a hull that is really a segment.
+  thresh = (_DEGENERATE_ULPS * eps * scale) ** 2 * longest_sq
+  ok = in_use & (cr_sq > thresh) & (cr_sq > jnp.finfo(dtype).tiny)
+  r = jax.lax.rsqrt(jnp.where(ok, cr_sq, 1))
+  ux, uy, uz = cx * r, cy * r, cz * r
+
+  # Running max/min over the points instead of a (T, N) matrix of dot products, and explicit products instead of
+  # `u @ p` (under vmap a dot becomes a batched matmul that XLA does not fuse): each step is one elementwise pass over
+  # the triples, and memory stays O(T) per grasp.
+  def step(n, hl):
+    dn = ux * pt[0, n] + uy * pt[1, n] + uz * pt[2, n]
+    return jnp.maximum(hl[0], dn), jnp.minimum(hl[1], dn)
+
+  hi = lo = ux * pt[0, 0] + uy * pt[1, 0] + uz * pt[2, 0]
+  if num <= 64:
+    for n in range(1, num):
+      hi, lo = step(n, (hi, lo))
+  else:
+    hi, lo = jax.lax.fori_loop(1, num, step, (hi, lo), unroll=8)
+  cand = jnp.where(ok, jnp.minimum(hi, -lo), jnp.inf)
+  return cand, hi <= -lo
 
 
 def _torque_points(edges: jax.Array, positions: jax.Array, center: jax.Array) -> jax.Array:

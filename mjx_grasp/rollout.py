@@ -120,8 +120,17 @@ def pending_mask(states: PyTree) -> jax.Array:
   return states.done | states.nonfinite
 
 
-def _where(mask: jax.Array, a: PyTree, b: PyTree) -> PyTree:
-  """Per-env select between two batched pytrees; ``mask`` is (E,) and broadcasts over trailing axes."""
+def where_envs(mask: jax.Array, a: PyTree, b: PyTree) -> PyTree:
+  """Per-env select between two batched pytrees of equal structure.
+
+  Args:
+    mask: (E,) bool; True takes the env's leaves from ``a``.
+    a: pytree whose leaves have a leading (E,) axis.
+    b: pytree like ``a``.
+
+  Returns:
+    The selected pytree.
+  """
 
   def sel(x, y):
     m = jnp.reshape(mask, mask.shape + (1,) * (jnp.ndim(x) - 1))
@@ -131,7 +140,7 @@ def _where(mask: jax.Array, a: PyTree, b: PyTree) -> PyTree:
 
 
 def _zero_where_not(mask: jax.Array, tree: PyTree) -> PyTree:
-  return _where(mask, tree, jax.tree_util.tree_map(jnp.zeros_like, tree))
+  return where_envs(mask, tree, jax.tree_util.tree_map(jnp.zeros_like, tree))
 
 
 def step_envs(
@@ -161,7 +170,7 @@ def step_envs(
   active = ~pending_mask(states)
   stepped = jax.vmap(lambda s, a: env_step(env, s, a, env_params))(states, actions)
   # A waiting env keeps its terminal state: stepping a finished episode has no meaning.
-  after = _where(active, stepped, states)
+  after = where_envs(active, stepped, states)
 
   ended = active & (after.done | after.nonfinite)
   valid = active & ~after.nonfinite
@@ -188,7 +197,7 @@ def step_envs(
   pending = pending_mask(after)
   if max_resets is None or max_resets >= num_envs:
     fresh = reset_envs(env, key, num_envs, env_params)
-    next_states = _where(pending, fresh, after)
+    next_states = where_envs(pending, fresh, after)
   else:
     # Stable sort puts pending envs first, in index order; the first max_resets slots get fresh cases.
     order = jnp.argsort(~pending, stable=True)[:max_resets]

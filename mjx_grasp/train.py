@@ -173,20 +173,22 @@ def num_iterations(sac_cfg: SACConfig) -> int:
 
 
 def _validate(sac_cfg: SACConfig) -> None:
-  checks = {
-      "num_envs": sac_cfg.num_envs >= 1,
-      "batch_size": sac_cfg.batch_size >= 1,
-      "grad_steps_per_iter": sac_cfg.grad_steps_per_iter >= 0,
-      "learning_starts": sac_cfg.learning_starts >= 0,
-      "total_env_steps": sac_cfg.total_env_steps >= 1,
-      "replay_size": sac_cfg.replay_size >= sac_cfg.num_envs,
-      "hidden_layers": len(sac_cfg.hidden_layers) >= 1 and all(h >= 1 for h in sac_cfg.hidden_layers),
-      "resets_per_step": sac_cfg.resets_per_step >= 0,
-  }
-  for name, ok in checks.items():
+  """Raise ValueError naming the first SACConfig field outside its allowed range."""
+  rules = (
+      ("num_envs", sac_cfg.num_envs >= 1, ">= 1"),
+      ("batch_size", sac_cfg.batch_size >= 1, ">= 1"),
+      ("grad_steps_per_iter", sac_cfg.grad_steps_per_iter >= 0, ">= 0"),
+      ("learning_starts", sac_cfg.learning_starts >= 0, ">= 0"),
+      ("total_env_steps", sac_cfg.total_env_steps >= 1, ">= 1"),
+      ("replay_size", sac_cfg.replay_size >= sac_cfg.num_envs, f">= num_envs ({sac_cfg.num_envs})"),
+      ("hidden_layers", len(sac_cfg.hidden_layers) >= 1 and all(h >= 1 for h in sac_cfg.hidden_layers),
+       "a non-empty tuple of positive widths"),
+      ("resets_per_step", sac_cfg.resets_per_step >= 0, ">= 0 (0: reset every ended env at once)"),
+      ("tau", 0.0 <= sac_cfg.tau <= 1.0, "in [0, 1]"),
+  )
+  for name, ok, allowed in rules:
     if not ok:
-      raise ValueError(f"sac.{name} has an invalid value {getattr(sac_cfg, name)!r} (replay_size must be >= num_envs; "
-                       "counts must be non-negative; num_envs, batch_size, total_env_steps >= 1)")
+      raise ValueError(f"sac.{name} must be {allowed}, got {getattr(sac_cfg, name)!r}")
 
 
 def make_networks(observation_size: int, action_size: int, sac_cfg: SACConfig) -> sac_networks.SACNetworks:
@@ -264,6 +266,8 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
 
   def init(key: jax.Array, env_params: PyTree = None) -> TrainState:
     """Fresh TrainState of one model from its (2,) key alone."""
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+      key = jax.random.key_data(key)  # raw uint32 keys keep the state a plain array pytree (checkpointable)
     k_policy, k_q, k_buffer, k_env, k_run = jax.random.split(key, 5)
     policy_params = networks.policy_network.init(k_policy)
     q_params = networks.q_network.init(k_q)
@@ -307,6 +311,8 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     return (policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state), (c_loss, a_loss)
 
   def learn(carry, key):
+    if sac_cfg.grad_steps_per_iter == 0:
+      return skip(carry, key)
     keys = jax.random.split(key, sac_cfg.grad_steps_per_iter)
     carry, (c_losses, a_losses) = jax.lax.scan(grad_step, carry, keys)
     return carry, jnp.mean(c_losses), jnp.mean(a_losses)
@@ -317,10 +323,11 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
 
   def iteration(ts: TrainState, env_params: PyTree) -> tuple[TrainState, EpisodeLog]:
     key, k_policy, k_random, k_reset, k_learn = jax.random.split(ts.key, 5)
-    obs = ts.env_states.obs
+    active = ~rollout.pending_mask(ts.env_states)
+    # A waiting env may hold a non-finite terminal observation; its action is discarded, but keep NaN out anyway.
+    obs = jnp.where(active[:, None], ts.env_states.obs, 0.0)
     policy_actions, _ = make_policy((None, ts.policy_params), deterministic=False)(obs, k_policy)
     random_actions = jax.random.uniform(k_random, (num_envs, act_size), jnp.float32, -1.0, 1.0)
-    active = ~rollout.pending_mask(ts.env_states)
     # Global index (1-based) of each env's transition in this model's sequence of env steps.
     env_step = ts.env_steps + jnp.cumsum(active.astype(jnp.int32))
     warmup = env_step <= sac_cfg.learning_starts
@@ -332,8 +339,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     carry = (ts.policy_params, ts.q_params, ts.target_q_params, ts.policy_opt_state, ts.q_opt_state, buffer_state)
     do_learn = (replay.size(buffer_state) >= learn_threshold) & (sac_cfg.grad_steps_per_iter > 0)
     # Under the model vmap this cond becomes a select (both branches run); alone it skips the warmup's updates.
-    carry, c_loss, a_loss = jax.lax.cond(
-        do_learn, learn if sac_cfg.grad_steps_per_iter > 0 else skip, skip, carry, k_learn)
+    carry, c_loss, a_loss = jax.lax.cond(do_learn, learn, skip, carry, k_learn)
     policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state = carry
 
     num_stored = jnp.sum(tr.valid)
@@ -472,7 +478,8 @@ def save_checkpoint(path: str | os.PathLike, train_state: PyTree, meta: dict) ->
   Args:
     path: checkpoint directory (created; an existing one is replaced).
     train_state: pytree of arrays, e.g. TrainState or TrainState[M].
-    meta: JSON-serializable metadata (config, seed ids, chunk index ...); returned by ``load_checkpoint``.
+    meta: JSON-serializable metadata (config, seed ids, chunk index ...; dataclasses and numpy values are
+      converted); returned by ``load_checkpoint`` as read back from JSON.
   """
   import orbax.checkpoint as ocp  # heavy import, only needed here
 
@@ -480,8 +487,8 @@ def save_checkpoint(path: str | os.PathLike, train_state: PyTree, meta: dict) ->
   table = _leaf_table(train_state)
   leaves = jax.tree_util.tree_leaves(train_state)
   arrays = {f"leaf_{i:05d}": x for i, x in enumerate(leaves) if np.size(x) > 0}
-  record = {"format": _FORMAT, "leaves": table, "meta": meta}
-  json.dumps(record)  # fail before writing anything if meta is not JSON-serializable
+  # Round trip now: a meta that is not JSON-serializable fails before anything is written.
+  record = {"format": _FORMAT, "leaves": table, "meta": _jsonable(meta)}
 
   parent = os.path.dirname(path)
   os.makedirs(parent, exist_ok=True)
@@ -489,7 +496,7 @@ def save_checkpoint(path: str | os.PathLike, train_state: PyTree, meta: dict) ->
   checkpointer = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
   try:
     checkpointer.save(tmp, args=ocp.args.Composite(
-        state=ocp.args.StandardSave(arrays), record=ocp.args.JsonSave(record)))
+        state=ocp.args.PyTreeSave(arrays), record=ocp.args.JsonSave(record)))
   finally:
     checkpointer.close()
   old = None
@@ -534,17 +541,23 @@ def load_checkpoint(path: str | os.PathLike, like_state: PyTree,
     stored, wanted = record["leaves"], _leaf_table(like_state)
     _check_leaves(path, stored, wanted)
 
-    device = jax.devices()[0]
-    abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(tuple(w["shape"]), np.dtype(w["dtype"]),
-                                                      sharding=jax.sharding.SingleDeviceSharding(device))
-                for i, w in enumerate(wanted) if math.prod(w["shape"]) > 0}
+    # Restored to host first: device placement below then matches what a fresh ``init`` returns, so the jitted
+    # chunk function sees the same input shardings and is not compiled a second time.
+    restore_args = {f"leaf_{i:05d}": ocp.RestoreArgs(restore_type=np.ndarray)
+                    for i, w in enumerate(wanted) if math.prod(w["shape"]) > 0}
     arrays = checkpointer.restore(path, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(abstract)))["state"] if abstract else {}
+        state=ocp.args.PyTreeRestore(restore_args=restore_args)))["state"] if restore_args else {}
   finally:
     checkpointer.close()
-  leaves = [arrays[f"leaf_{i:05d}"] if f"leaf_{i:05d}" in arrays
-            else jnp.zeros(tuple(w["shape"]), np.dtype(w["dtype"])) for i, w in enumerate(wanted)]
-  treedef = jax.tree_util.tree_structure(like_state)
+  like_leaves, treedef = jax.tree_util.tree_flatten(like_state)
+  leaves = []
+  for i, (w, like) in enumerate(zip(wanted, like_leaves)):
+    host = arrays.get(f"leaf_{i:05d}")
+    host = np.zeros(tuple(w["shape"]), np.dtype(w["dtype"])) if host is None else np.asarray(host, np.dtype(w["dtype"]))
+    if isinstance(like, jax.Array) and like.committed:
+      leaves.append(jax.device_put(host, like.sharding))
+    else:
+      leaves.append(jnp.asarray(host))  # uncommitted, on the default device, like the outputs of a fresh init
   return jax.tree_util.tree_unflatten(treedef, leaves), meta
 
 
@@ -558,10 +571,17 @@ def _check_meta(path: str, meta: dict, expected: dict | None) -> None:
                      f"expected {_jsonable(expected[k])!r} (mismatched fields: {bad})")
 
 
-def _jsonable(x: Any) -> Any:
+def _json_default(x: Any) -> Any:
   if dataclasses.is_dataclass(x) and not isinstance(x, type):
-    x = dataclasses.asdict(x)
-  return json.loads(json.dumps(x))
+    return dataclasses.asdict(x)
+  if isinstance(x, (np.generic, np.ndarray, jax.Array)):
+    return np.asarray(x).tolist()
+  raise TypeError(f"checkpoint meta value of type {type(x).__name__} is not JSON-serializable: {x!r}")
+
+
+def _jsonable(x: Any) -> Any:
+  """``x`` as it reads back from JSON (dataclasses as dicts, tuples as lists, numpy values as Python ones)."""
+  return json.loads(json.dumps(x, default=_json_default))
 
 
 def _check_leaves(path: str, stored: list[dict], wanted: list[dict]) -> None:

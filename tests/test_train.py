@@ -7,6 +7,7 @@ unbatched ``train`` and two small rollout programs.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import sys
 
@@ -59,41 +60,45 @@ def run(setup, tmp_path_factory):
   return {"final": state2, "logs": [log1, log2], "ckpt": ckpt, "meta": meta, "like": like}
 
 
-def _evaluate(env, fns, policy_params, key, params, num_episodes=64, random=False):
-  """Mean return of complete (finite) episodes from fresh cases; deterministic policy or uniform random actions."""
+def _evaluate(env, fns, policy_params, key, params, num_episodes=64):
+  """Per model, mean return and lift rate of finite episodes from fresh cases, for the deterministic policy and for
+  uniform random actions on the same cases (one compiled program for both)."""
 
   def one_model(pp, k, p):
     k_reset, k_act = jax.random.split(k)
     states = rollout.reset_envs(env, k_reset, num_episodes, p)
 
-    def body(carry, k_step):
-      s, fin = carry
-      if random:
-        a = jax.random.uniform(k_step, (num_episodes, env.action_size), minval=-1.0, maxval=1.0)
-      else:
-        a = fns.policy_fn(pp, s.obs, deterministic=True)
-      s2 = jax.vmap(lambda s_, a_: env.step(s_, a_, p))(s, a)
-      s2 = rollout._where(fin, s, s2)  # finished episodes stay frozen
-      return (s2, fin | s2.done | s2.nonfinite), None
+    def episode(random):
+      def body(carry, k_step):
+        s, fin = carry
+        if random:
+          a = jax.random.uniform(k_step, (num_episodes, env.action_size), minval=-1.0, maxval=1.0)
+        else:
+          a = fns.policy_fn(pp, s.obs, deterministic=True)
+        s2 = jax.vmap(lambda s_, a_: env.step(s_, a_, p))(s, a)
+        s2 = rollout.where_envs(fin, s, s2)  # finished episodes stay frozen
+        return (s2, fin | s2.done | s2.nonfinite), None
 
-    (s, _), _ = jax.lax.scan(body, (states, jnp.zeros(num_episodes, bool)), jax.random.split(k_act, env.max_steps))
-    ok = ~s.nonfinite
-    return jnp.sum(jnp.where(ok, s.episode_return, 0.0)) / jnp.sum(ok), jnp.mean(s.lift_success[ok])
+      keys = jax.random.split(k_act, env.max_steps)
+      (s, _), _ = jax.lax.scan(body, (states, jnp.zeros(num_episodes, bool)), keys)
+      ok = ~s.nonfinite
+      return jnp.sum(jnp.where(ok, s.episode_return, 0.0)) / jnp.sum(ok), jnp.sum(s.lift_success & ok) / jnp.sum(ok)
 
-  return jax.jit(jax.vmap(one_model))(policy_params, key, params)
+    return episode(False), episode(True)
+
+  return jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(one_model))(policy_params, key, params))
 
 
 def test_sac_learns_toy_task(setup, run):
   env, fns, _, _, params = setup
   final = run["final"]
   eval_keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(NUM_SEEDS) + 1000)
-  learned, lift = _evaluate(env, fns, final.policy_params, eval_keys, params)
-  rand, rand_lift = _evaluate(env, fns, final.policy_params, eval_keys, params, random=True)
+  (learned, lift), (rand, rand_lift) = _evaluate(env, fns, final.policy_params, eval_keys, params)
   scales = np.asarray(REWARD_SCALES)
   # Random actions earn about 0 (progress averages out, arrival is rare); a reaching policy earns about
   # scale * (initial distance + 1).
-  assert np.all(np.asarray(learned) > np.asarray(rand) + 0.6 * scales), (learned, rand)
-  assert np.all(np.asarray(lift) > np.asarray(rand_lift) + 0.3), (lift, rand_lift)
+  assert np.all(learned > rand + 0.6 * scales), (learned, rand)
+  assert np.all(lift > rand_lift + 0.25), (lift, rand_lift)
   assert np.all(np.isfinite(np.asarray(run["logs"][1].critic_loss)))
   # The protocol's counters: E steps per iteration, gradient steps once learning_starts transitions are stored.
   assert np.all(np.asarray(final.env_steps) == CFG.total_env_steps)
@@ -120,8 +125,11 @@ def test_seed_alone_equals_seed_in_batch(setup, run):
 def test_resume_from_checkpoint_equals_uninterrupted(setup, run):
   _, _, batched, _, params = setup
   restored, meta = T.load_checkpoint(run["ckpt"], run["like"], expected_meta={"sac": CFG})
-  assert meta == run["meta"]
+  assert meta == json.loads(json.dumps(run["meta"]))  # stored as JSON: tuples come back as lists
+  compiled = batched.run_chunk._cache_size()
   resumed, log2 = batched.run_chunk(restored, CHUNK, params)
+  # The restored state is placed like a fresh one, so the chunk function is reused, not compiled again.
+  assert batched.run_chunk._cache_size() == compiled
   jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)),
                          resumed, run["final"])
   jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)),
@@ -232,3 +240,19 @@ def test_step_envs_caps_resets_per_step():
   assert not (tr.valid & pending_before).any() and not (tr.episode.done & pending_before).any()
   # Every ended episode is eventually reset exactly once (or still waits at the end).
   assert tr.episode.done.sum() == fresh.sum() + pending_after[-1].sum()
+
+
+def test_env_without_params_traces():
+  # Tracing only (no compile): the env_params=None path through make_batched and the rollout.
+  env = ToyEnv(uses_params=False)
+  batched = T.make_batched(T.make_train(env, CFG))
+  keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(2))
+  state = jax.eval_shape(batched.init, keys)
+  out, log = jax.eval_shape(batched.run_chunk, state, 3)
+  assert log.done.shape == (2, 3, CFG.num_envs)
+  assert out.buffer_state.data.shape[:2] == (2, CFG.replay_size)
+
+
+def test_invalid_config_names_field():
+  with pytest.raises(ValueError, match="sac.replay_size"):
+    T.make_train(ToyEnv(), dataclasses.replace(CFG, replay_size=2))

@@ -1,0 +1,99 @@
+"""Run whole episodes on a batch of cases with a fixed policy: the test protocol and the scripted baseline.
+
+``evaluate`` steps every case of every model in one jitted, vmapped call per policy period (vmap over cases here,
+over models in ``evaluate_models``); finished episodes are frozen until the slowest one ends.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_grasp.env import EnvParams, EnvState, GraspEnv
+from mjx_grasp.rewards import TERM_NAMES
+from mjx_grasp.types import OBJECT_TYPES, WRIST_CASES, GraspCase
+
+#: Upper bound on policy periods per episode: 4 reset attempts of at most 2 + 18 + 2 periods, plus 27 policy steps.
+MAX_PERIODS = 4 * 22 + 27 + 3
+
+PolicyFn = Callable[[object, jax.Array], jax.Array]
+
+
+def zero_policy(params, obs: jax.Array) -> jax.Array:
+  """The scripted baseline: no refinement (all increments 0)."""
+  return jnp.zeros(9)
+
+
+def _episode_fns(env: GraspEnv, policy: PolicyFn):
+  def reset(key, case, params):
+    return env.reset(key, case, params)
+
+  def step(state: EnvState, policy_params, env_params):
+    action = policy(policy_params, state.obs)
+    nxt = env.step(state, action, env_params)
+    # Freeze finished episodes so their outcome and length stay as they ended.
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(state.done, a, b), state, nxt)
+
+  return reset, step
+
+
+def make_batched(env: GraspEnv, policy: PolicyFn, *, over_models: bool):
+  """Jitted reset/step over cases (and over models when ``over_models``)."""
+  reset, step = _episode_fns(env, policy)
+  reset_c = jax.vmap(reset, in_axes=(0, 0, None))
+  step_c = jax.vmap(step, in_axes=(0, None, None))
+  if over_models:
+    reset_c = jax.vmap(reset_c, in_axes=(0, None, 0))
+    step_c = jax.vmap(step_c, in_axes=(0, 0, 0))
+  return jax.jit(reset_c), jax.jit(step_c, donate_argnums=0)
+
+
+def run(env: GraspEnv, cases: GraspCase, key: jax.Array, *, policy: PolicyFn = zero_policy, policy_params=None,
+        env_params: EnvParams | None = None, over_models: bool = False, fns=None, progress: bool = True,
+        max_periods: int = MAX_PERIODS) -> EnvState:
+  """Step all episodes until every one is done (or ``max_periods``); returns the final (frozen) states.
+
+  With ``over_models`` the leading axis of policy_params and env_params is the model axis and the result has
+  shape (models, cases).
+  """
+  env_params = env.default_params() if env_params is None else env_params
+  reset, step = fns or make_batched(env, policy, over_models=over_models)
+  n = int(np.shape(cases.mass)[0])
+  if over_models:
+    m = int(jax.tree_util.tree_leaves(env_params)[0].shape[0])
+    keys = jax.vmap(lambda k: jax.random.split(k, n))(jax.random.split(key, m))
+  else:
+    keys = jax.random.split(key, n)
+  state = reset(keys, cases, env_params)
+  t0 = time.time()
+  for i in range(max_periods):
+    state = step(state, policy_params, env_params)
+    if i % 5 == 4 or i == max_periods - 1:
+      frac = float(jnp.mean(state.done))
+      if progress:
+        rate = (i + 1) * state.done.size / max(time.time() - t0, 1e-9)
+        print(f"  eval period {i + 1}: {frac:.1%} episodes done, {rate:,.0f} env-periods/s", flush=True)
+      if frac == 1.0:
+        break
+  return state
+
+
+def records(state: EnvState) -> dict[str, np.ndarray]:
+  """Per-episode outcome columns (flattened over leading axes) for results tables."""
+  g = lambda x: np.asarray(x).reshape(-1)
+  terms = np.asarray(state.reward_terms).reshape(-1, len(TERM_NAMES))
+  out = {
+      "case_id": g(state.case.case_id), "object_type": np.array(OBJECT_TYPES)[g(state.case.object_type)],
+      "wrist_case": np.array(list(WRIST_CASES) + ["train"])[g(state.case.wrist_case)],
+      "lift_success": g(state.lift_success).astype(int), "hold_success": g(state.hold_success).astype(int),
+      "episode_length": g(state.step_count), "nonfinite": g(state.nonfinite).astype(int),
+      "invalid": g(state.invalid).astype(int), "finished": g(state.done).astype(int),
+      "knocked_retries": g(state.retries),
+  }
+  for k, name in enumerate(TERM_NAMES):
+    out[f"final_{name}"] = terms[:, k]
+  return out

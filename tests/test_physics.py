@@ -1,0 +1,197 @@
+"""MJX physics against MuJoCo C on the same model and controls; contact sensing conventions; no recompiles."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjx_grasp import env as env_lib
+from mjx_grasp import hand, sensing
+from mjx_grasp import model as model_lib
+from mjx_grasp.config import SimConfig
+
+SIM = SimConfig()
+BOX = ("box", (0.07, 0.065, 0.18), 0.3)
+
+
+def _initial_qpos(m: mujoco.MjModel, case, backoff: float = 0.0) -> np.ndarray:
+  idx = model_lib.hand_index(m)
+  pose = np.asarray(env_lib.grasp_shell_pose(case) @ env_lib.translation(jnp.array([0.0, 0.0, -backoff])))
+  qpos = m.qpos0.copy()
+  qpos[idx.wrist_qpos] = np.concatenate([pose[:3, 3], np.asarray(env_lib.matrix_rpy(jnp.asarray(pose[:3, :3])))[::-1]])
+  return qpos, pose
+
+
+def _ctrl(m, pose, motor) -> np.ndarray:
+  idx = model_lib.hand_index(m)
+  ctrl = np.zeros(m.nu)
+  ctrl[idx.wrist_act] = np.concatenate([pose[:3, 3], np.asarray(env_lib.matrix_rpy(jnp.asarray(pose[:3, :3])))[::-1]])
+  for f in range(3):
+    ctrl[idx.finger_act[f]] = [motor[f] * hand.MOTOR_TO_PROXIMAL, motor[f] * hand.MOTOR_TO_FLEX,
+                               motor[f] * hand.MOTOR_TO_FLEX]
+  return ctrl
+
+
+def _closed_c_state(object_type, size, mass, motor, steps=600):
+  """MuJoCo C: the hand at the grasp pose of case A, fingers servoed to ``motor``; returns (m, d)."""
+  m = model_lib.load_mj_model(object_type, size, mass, sim=SIM)
+  case = model_lib.case_from_object(object_type, size, mass)
+  d = mujoco.MjData(m)
+  d.qpos[:], pose = _initial_qpos(m, case)
+  d.ctrl[:] = _ctrl(m, pose, motor)
+  for _ in range(steps):
+    mujoco.mj_step(m, d)
+  return m, d, case
+
+
+@pytest.fixture(scope="module")
+def closed_box():
+  return _closed_c_state(*BOX, motor=np.array([2.6, 2.6, 2.6]))
+
+
+def test_bad_object_type_and_size_raise():
+  with pytest.raises(ValueError, match="object_type must be one of"):
+    model_lib.load_mj_model("cone")
+  with pytest.raises(ValueError, match=r"size\[0\].*box"):
+    model_lib.load_mj_model("box", (-0.01, 0.05, 0.1))
+  with pytest.raises(ValueError, match="mass"):
+    model_lib.case_from_object("sphere", (0.07, 0, 0), -1.0)
+
+
+def test_scene_geometry_matches_original_kinematics():
+  m = model_lib.load_mj_model("box")
+  d = mujoco.MjData(m)
+  mujoco.mj_forward(m, d)
+  body = lambda n: d.xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)]
+  # OI §1.2: f1 proximal pivot (0.0604, -0.026, 0.0816), f3 pivot (-0.03, 0, 0.0816), f1 distal (0.136, -0.026, 0.058)
+  np.testing.assert_allclose(body("proximal_1"), [0.0603974, -0.026, 0.0816], atol=1e-6)
+  np.testing.assert_allclose(body("proximal_3"), [-0.03, 0.0, 0.0816], atol=1e-6)
+  np.testing.assert_allclose(body("distal_1"), [0.1358, -0.026, 0.0578], atol=5e-4)
+  assert abs(float(np.sum(m.body_mass[model_lib.hand_index(m).shell_body:])) - 0.94) < 1e-6
+
+
+def test_mjx_matches_mujoco_c_closing_trajectory():
+  """Same model, same controls: finger and wrist joints after 0.5 s of closing agree with MuJoCo C."""
+  object_type, size, mass = BOX
+  m = model_lib.load_mj_model(object_type, size, mass, sim=SIM)
+  case = model_lib.case_from_object(object_type, size, mass)
+  d = mujoco.MjData(m)
+  d.qpos[:], pose = _initial_qpos(m, case)
+  d.ctrl[:] = _ctrl(m, pose, np.array([2.0, 2.0, 2.0]))
+  mujoco.mj_forward(m, d)
+  mx = mjx.put_model(m)
+  dx = mjx.put_data(m, d)
+  n = 240
+  run = jax.jit(lambda dx: jax.lax.scan(lambda c, _: (mjx.step(mx, c), None), dx, None, length=n)[0])
+  dx = run(dx)
+  for _ in range(n):
+    mujoco.mj_step(m, d)
+  idx = model_lib.hand_index(m)
+  fq = idx.finger_qpos.reshape(-1)
+  np.testing.assert_allclose(np.asarray(dx.qpos)[fq], d.qpos[fq], atol=0.02)
+  np.testing.assert_allclose(np.asarray(dx.qpos)[idx.wrist_qpos], d.qpos[idx.wrist_qpos], atol=2e-3)
+  # The fingers really moved (the comparison is not between two resting hands).
+  assert d.qpos[idx.finger_qpos[:, 0]].min() > 0.5
+
+
+def test_apply_case_equals_compiled_case_model():
+  """Writing a case into the shared MJX model as data gives the model MuJoCo compiles for that case."""
+  scene = model_lib.build(SIM)
+  for object_type, size, mass in [BOX, ("cylinder", (0.04, 0.16, 0.0), 0.2), ("sphere", (0.072, 0.0, 0.0), 0.3)]:
+    case = model_lib.case_from_object(object_type, size, mass)
+    mx = model_lib.apply_case(scene, case)
+    m = model_lib.load_mj_model(object_type, size, mass, sim=SIM)
+    idx = model_lib.hand_index(m)
+    b = idx.object_body
+    np.testing.assert_allclose(np.asarray(mx.body_mass)[b], m.body_mass[b], rtol=1e-6)
+    np.testing.assert_allclose(np.sort(np.asarray(mx.body_inertia)[b]), np.sort(m.body_inertia[b]), rtol=1e-5)
+    g = idx.object_geoms
+    if object_type == "box":
+      np.testing.assert_allclose(np.asarray(mx.geom_size)[g[0]], m.geom_size[g[0]], rtol=1e-6)
+    if object_type == "sphere":
+      np.testing.assert_allclose(np.asarray(mx.geom_size)[g[2], 0], m.geom_size[g[2], 0], rtol=1e-6)
+    if object_type == "cylinder":
+      from mjx_grasp import _mjx_compat
+
+      vert = np.asarray(_mjx_compat.mesh_vertices(mx, scene.index.cylinder_mesh))
+      # In the geom frame: one axis spans the length, the other two the radius.
+      ext = np.sort(np.abs(vert).max(axis=0))
+      np.testing.assert_allclose(ext, np.sort([size[0], size[0], size[1] / 2]), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(mx.geom_pos)[idx.mount_geoms], m.geom_pos[idx.mount_geoms], atol=1e-6)
+
+
+def _c_pad_forces(m, d):
+  """Per pad: summed world force the pad applies to the object, from mj_contactForce (the oracle)."""
+  idx = model_lib.hand_index(m)
+  out = np.zeros((7, 3))
+  f6 = np.zeros(6)
+  for i in range(d.ncon):
+    c = d.contact[i]
+    for p, g in enumerate(idx.pad_geoms):
+      if {c.geom1, c.geom2} & {g} and ({c.geom1, c.geom2} & set(idx.object_geoms)):
+        mujoco.mj_contactForce(m, d, i, f6)
+        frame = c.frame.reshape(3, 3)
+        fw = frame.T @ f6[:3]  # force on geom2 from geom1, world frame
+        out[p] += fw if c.geom1 == g else -fw
+  return out
+
+
+def test_contact_sensing_matches_mj_contact_force(closed_box):
+  m, d, _ = closed_box
+  idx = model_lib.hand_index(m)
+  ref = _c_pad_forces(m, d)
+  assert (np.linalg.norm(ref, axis=1) > 0.05).sum() >= 3, "the grasp should load at least three pads"
+  # MuJoCo C's own sensors, reduced by our sensing code.
+  c_c = sensing.pad_contacts(jnp.asarray(d.sensordata), idx.pad_sensor_adr, idx.sensor_slots,
+                             jnp.asarray(d.xmat[idx.pad_frame_bodies].reshape(7, 3, 3)))
+  np.testing.assert_allclose(np.asarray(c_c.force), ref, atol=1e-3 + 1e-3 * np.abs(ref).max())
+  # MJX on the same state (its own solver): same forces to solver tolerance.
+  mx = mjx.put_model(m)
+  dx = jax.jit(mjx.forward)(mx, mjx.put_data(m, d))
+  c_x = sensing.pad_contacts(dx.sensordata, idx.pad_sensor_adr, idx.sensor_slots, dx.xmat[idx.pad_frame_bodies])
+  np.testing.assert_allclose(np.asarray(c_x.force), ref, atol=0.05 * np.abs(ref).max() + 0.02)
+  np.testing.assert_array_equal(np.asarray(c_x.active), np.linalg.norm(ref, axis=1) > 0)
+
+
+def test_normals_point_from_pad_into_object_and_untouched_pad_reads_zero(closed_box):
+  m, d, _ = closed_box
+  idx = model_lib.hand_index(m)
+  c = sensing.pad_contacts(jnp.asarray(d.sensordata), idx.pad_sensor_adr, idx.sensor_slots,
+                           jnp.asarray(d.xmat[idx.pad_frame_bodies].reshape(7, 3, 3)))
+  act = np.asarray(c.active)
+  obj = d.xpos[idx.object_body]
+  pads = d.geom_xpos[idx.pad_geoms]
+  for p in np.flatnonzero(act):
+    assert np.dot(np.asarray(c.normal)[p], obj - pads[p]) > 0, f"pad {p} normal points away from the object"
+    assert np.dot(np.asarray(c.force)[p], np.asarray(c.normal)[p]) > 0, f"pad {p} pulls instead of pushing"
+  # An open finger (only fingers 1 and 2 closed) reads zeros in every field.
+  m2, d2, _ = _closed_c_state(*BOX, motor=np.array([2.6, 2.6, 0.0]))
+  c2 = sensing.pad_contacts(jnp.asarray(d2.sensordata), idx.pad_sensor_adr, idx.sensor_slots,
+                            jnp.asarray(d2.xmat[idx.pad_frame_bodies].reshape(7, 3, 3)))
+  for p in (5, 6):
+    assert not bool(c2.active[p])
+    for field in (c2.pos, c2.normal, c2.force, c2.force_local):
+      np.testing.assert_array_equal(np.asarray(field)[p], 0.0)
+  assert bool(c2.active[1] | c2.active[2])
+
+
+def test_new_case_batch_does_not_recompile():
+  scene = model_lib.build(SIM)
+
+  def one(case):
+    mx = model_lib.apply_case(scene, case)
+    return mjx.forward(mx, mjx.make_data(mx)).geom_xpos
+
+  fn = jax.jit(jax.vmap(one))
+  mk = lambda t, s, mass: model_lib.case_from_object(t, s, mass)
+  b1 = jax.tree_util.tree_map(lambda *x: jnp.stack(x), mk(*BOX), mk("sphere", (0.07, 0, 0), 0.2))
+  b2 = jax.tree_util.tree_map(lambda *x: jnp.stack(x), mk("cylinder", (0.03, 0.2, 0), 0.1), mk("box", (0.05, 0.09, 0.2), 0.4))
+  fn(b1)
+  out = fn(b2)
+  assert fn._cache_size() == 1
+  # The data really changed between the batches: the box half-size was written.
+  assert np.isfinite(np.asarray(out)).all()
