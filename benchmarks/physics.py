@@ -95,7 +95,11 @@ def main(argv=None) -> int:
   rows, peers = [], []
   for name in args.objects.split(","):
     t = OBJECT_TYPES.index(name)
+    t0 = time.time()
     big = closed_grasps(env, t, max(batches), jax.random.PRNGKey(t))
+    jax.block_until_ready(big.obs)
+    print(f"{name}: closed grasps for batch {max(batches)} in {time.time() - t0:.1f} s (env compile included)",
+          flush=True)
     fn = physics_fn(env, args.steps)
     for b in batches:
       sub = jax.tree_util.tree_map(lambda x: x[:b], big)

@@ -39,6 +39,8 @@ def main(argv=None) -> int:
     rows = scripted.run_scripted(cfg, cases, progress=False)
     wall = time.time() - t0
     results.append({"dt": cfg.sim.timestep, "dt_label": dt, "iterations": int(iters), "wall_s": wall, "rows": rows})
+    write_json(args.out, f"timestep_{len(results)}.json", {"dt": dt, "iterations": int(iters), "wall_s": wall,
+                                                            "rows": {k: v.tolist() for k, v in rows.items()}})
     print(f"dt {dt} iters {iters}: hold {rows['hold_success'].mean():.3f} lift {rows['lift_success'].mean():.3f} "
           f"nonfinite {rows['nonfinite'].sum()} invalid {rows['invalid'].sum()} ({wall:.0f} s)", flush=True)
   ref = results[-1]["rows"]

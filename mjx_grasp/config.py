@@ -111,6 +111,11 @@ class SACConfig:
   # Iterations per jitted run_chunk call of a sweep; a checkpoint is written after each chunk (0: the whole run in
   # one call, no intermediate checkpoint).
   checkpoint_every_iters: int = 100
+  # Iterations of a whole run (0: ceil(total_env_steps / num_envs), enough when every env step is a policy step).
+  # Env steps spent in reset phases (state.acting False) are no policy steps, so such an env needs more; a model
+  # stops collecting and learning once it has ceil(total_env_steps / num_envs) * num_envs policy steps, so extra
+  # iterations only cost time.
+  max_iterations: int = 0
 
 
 @dataclasses.dataclass(frozen=True)

@@ -367,7 +367,9 @@ class GraspEnv:
     moved = jnp.linalg.norm(obj_pos - rest[:3])
     q_now = d.qpos[idx.object_qpos + 3:idx.object_qpos + 7]
     tilt = 2.0 * jnp.arccos(jnp.clip(jnp.abs(jnp.sum(q_now * rest[3:])), 0.0, 1.0))
-    knocked = ready & ((moved > ecfg.knock_shift) | (tilt > np.deg2rad(ecfg.knock_rotation_deg)))
+    # A sphere that spins in its mount is not knocked over: for spheres only the shift counts (docs/fidelity.md).
+    tilted = (tilt > np.deg2rad(ecfg.knock_rotation_deg)) & (state.case.object_type != 2)
+    knocked = ready & ((moved > ecfg.knock_shift) | tilted)
     give_up = knocked & (state.retries >= ecfg.knock_retries)
     retry = knocked & ~give_up
     start_refine = ready & ~knocked

@@ -5,8 +5,8 @@ so a batch of grasps is a plain :func:`jax.vmap`). Slots that are masked out may
 never reach arithmetic that a gradient could see.
 
 Conventions (all arrays in one common frame, e.g. world or hand frame):
-  * ``normals[i]`` points from the hand into the object; it need not be unit length. A zero normal (squared norm at
-    most ``finfo.tiny``) or a non-finite one makes its slot inactive.
+  * ``normals[i]`` points from the hand into the object; it need not be unit length. A zero normal (all components
+    exactly 0) or a non-finite one makes its slot inactive.
   * ``forces[i]`` is the force the hand applies to the object, so a pushing contact has ``f . n > 0``.
   * A task wrench ``(f, tau)`` is the wrench the contacts must apply to the object, e.g. ``(0, 0, m g, 0, 0, 0)``
     against gravity (:func:`gravity_wrench`); torques are taken about ``center`` (the object's centre of mass).
@@ -62,8 +62,6 @@ _INSIDE_ULPS = 64.0
 # Relative singular-value cutoff of the grasp-matrix pseudoinverse, in machine epsilons. A constant (not numpy's
 # max(M, N) * eps) keeps delta_task independent of how many padded slots the grasp carries.
 _PINV_ULPS = 256.0
-# 1 + n_z below sqrt(eps) switches the tangent basis to its second chart (see contact_frames).
-_ANTIPODE_SWITCH_POWER = 0.5
 
 
 @jax.tree_util.register_dataclass
@@ -127,6 +125,18 @@ def _check_num_edges(num_edges: int) -> None:
     raise ValueError(f"num_edges must be a positive Python int (it fixes array shapes), got {num_edges!r}")
 
 
+def _pow2_scale(x: jax.Array, keep: jax.Array) -> jax.Array:
+  """A power of two near max |x[keep]| (1 if that is 0), without gradient.
+
+  The metrics are positively homogeneous in their points or forces, so dividing by it and multiplying back is exact
+  (powers of two) and keeps squares of huge or tiny inputs from overflowing or underflowing.
+  """
+  keep = jnp.broadcast_to(keep[..., None] if keep.ndim == x.ndim - 1 else keep, x.shape)
+  top = jnp.max(jnp.where(keep, jnp.abs(x), 0))
+  _, expo = jnp.frexp(jax.lax.stop_gradient(top))
+  return jnp.where(top > 0, jnp.ldexp(jnp.ones((), x.dtype), expo), 1).astype(x.dtype)
+
+
 def _sum_sq(x: jax.Array) -> jax.Array:
   return jnp.sum(x * x, axis=-1)
 
@@ -153,11 +163,18 @@ def _clean(x: jax.Array, keep: jax.Array) -> jax.Array:
 
 
 def _unit_normals(normals: jax.Array) -> tuple[jax.Array, jax.Array]:
-  """Normalizes (n, 3) normals; returns (unit normals, usable flag). Unusable rows are returned as +z."""
+  """Normalizes (n, 3) normals; returns (unit normals, usable flag). Unusable rows are returned as +z.
+
+  A normal is usable if it is finite and not exactly zero. Each row is first divided by a power of two near its
+  largest component, so squaring neither overflows (1e30) nor underflows (1e-30) and the direction stays exact.
+  """
   finite = _rows_finite(normals)
   nrm = jnp.where(finite[:, None], normals, 0)
+  top = jnp.max(jnp.abs(nrm), axis=-1)
+  _, expo = jnp.frexp(top)
+  nrm = nrm / jnp.where(top > 0, jnp.ldexp(jnp.ones((), nrm.dtype), expo), 1)[:, None]
   sq = _sum_sq(nrm)
-  ok = finite & (sq > jnp.finfo(nrm.dtype).tiny)
+  ok = finite & (top > 0) & (sq > 0)
   inv = jax.lax.rsqrt(jnp.where(ok, sq, 1))
   unit = jnp.where(ok[:, None], nrm * inv[:, None], jnp.array([0, 0, 1], nrm.dtype))
   return unit, ok
@@ -170,23 +187,21 @@ def _unit_normals(normals: jax.Array) -> tuple[jax.Array, jax.Array]:
 def _tangent_basis(n: jax.Array) -> tuple[jax.Array, jax.Array]:
   """Right-handed tangent basis (t1, t2) of unit normals n (..., 3), with (n, t1, t2) orthonormal.
 
-  Chart 1 is the shortest-arc rotation R taking world z to n (Frisvad 2012): t1 = R x, t2 = R y. It is smooth and
-  rotation-equivariant about z everywhere except at n = -z, where it is singular. Within sqrt(eps) of that point
-  (1 + n_z < sqrt(eps)) chart 2, the shortest-arc rotation from -z (Duff et al. 2017, lower branch), takes over;
-  it is smooth there. A tangent field on the sphere cannot be continuous everywhere, so some jump is unavoidable; this
-  places it on a tiny circle around n = -z (a hand pushing straight down), away from the horizontal normals of side
-  grasps. One Gram-Schmidt pass removes the rounding that chart 1 accumulates as it nears its pole.
+  t1 = R x and t2 = R y for R the shortest-arc rotation taking world z to n (Frisvad 2012):
+  t1 = (1 - a n_x^2, -a n_x n_y, -n_x), a = 1 / (1 + n_z). It is smooth everywhere except at n = -z, where no
+  continuous choice exists (a tangent field on the sphere must vanish somewhere); that pole sits at a hand pushing
+  straight down, far from the near-horizontal normals of side grasps. Near the pole 1 + n_z cancels catastrophically,
+  so for n_z < 0 the identity 1 + n_z = (n_x^2 + n_y^2) / (1 - n_z) of unit vectors gives a in full precision. At
+  the pole itself the limit along +x is used.
   """
   nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
-  eps = jnp.finfo(n.dtype).eps
-  use1 = (1 + nz) > eps**_ANTIPODE_SWITCH_POWER
-  a1 = 1 / jnp.where(use1, 1 + nz, 1)
-  t1_c1 = jnp.stack([1 - nx * nx * a1, -nx * ny * a1, -nx], axis=-1)
-  a2 = 1 / jnp.where(use1, 1, 1 - nz)
-  t1_c2 = jnp.stack([1 - nx * nx * a2, -nx * ny * a2, nx], axis=-1)
-  t1 = jnp.where(use1[..., None], t1_c1, t1_c2)
-  t1 = t1 - jnp.sum(t1 * n, axis=-1, keepdims=True) * n
-  t1 = t1 * jax.lax.rsqrt(jnp.maximum(_sum_sq(t1), jnp.finfo(n.dtype).tiny))[..., None]
+  rho_sq = nx * nx + ny * ny
+  at_pole = (nz < 0) & (rho_sq <= jnp.finfo(n.dtype).tiny)
+  upper = nz >= 0
+  den = jnp.where(upper, 1 + nz, jnp.where(at_pole, 1, rho_sq))
+  a = jnp.where(upper, 1, 1 - nz) / den
+  t1 = jnp.stack([1 - a * nx * nx, -a * nx * ny, -nx], axis=-1)
+  t1 = jnp.where(at_pole[..., None], jnp.array([-1, 0, 0], n.dtype), t1)
   t2 = jnp.cross(n, t1)
   return t1, t2
 
@@ -195,8 +210,8 @@ def contact_frames(normals: ArrayLike) -> jax.Array:
   """Contact frames R_i whose columns are (unit normal, t1, t2).
 
   The tangent basis is a fixed function of the normal: the shortest-arc rotation taking world z to n applied to
-  world x and y (smooth except in a sqrt(eps) neighbourhood of n = -z, where a second chart takes over). Unusable
-  normals (zero or non-finite) get the zero matrix.
+  world x and y, smooth in n except at n = -z and accurate to rounding everywhere. Unusable normals (zero or
+  non-finite) get the zero matrix.
 
   Args:
     normals: (n, 3) contact normals, any nonzero length.
@@ -340,6 +355,8 @@ def _hull_margin(points: jax.Array, valid: jax.Array) -> tuple[jax.Array, jax.Ar
   # the support evaluation needs no masking (the copies pass their gradient on to that point).
   first = jnp.argmax(valid)
   points = jnp.where(valid[:, None], points, points[first])
+  unit = _pow2_scale(points, valid)
+  points = points / unit
   scale = jnp.max(jnp.where(valid, _safe_norm(jax.lax.stop_gradient(points)), 0))
 
   # The search over all triples runs without gradient; the minimum is then recomputed from the 3 + 1 points that
@@ -355,7 +372,7 @@ def _hull_margin(points: jax.Array, valid: jax.Array) -> tuple[jax.Array, jax.Ar
   d = jnp.sum(points * u, axis=-1)
   margin = jnp.where(has, jnp.where(use_hi[t], jnp.max(d), -jnp.min(d)), 0)
   inside = has & (margin > _INSIDE_ULPS * eps * scale)
-  return margin, inside
+  return unit * margin, inside
 
 
 def _facet_candidates(points: jax.Array, valid: jax.Array, scale: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -616,6 +633,8 @@ def grasp_matrix(positions: ArrayLike, normals: ArrayLike, center: ArrayLike, *,
 
 def _delta(unit: jax.Array, forces: jax.Array, active: jax.Array, mu: jax.Array) -> jax.Array:
   """Paper eq. 3 on cleaned inputs; see delta_cur."""
+  scale = _pow2_scale(forces, active)
+  forces = forces / scale
   f_n = jnp.sum(forces * unit, axis=-1)
   # |f - f_n n| equals sqrt(|f|^2 - f_n^2) but does not cancel catastrophically when f is nearly normal.
   f_t = _safe_norm(forces - f_n[:, None] * unit)
@@ -623,7 +642,7 @@ def _delta(unit: jax.Array, forces: jax.Array, active: jax.Array, mu: jax.Array)
   num = jnp.sum(jnp.where(active & (f_n >= 0), f_abs * (mu * f_n - f_t), 0))
   den = jnp.sum(jnp.where(active, f_abs, 0))
   pos = den > 0
-  return jnp.where(pos, num / jnp.where(pos, den, 1), 0)
+  return scale * jnp.where(pos, num / jnp.where(pos, den, 1), 0)
 
 
 def delta_cur(normals: ArrayLike, forces: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0) -> jax.Array:

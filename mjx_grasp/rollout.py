@@ -11,7 +11,11 @@ Env interface (duck-typed; ``tests/toy_env.py`` is a minimal example):
   * ``state`` is a pytree dataclass with at least ``obs`` (O,) float32, ``reward`` () float32, ``done`` () bool (true
     terminal), ``nonfinite`` () bool (the physics blew up; the episode ends and the transition is discarded),
     ``episode_return`` () float32, ``lift_success`` () bool, ``hold_success`` () bool, ``object_type`` () int32,
-    ``step_count`` () int32 and ``reward_terms`` (an array or small pytree of per-step logged terms).
+    ``step_count`` () int32 and ``reward_terms`` (an array or small pytree of per-step logged terms);
+  * optional state fields: ``acting`` () bool, the next step consumes the policy's action (an env that runs its
+    reset phases, e.g. closing the fingers, inside ``step`` sets it False there; such steps are no policy transitions:
+    never stored, never counted as env steps); ``invalid`` () bool, the episode ended without a policy outcome (e.g.
+    the object was knocked over on every reset retry). Absent fields read as ``acting = True``, ``invalid = False``.
 
 Reset protocol: every episode starts from ``env.reset`` called with a key that was never used before, so each new
 episode draws a fresh case (no cached first state). An env whose episode ended stays "pending" (its terminal state is
@@ -37,9 +41,10 @@ class EpisodeEnd:
   """Records of the episodes that ended in one batched step (shapes for E envs).
 
   Attributes:
-    done: (E,) bool, an episode ended at this step (true terminal or non-finite physics). Fields below are meaningful
-      only where ``done`` is set.
+    done: (E,) bool, an episode ended at this step (true terminal, non-finite physics or invalid). Fields below are
+      meaningful only where ``done`` is set.
     nonfinite: (E,) bool, the episode ended because the physics state became non-finite; it is no policy outcome.
+    invalid: (E,) bool, the env declared the episode invalid (no policy outcome, e.g. knocked over on every retry).
     lift_success: (E,) bool.
     hold_success: (E,) bool.
     object_type: (E,) int32.
@@ -49,6 +54,7 @@ class EpisodeEnd:
 
   done: jax.Array
   nonfinite: jax.Array
+  invalid: jax.Array
   lift_success: jax.Array
   hold_success: jax.Array
   object_type: jax.Array
@@ -67,8 +73,10 @@ class Transitions:
     discount: (E,) float32, 0 at a true terminal, else 1 (episodes have no time-limit truncation).
     next_obs: (E, O) float32, the observation after the step: at an episode end this is the final observation of the
       finished episode, never the reset observation. Zeroed where ``valid`` is False so no NaN travels on.
-    valid: (E,) bool, the transition may be stored and learned from (the env was stepped and stayed finite).
+    valid: (E,) bool, the transition may be stored and learned from (a policy step that stayed finite).
     active: (E,) bool, the env was stepped (False: it was waiting for a reset slot).
+    policy_step: (E,) bool, the step consumed the policy's action (active and the state was ``acting``); policy
+      steps, finite or not, are what env-step counts and budgets count.
     reward_terms: pytree of (E, ...) per-step reward terms as the env logs them (zeroed where not valid).
     episode: EpisodeEnd records of the episodes that ended at this step.
   """
@@ -80,6 +88,7 @@ class Transitions:
   next_obs: jax.Array
   valid: jax.Array
   active: jax.Array
+  policy_step: jax.Array
   reward_terms: PyTree
   episode: EpisodeEnd
 
@@ -118,6 +127,16 @@ def reset_envs(env: Any, key: jax.Array, num_envs: int, env_params: PyTree = Non
 def pending_mask(states: PyTree) -> jax.Array:
   """(E,) bool: envs whose episode has ended and which wait for a reset (they are not stepped)."""
   return states.done | states.nonfinite
+
+
+def _optional(states: PyTree, name: str, default: bool) -> jax.Array:
+  value = getattr(states, name, None)
+  return jnp.full(states.done.shape, default) if value is None else value
+
+
+def acting_mask(states: PyTree) -> jax.Array:
+  """(E,) bool: envs whose next step is a policy step (not waiting for a reset and, if the env says so, acting)."""
+  return ~pending_mask(states) & _optional(states, "acting", True)
 
 
 def where_envs(mask: jax.Array, a: PyTree, b: PyTree) -> PyTree:
@@ -168,12 +187,15 @@ def step_envs(
   """
   num_envs = actions.shape[0]
   active = ~pending_mask(states)
+  policy_step = acting_mask(states)
   stepped = jax.vmap(lambda s, a: env_step(env, s, a, env_params))(states, actions)
   # A waiting env keeps its terminal state: stepping a finished episode has no meaning.
   after = where_envs(active, stepped, states)
 
   ended = active & (after.done | after.nonfinite)
-  valid = active & ~after.nonfinite
+  invalid = ended & _optional(after, "invalid", False) & ~after.nonfinite
+  valid = policy_step & ~after.nonfinite
+  scored = ended & ~after.nonfinite & ~invalid
   transitions = Transitions(
       obs=jnp.where(valid[:, None], states.obs, 0.0),
       action=jnp.where(valid[:, None], actions, 0.0),
@@ -182,12 +204,14 @@ def step_envs(
       next_obs=jnp.where(valid[:, None], after.obs, 0.0),
       valid=valid,
       active=active,
+      policy_step=policy_step,
       reward_terms=_zero_where_not(valid, after.reward_terms),
       episode=EpisodeEnd(
           done=ended,
           nonfinite=ended & after.nonfinite,
-          lift_success=ended & after.lift_success & ~after.nonfinite,
-          hold_success=ended & after.hold_success & ~after.nonfinite,
+          invalid=invalid,
+          lift_success=scored & after.lift_success,
+          hold_success=scored & after.hold_success,
           object_type=after.object_type.astype(jnp.int32),
           episode_return=jnp.where(ended, after.episode_return, 0.0),
           length=jnp.where(ended, after.step_count, 0).astype(jnp.int32),

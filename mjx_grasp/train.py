@@ -5,12 +5,16 @@ Pieces reused from brax: ``agents.sac.networks`` (tanh-Gaussian actor, twin Q cr
 ``replay_buffers.UniformSamplingQueue`` (used through its jit-safe ``*_internal`` methods; the public ``insert`` and
 ``sample`` keep host-side counters and cannot run under jit or vmap).
 
-Vectorized protocol (SPEC §7): a model steps E = ``num_envs`` envs; one iteration is one batched env step (E
-transitions) followed by ``grad_steps_per_iter`` gradient steps, which start once the buffer holds
-``learning_starts`` transitions. Before that, actions are uniform in [-1, 1] (SB3's ``learning_starts`` warmup, decided
-per transition index). A run is ``ceil(total_env_steps / num_envs)`` iterations. With the paper preset (E = 32, 32
-gradient steps, learning starts at 100, 25,000 steps) this gives 782 iterations, 25,024 env steps and 24,928 gradient
-steps, the counts of the authors' stored models (OI §5.1).
+Vectorized protocol (SPEC §7): a model steps E = ``num_envs`` envs; one iteration is one batched env step (up to E
+policy transitions) followed, whenever another E policy steps have been collected, by ``grad_steps_per_iter``
+gradient steps, which start once the buffer holds ``learning_starts`` transitions (SB3's ``train_freq`` /
+``gradient_steps`` / ``learning_starts``, with E in place of 32). Until ``learning_starts`` policy steps, actions are
+uniform in [-1, 1] (SB3's warmup, decided per transition index). A model's budget is
+``ceil(total_env_steps / num_envs) * num_envs`` policy steps; after it the model neither stores nor learns. With the
+paper preset (E = 32, 32 gradient steps, learning starts at 100, 25,000 steps) and an env whose every step is a policy
+step, the run is 782 iterations, 25,024 env steps and 24,928 gradient steps, the counts of the authors' stored models
+(OI §5.1). An env that runs reset phases inside ``step`` (``state.acting`` False) needs ``max_iterations`` beyond 782
+to fill the budget; such steps are neither stored nor counted.
 
 Each gradient step follows SB3's SAC with a fixed entropy coefficient: one batch, critic update (targets from the
 target critics and a fresh next-action sample), then actor update against the just-updated critics, then a Polyak
@@ -69,10 +73,11 @@ class TrainState:
     buffer_state: brax ReplayBufferState; ``data`` is (replay_size, D) float32 of flattened transitions.
     env_states: batched env state, leading axis (E,).
     key: (2,) uint32 PRNG key of this model.
-    env_steps: () int32, transitions taken so far (stepped envs, including discarded non-finite ones).
+    env_steps: () int32, policy steps taken so far within the budget (including discarded non-finite ones).
     grad_steps: () int32, gradient steps taken so far.
+    grad_credit: () int32, policy steps collected since the last block of gradient steps was due (< num_envs).
     iteration: () int32, iterations completed.
-    episodes: () int32, episodes ended so far (non-finite ones included).
+    episodes: () int32, episodes ended so far within the budget (non-finite and invalid ones included).
   """
 
   policy_params: PyTree
@@ -85,6 +90,7 @@ class TrainState:
   key: jax.Array
   env_steps: jax.Array
   grad_steps: jax.Array
+  grad_credit: jax.Array
   iteration: jax.Array
   episodes: jax.Array
 
@@ -94,18 +100,21 @@ class EpisodeLog:
   """Per-iteration log of one model; ``lax.scan`` stacks it to (T, ...), ``make_batched`` adds (M, ...) in front.
 
   Per-env fields are (E,) per iteration and meaningful where ``done`` is set; there is one finished episode per set
-  ``done`` flag (``episode_rows`` turns them into table rows).
+  ``done`` flag (``episode_rows`` turns them into table rows). Episodes that end after the model's budget is spent
+  are not logged.
 
   Attributes:
-    done: (E,) bool, an episode ended at this iteration (true terminal or non-finite).
+    done: (E,) bool, an episode ended at this iteration (true terminal, non-finite or invalid).
     nonfinite: (E,) bool, the episode ended on a non-finite physics state; it is no policy outcome.
+    invalid: (E,) bool, the env declared the episode invalid; it is no policy outcome.
     lift_success: (E,) bool.
     hold_success: (E,) bool.
     object_type: (E,) int32.
     episode_return: (E,) float32.
     length: (E,) int32, policy steps of the episode.
-    env_step: (E,) int32, the model's env-step count including this env's transition of this iteration.
+    env_step: (E,) int32, the model's policy-step count including this env's step of this iteration.
     stored: (E,) bool, this iteration's transition of the env entered the replay buffer.
+    policy_step: (E,) bool, the env's step was a policy step counted in the budget.
     active: (E,) bool, the env was stepped (False only while it waited for a reset slot).
     critic_loss: () float32, mean critic loss over this iteration's gradient steps (0 when none ran).
     actor_loss: () float32, mean actor loss over this iteration's gradient steps (0 when none ran).
@@ -115,6 +124,7 @@ class EpisodeLog:
 
   done: jax.Array
   nonfinite: jax.Array
+  invalid: jax.Array
   lift_success: jax.Array
   hold_success: jax.Array
   object_type: jax.Array
@@ -122,6 +132,7 @@ class EpisodeLog:
   length: jax.Array
   env_step: jax.Array
   stored: jax.Array
+  policy_step: jax.Array
   active: jax.Array
   critic_loss: jax.Array
   actor_loss: jax.Array
@@ -138,7 +149,8 @@ class TrainFns(NamedTuple):
       must be static under jit.
     train: ``train(key, env_params=None) -> (TrainState, EpisodeLog)``: init plus all ``total_iters`` iterations.
     policy_fn: ``policy_fn(policy_params, obs, deterministic=True, key=None) -> action``.
-    total_iters: iterations of a full run, ``ceil(total_env_steps / num_envs)``.
+    total_iters: iterations of ``train``: ``max_iterations``, or ``ceil(total_env_steps / num_envs)`` when 0.
+    budget: policy steps per model, ``ceil(total_env_steps / num_envs) * num_envs``.
     networks: the brax SACNetworks.
     sac_cfg: the SACConfig these functions were built from.
   """
@@ -148,6 +160,7 @@ class TrainFns(NamedTuple):
   train: Callable[..., tuple[TrainState, EpisodeLog]]
   policy_fn: Callable[..., jax.Array]
   total_iters: int
+  budget: int
   networks: sac_networks.SACNetworks
   sac_cfg: SACConfig
 
@@ -168,8 +181,18 @@ class BatchedTrainFns(NamedTuple):
 
 
 def num_iterations(sac_cfg: SACConfig) -> int:
-  """Iterations of a full run: ``ceil(total_env_steps / num_envs)``."""
-  return math.ceil(sac_cfg.total_env_steps / sac_cfg.num_envs)
+  """Iterations of a full run: ``max_iterations``, or ``ceil(total_env_steps / num_envs)`` when that is 0."""
+  return sac_cfg.max_iterations or math.ceil(sac_cfg.total_env_steps / sac_cfg.num_envs)
+
+
+def step_budget(sac_cfg: SACConfig) -> int:
+  """Policy steps of one model's run: ``ceil(total_env_steps / num_envs) * num_envs`` (SB3 rounds up likewise)."""
+  return math.ceil(sac_cfg.total_env_steps / sac_cfg.num_envs) * sac_cfg.num_envs
+
+
+def finished(train_state: TrainState, sac_cfg: SACConfig) -> jax.Array:
+  """Whether the model(s) spent their policy-step budget; () or (M,) bool."""
+  return train_state.env_steps >= step_budget(sac_cfg)
 
 
 def _validate(sac_cfg: SACConfig) -> None:
@@ -184,6 +207,7 @@ def _validate(sac_cfg: SACConfig) -> None:
       ("hidden_layers", len(sac_cfg.hidden_layers) >= 1 and all(h >= 1 for h in sac_cfg.hidden_layers),
        "a non-empty tuple of positive widths"),
       ("resets_per_step", sac_cfg.resets_per_step >= 0, ">= 0 (0: reset every ended env at once)"),
+      ("max_iterations", sac_cfg.max_iterations >= 0, ">= 0 (0: ceil(total_env_steps / num_envs))"),
       ("tau", 0.0 <= sac_cfg.tau <= 1.0, "in [0, 1]"),
   )
   for name, ok, allowed in rules:
@@ -239,6 +263,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
   num_envs = sac_cfg.num_envs
   max_resets = sac_cfg.resets_per_step or None
   total_iters = num_iterations(sac_cfg)
+  budget = step_budget(sac_cfg)
   networks = make_networks(obs_size, act_size, sac_cfg)
   policy_fn = make_policy_fn(networks)
   make_policy = sac_networks.make_inference_fn(networks)
@@ -282,18 +307,21 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
         key=k_run,
         env_steps=jnp.zeros((), jnp.int32),
         grad_steps=jnp.zeros((), jnp.int32),
+        grad_credit=jnp.zeros((), jnp.int32),
         iteration=jnp.zeros((), jnp.int32),
         episodes=jnp.zeros((), jnp.int32),
     )
 
-  def insert(buffer_state: replay_buffers.ReplayBufferState, tr: rollout.Transitions):
-    """Append only the valid transitions: valid rows are moved to the front and the queue end advances by their
-    count, so rows past it (zeros from discarded transitions) are never sampled and are overwritten next time."""
-    order = jnp.argsort(~tr.valid, stable=True)
+  def insert(buffer_state: replay_buffers.ReplayBufferState, tr: rollout.Transitions, store: jax.Array):
+    """Append only the rows where ``store`` (E,) is set: they are moved to the front and the queue end advances by
+    their count, so the rows past it are never sampled and are overwritten next time."""
+    order = jnp.argsort(~store, stable=True)
+    keep = store[order][:, None]
     rows = brax_types.Transition(
-        observation=tr.obs[order], action=tr.action[order], reward=tr.reward[order],
-        discount=tr.discount[order], next_observation=tr.next_obs[order])
-    num_valid = jnp.sum(tr.valid).astype(jnp.int32)
+        observation=jnp.where(keep, tr.obs[order], 0.0), action=jnp.where(keep, tr.action[order], 0.0),
+        reward=jnp.where(keep[:, 0], tr.reward[order], 0.0), discount=tr.discount[order],
+        next_observation=jnp.where(keep, tr.next_obs[order], 0.0))
+    num_valid = jnp.sum(store).astype(jnp.int32)
     out = replay.insert_internal(buffer_state, rows)
     return out.replace(insert_position=out.insert_position - (num_envs - num_valid))
 
@@ -324,40 +352,54 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
   def iteration(ts: TrainState, env_params: PyTree) -> tuple[TrainState, EpisodeLog]:
     key, k_policy, k_random, k_reset, k_learn = jax.random.split(ts.key, 5)
     active = ~rollout.pending_mask(ts.env_states)
+    acting = rollout.acting_mask(ts.env_states)
     # A waiting env may hold a non-finite terminal observation; its action is discarded, but keep NaN out anyway.
     obs = jnp.where(active[:, None], ts.env_states.obs, 0.0)
     policy_actions, _ = make_policy((None, ts.policy_params), deterministic=False)(obs, k_policy)
     random_actions = jax.random.uniform(k_random, (num_envs, act_size), jnp.float32, -1.0, 1.0)
-    # Global index (1-based) of each env's transition in this model's sequence of env steps.
-    env_step = ts.env_steps + jnp.cumsum(active.astype(jnp.int32))
+    # 1-based index of each env's policy step in this model's sequence (envs in index order within an iteration).
+    env_step = ts.env_steps + jnp.cumsum(acting.astype(jnp.int32))
     warmup = env_step <= sac_cfg.learning_starts
     actions = jnp.where(warmup[:, None], random_actions, policy_actions)
 
     env_states, tr = rollout.step_envs(env, ts.env_states, actions, k_reset, env_params, max_resets=max_resets)
-    buffer_state = insert(ts.buffer_state, tr)
+    # Past the budget a model neither counts, stores, learns nor logs (its envs keep stepping, unused).
+    in_budget = jnp.where(acting, env_step <= budget, ts.env_steps < budget)
+    counted = acting & in_budget
+    store = tr.valid & in_budget
+    buffer_state = insert(ts.buffer_state, tr, store)
 
+    # Gradient steps are due once per num_envs policy steps (every iteration when every env acts); blocks due before
+    # the buffer holds learning_starts transitions are skipped, as SB3 skips its train calls then.
+    credit = ts.grad_credit + jnp.sum(counted).astype(jnp.int32)
+    due = credit >= num_envs
+    credit = jnp.where(due, credit - num_envs, credit)
+    do_learn = due & (replay.size(buffer_state) >= learn_threshold) & (sac_cfg.grad_steps_per_iter > 0)
     carry = (ts.policy_params, ts.q_params, ts.target_q_params, ts.policy_opt_state, ts.q_opt_state, buffer_state)
-    do_learn = (replay.size(buffer_state) >= learn_threshold) & (sac_cfg.grad_steps_per_iter > 0)
     # Under the model vmap this cond becomes a select (both branches run); alone it skips the warmup's updates.
     carry, c_loss, a_loss = jax.lax.cond(do_learn, learn, skip, carry, k_learn)
     policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state = carry
 
-    num_stored = jnp.sum(tr.valid)
-    denom = jnp.maximum(num_stored, 1).astype(jnp.float32)
-    terms_mean = jax.tree_util.tree_map(lambda x: jnp.sum(x, axis=0) / denom, tr.reward_terms)
+    denom = jnp.maximum(jnp.sum(store), 1).astype(jnp.float32)
+    terms_mean = jax.tree_util.tree_map(
+        lambda x: jnp.sum(jnp.where(jnp.reshape(store, store.shape + (1,) * (x.ndim - 1)), x, 0), axis=0) / denom,
+        tr.reward_terms)
     ep = tr.episode
+    done = ep.done & in_budget
     log = EpisodeLog(
-        done=ep.done, nonfinite=ep.nonfinite, lift_success=ep.lift_success, hold_success=ep.hold_success,
-        object_type=ep.object_type, episode_return=ep.episode_return, length=ep.length,
-        env_step=jnp.where(active, env_step, ts.env_steps).astype(jnp.int32), stored=tr.valid, active=active,
-        critic_loss=c_loss, actor_loss=a_loss, learned=do_learn, reward_terms=terms_mean)
+        done=done, nonfinite=ep.nonfinite & done, invalid=ep.invalid & done, lift_success=ep.lift_success & done,
+        hold_success=ep.hold_success & done, object_type=ep.object_type, episode_return=ep.episode_return,
+        length=ep.length, env_step=jnp.where(acting, jnp.minimum(env_step, budget), ts.env_steps).astype(jnp.int32),
+        stored=store, policy_step=counted, active=active, critic_loss=c_loss, actor_loss=a_loss, learned=do_learn,
+        reward_terms=terms_mean)
     ts = TrainState(
         policy_params=policy_params, q_params=q_params, target_q_params=target_q_params,
         policy_opt_state=p_opt, q_opt_state=q_opt, buffer_state=buffer_state, env_states=env_states, key=key,
-        env_steps=ts.env_steps + jnp.sum(active).astype(jnp.int32),
+        env_steps=ts.env_steps + jnp.sum(counted).astype(jnp.int32),
         grad_steps=ts.grad_steps + jnp.where(do_learn, sac_cfg.grad_steps_per_iter, 0).astype(jnp.int32),
+        grad_credit=credit.astype(jnp.int32),
         iteration=ts.iteration + 1,
-        episodes=ts.episodes + jnp.sum(ep.done).astype(jnp.int32))
+        episodes=ts.episodes + jnp.sum(done).astype(jnp.int32))
     return ts, log
 
   def run_chunk(train_state: TrainState, num_iters: int, env_params: PyTree = None):
@@ -369,7 +411,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     return run_chunk(init(key, env_params), total_iters, env_params)
 
   return TrainFns(init=init, run_chunk=run_chunk, train=train, policy_fn=policy_fn, total_iters=total_iters,
-                  networks=networks, sac_cfg=sac_cfg)
+                  budget=budget, networks=networks, sac_cfg=sac_cfg)
 
 
 def make_batched(fns: TrainFns) -> BatchedTrainFns:
@@ -419,10 +461,10 @@ def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int]
 
   Returns:
     Rows with keys ``config``, ``seed``, ``episode`` (0-based index among the model's episodes), ``env_step``,
-    ``object_type`` (int), ``object`` (name), ``lift_success``, ``hold_success``, ``return``, ``length`` and
-    ``nonfinite``. Episodes ended by a non-finite physics state are kept (flagged, with both successes False) so
-    that they are counted and reported, never silently scored; drop them with ``row['nonfinite']`` before
-    computing success rates.
+    ``object_type`` (int), ``object`` (name), ``lift_success``, ``hold_success``, ``return``, ``length``,
+    ``nonfinite`` and ``invalid``. Episodes ended by a non-finite physics state or declared invalid by the env are
+    kept (flagged, with both successes False) so that they are counted and reported, never silently scored; drop
+    rows with ``row['nonfinite'] or row['invalid']`` before computing success rates.
   """
   log = _concat_logs(log)
   done = log.done
@@ -450,6 +492,7 @@ def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int]
           "return": float(log.episode_return[m, t, e]),
           "length": int(log.length[m, t, e]),
           "nonfinite": bool(log.nonfinite[m, t, e]),
+          "invalid": bool(log.invalid[m, t, e]),
       })
   return rows
 

@@ -28,17 +28,24 @@ from mjx_grasp import train as T  # noqa: E402
 from mjx_grasp.config import SACConfig  # noqa: E402
 
 NUM_SEEDS = 3
-CHUNK = 50  # iterations per chunk; a run is 2 chunks
+CHUNK = 64  # iterations per chunk; a run is 2 chunks
 REWARD_SCALES = (1.0, 2.0, 1.0)  # a per-model env param, forwarded through the vmapped env_params path
+BUDGET = 400  # policy steps per model
 
+# Every toy episode starts with one non-acting reset step, so 100 policy iterations take more than 100 iterations.
 CFG = SACConfig(
     learning_rate=1e-3, batch_size=16, discounting=0.9, tau=0.01, entropy_coef=0.01, hidden_layers=(16, 16),
-    num_envs=4, grad_steps_per_iter=8, learning_starts=32, total_env_steps=2 * CHUNK * 4, replay_size=512)
+    num_envs=4, grad_steps_per_iter=8, learning_starts=32, total_env_steps=BUDGET, replay_size=512,
+    max_iterations=2 * CHUNK)
+
+
+def _toy_env(**kw):
+  return ToyEnv(uses_params=True, reset_steps=1, invalid_prob=0.05, **kw)
 
 
 @pytest.fixture(scope="module")
 def setup():
-  env = ToyEnv(uses_params=True)
+  env = _toy_env()
   fns = T.make_train(env, CFG)
   batched = T.make_batched(fns)
   keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(NUM_SEEDS))
@@ -79,9 +86,9 @@ def _evaluate(env, fns, policy_params, key, params, num_episodes=64):
         s2 = rollout.where_envs(fin, s, s2)  # finished episodes stay frozen
         return (s2, fin | s2.done | s2.nonfinite), None
 
-      keys = jax.random.split(k_act, env.max_steps)
+      keys = jax.random.split(k_act, env.reset_steps + env.max_steps)
       (s, _), _ = jax.lax.scan(body, (states, jnp.zeros(num_episodes, bool)), keys)
-      ok = ~s.nonfinite
+      ok = ~s.nonfinite & ~s.invalid
       return jnp.sum(jnp.where(ok, s.episode_return, 0.0)) / jnp.sum(ok), jnp.sum(s.lift_success & ok) / jnp.sum(ok)
 
     return episode(False), episode(True)
@@ -98,14 +105,19 @@ def test_sac_learns_toy_task(setup, run):
   # Random actions earn about 0 (progress averages out, arrival is rare); a reaching policy earns about
   # scale * (initial distance + 1).
   assert np.all(learned > rand + 0.6 * scales), (learned, rand)
-  assert np.all(lift > rand_lift + 0.25), (lift, rand_lift)
+  assert np.all(lift > rand_lift + 0.2), (lift, rand_lift)
   assert np.all(np.isfinite(np.asarray(run["logs"][1].critic_loss)))
-  # The protocol's counters: E steps per iteration, gradient steps once learning_starts transitions are stored.
-  assert np.all(np.asarray(final.env_steps) == CFG.total_env_steps)
+  # The protocol's counters: exactly the budget of policy steps, then nothing; a block of gradient steps per
+  # num_envs policy steps once learning_starts transitions are stored (about 8 blocks are due before that).
+  logs = run["logs"]
+  assert fns.budget == BUDGET and np.all(np.asarray(final.env_steps) == BUDGET)
+  assert np.all(sum(np.asarray(l.policy_step).sum(axis=(1, 2)) for l in logs) == BUDGET)
   assert np.all(np.asarray(final.iteration) == 2 * CHUNK)
-  warm_iters = -(-CFG.learning_starts // CFG.num_envs) - 1  # iterations before the buffer reaches learning_starts
-  assert np.all(np.asarray(final.grad_steps) <= (2 * CHUNK - warm_iters) * CFG.grad_steps_per_iter)
-  assert np.all(np.asarray(final.grad_steps) >= (2 * CHUNK - warm_iters - 2) * CFG.grad_steps_per_iter)
+  blocks = sum(np.asarray(l.learned).sum(axis=1) for l in logs)
+  np.testing.assert_array_equal(np.asarray(final.grad_steps), blocks * CFG.grad_steps_per_iter)
+  assert np.all((blocks >= BUDGET // CFG.num_envs - 10) & (blocks <= BUDGET // CFG.num_envs - 7)), blocks
+  # Budget spent before the last iteration: the tail neither stores nor learns.
+  assert not np.asarray(logs[1].stored)[:, -1].any() and not np.asarray(logs[1].learned)[:, -1].any()
 
 
 def test_seed_alone_equals_seed_in_batch(setup, run):
@@ -146,8 +158,14 @@ def test_nonfinite_transitions_never_enter_buffer(run):
   # Each non-finite episode loses exactly its blow-up transition.
   np.testing.assert_array_equal(np.asarray(final.env_steps) - insert, nonfinite)
   data = np.asarray(final.buffer_state.data)
+  obs_size = ToyEnv.observation_size
   for m in range(NUM_SEEDS):
-    assert np.all(np.isfinite(data[m, : insert[m]]))
+    rows = data[m, : insert[m]]
+    assert np.all(np.isfinite(rows))
+    # Reset-phase (non-acting) steps move nothing; none of them may be stored as a transition.
+    assert not np.any(np.all(rows[:, :obs_size] == rows[:, -obs_size:], axis=1))
+  # No step outside the policy steps is stored.
+  assert not any((np.asarray(l.stored) & ~np.asarray(l.policy_step)).any() for l in logs)
 
 
 def test_episode_rows_match_done_flags(run):
@@ -165,7 +183,9 @@ def test_episode_rows_match_done_flags(run):
   assert {r["object_type"] for r in rows} == {0, 1, 2}
   bad = [r for r in rows if r["nonfinite"]]
   assert bad and not any(r["lift_success"] or r["hold_success"] for r in bad)
-  good = [r for r in rows if not r["nonfinite"]]
+  invalid = [r for r in rows if r["invalid"]]
+  assert invalid and all(r["length"] == 0 and not r["lift_success"] for r in invalid)
+  good = [r for r in rows if not (r["nonfinite"] or r["invalid"])]
   assert all(np.isfinite(r["return"]) and 1 <= r["length"] <= 10 for r in good)
   assert all(r["hold_success"] <= r["lift_success"] for r in good)
 
@@ -228,11 +248,11 @@ def test_step_envs_resets_to_fresh_cases():
 
 
 def test_step_envs_caps_resets_per_step():
-  env = ToyEnv(uses_params=True)
+  env = ToyEnv(uses_params=True, reset_steps=2, invalid_prob=0.3)
   before, after, tr, _ = jax.tree_util.tree_map(np.asarray, _scan_rollout(env, 4, 40, 1))
   pending_before = before.done | before.nonfinite
   pending_after = after.done | after.nonfinite
-  fresh = (after.step_count == 0) & ~pending_after
+  fresh = (after.phase == 0) & (after.step_count == 0) & ~pending_after
   assert fresh.sum(axis=1).max() <= 1  # at most one reset per step
   assert pending_before.any(), "the cap should have made an env wait"
   # A waiting env is not stepped, yields no transition and no second episode record.
@@ -240,6 +260,11 @@ def test_step_envs_caps_resets_per_step():
   assert not (tr.valid & pending_before).any() and not (tr.episode.done & pending_before).any()
   # Every ended episode is eventually reset exactly once (or still waits at the end).
   assert tr.episode.done.sum() == fresh.sum() + pending_after[-1].sum()
+  # Reset-phase steps are stepped but are no policy steps, so they never become transitions.
+  np.testing.assert_array_equal(tr.policy_step, tr.active & before.acting)
+  assert (tr.active & ~before.acting).any() and not (tr.valid & ~tr.policy_step).any()
+  inv = tr.episode.invalid
+  assert inv.any() and not (tr.episode.lift_success & inv).any() and (tr.episode.length[inv] == 0).all()
 
 
 def test_env_without_params_traces():

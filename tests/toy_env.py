@@ -6,6 +6,10 @@ progress towards the target plus a bonus of 1 on arrival. An episode ends on arr
 within ``hold_steps`` steps is ``hold_success``) or after ``max_steps`` steps. ``object_type`` is drawn uniformly
 from 3 types so logs are exercised, and a fixed fraction of episodes (decided by the reset key, so deterministic)
 turns non-finite at step ``blowup_step``, to test that such transitions are discarded.
+
+Like the grasp env, an episode may begin with ``reset_steps`` non-acting steps (``acting`` False: the action is
+ignored, nothing moves, no reward), and a fraction ``invalid_prob`` of episodes ends at the end of that phase with
+``invalid`` set (the grasp env's "knocked over on every retry").
 """
 
 from __future__ import annotations
@@ -32,7 +36,11 @@ class ToyState:
     object_type: () int32 in 0..2.
     step_count: () int32.
     reward_terms: (2,) float32, [progress, arrival bonus] of the last step.
+    acting: () bool, the next step consumes the action (False during the reset phase).
+    invalid: () bool, the episode ended invalid at the end of the reset phase.
+    phase: () int32, reset-phase steps taken.
     blowup: () bool, this episode turns non-finite at ``blowup_step``.
+    give_up: () bool, this episode ends invalid when its reset phase ends.
   """
 
   pos: jax.Array
@@ -47,7 +55,11 @@ class ToyState:
   object_type: jax.Array
   step_count: jax.Array
   reward_terms: jax.Array
+  acting: jax.Array
+  invalid: jax.Array
+  phase: jax.Array
   blowup: jax.Array
+  give_up: jax.Array
 
 
 class ToyEnv:
@@ -57,7 +69,8 @@ class ToyEnv:
   action_size = 2
 
   def __init__(self, uses_params: bool = True, max_steps: int = 10, hold_steps: int = 5, speed: float = 0.25,
-               radius: float = 0.15, blowup_prob: float = 0.04, blowup_step: int = 3):
+               radius: float = 0.15, blowup_prob: float = 0.04, blowup_step: int = 3, reset_steps: int = 0,
+               invalid_prob: float = 0.0):
     self.uses_params = uses_params
     self.max_steps = max_steps
     self.hold_steps = hold_steps
@@ -65,6 +78,8 @@ class ToyEnv:
     self.radius = radius
     self.blowup_prob = blowup_prob
     self.blowup_step = blowup_step
+    self.reset_steps = reset_steps
+    self.invalid_prob = invalid_prob
 
   @staticmethod
   def default_params(reward_scale: float = 1.0) -> dict:
@@ -76,7 +91,7 @@ class ToyEnv:
   def reset(self, key: jax.Array, params: dict | None = None) -> ToyState:
     del params  # the case distribution does not depend on the configuration here
     # One draw for the whole case keeps the compiled reset small.
-    u = jax.random.uniform(key, (6,), jnp.float32)
+    u = jax.random.uniform(key, (7,), jnp.float32)
     pos, target = 2.0 * u[0:2] - 1.0, 2.0 * u[2:4] - 1.0
     return ToyState(
         pos=pos, target=target, obs=jnp.concatenate([target - pos, pos]),
@@ -84,25 +99,31 @@ class ToyEnv:
         episode_return=jnp.zeros((), jnp.float32), lift_success=jnp.zeros((), bool),
         hold_success=jnp.zeros((), bool), object_type=jnp.minimum(jnp.floor(3.0 * u[4]), 2).astype(jnp.int32),
         step_count=jnp.zeros((), jnp.int32), reward_terms=jnp.zeros((2,), jnp.float32),
-        blowup=u[5] < self.blowup_prob)
+        acting=jnp.asarray(self.reset_steps == 0), invalid=jnp.zeros((), bool), phase=jnp.zeros((), jnp.int32),
+        blowup=u[5] < self.blowup_prob, give_up=(u[6] < self.invalid_prob) & (self.reset_steps > 0))
 
   def step(self, state: ToyState, action: jax.Array, params: dict | None = None) -> ToyState:
-    pos = state.pos + self.speed * jnp.clip(action, -1.0, 1.0)
+    acting = state.acting
+    pos = state.pos + acting * self.speed * jnp.clip(action, -1.0, 1.0)
     old_dist = jnp.linalg.norm(state.target - state.pos)
     dist = jnp.linalg.norm(state.target - pos)
-    reached = dist < self.radius
-    step_count = state.step_count + 1
-    progress = old_dist - dist
+    reached = acting & (dist < self.radius)
+    step_count = state.step_count + acting.astype(jnp.int32)
+    progress = jnp.where(acting, old_dist - dist, 0.0)
     bonus = reached.astype(jnp.float32)
     reward = self._scale(params) * (progress + bonus)
-    nonfinite = state.blowup & (step_count == self.blowup_step)
+    phase = state.phase + (~acting).astype(jnp.int32)
+    phase_over = ~acting & (phase >= self.reset_steps)
+    invalid = phase_over & state.give_up
+    nonfinite = acting & state.blowup & (step_count == self.blowup_step)
     # A blow-up poisons the state the way diverged physics would.
     nan = jnp.where(nonfinite, jnp.nan, 0.0)
     pos = pos + nan
     reward = reward + nan
     episode_return = state.episode_return + reward
+    done = ((acting & (reached | (step_count >= self.max_steps))) | invalid) & ~nonfinite
     return state.replace(
-        pos=pos, obs=jnp.concatenate([state.target - pos, pos]), reward=reward,
-        done=(reached | (step_count >= self.max_steps)) & ~nonfinite, nonfinite=nonfinite,
+        pos=pos, obs=jnp.concatenate([state.target - pos, pos]), reward=reward, done=done, nonfinite=nonfinite,
         episode_return=episode_return, lift_success=reached, hold_success=reached & (step_count <= self.hold_steps),
-        step_count=step_count, reward_terms=jnp.stack([progress, bonus]) + nan)
+        step_count=step_count, reward_terms=jnp.stack([progress, bonus]) + nan,
+        acting=(acting | phase_over) & ~done, invalid=invalid, phase=phase)
