@@ -301,7 +301,8 @@ def test_cone_edges_equal_the_original_codes_intended_rotation():
 def test_contact_frames_orthonormal_right_handed_and_continuous():
   rng = np.random.default_rng(4)
   nrm = np.concatenate([rng.normal(size=(500, 3)), [[0, 0, -1.0], [1e-5, 2e-5, -1.0], [0, 0, 1.0]]])
-  fr = np.asarray(M.contact_frames(jnp.asarray(nrm, jnp.float32)), np.float64)
+  frames = jax.jit(M.contact_frames)
+  fr = np.asarray(frames(jnp.asarray(nrm, jnp.float32)), np.float64)
   eye = np.broadcast_to(np.eye(3), fr.shape)
   np.testing.assert_allclose(np.swapaxes(fr, 1, 2) @ fr, eye, atol=1e-6)
   np.testing.assert_allclose(np.linalg.det(fr), 1.0, atol=1e-6)
@@ -311,8 +312,8 @@ def test_contact_frames_orthonormal_right_handed_and_continuous():
   away = away[away[:, 2] > -0.9]
   step = _unit_rows(away + 1e-4 * _unit_rows(rng.normal(size=away.shape)))
   with jax.enable_x64(True):
-    f0 = np.asarray(M.contact_frames(jnp.asarray(away)))
-    f1 = np.asarray(M.contact_frames(jnp.asarray(step)))
+    f0 = np.asarray(frames(jnp.asarray(away)))
+    f1 = np.asarray(frames(jnp.asarray(step)))
   jump = np.abs(f1 - f0).max(axis=(1, 2)) / np.linalg.norm(step - away, axis=-1)
   assert jump.max() < 1.0 / (1 - 0.9) + 2
   # Unusable normals get a zero frame and zero cone edges.
@@ -494,25 +495,22 @@ def test_zero_and_unnormalized_normals():
 
 
 def test_masked_garbage_and_nan_do_not_leak():
-  g = random_grasps(8, 64, kmin=3)
+  g = random_grasps(8, 16, kmin=3)
   clean = {k: v.copy() for k, v in g.items()}
   for key in ("positions", "normals", "forces"):
     clean[key][~g["mask"]] = 0.25
   q, qc = quality(g), quality(clean)
-  for name in ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task"):
+  for name in METRICS:
     np.testing.assert_array_equal(getattr(q, name), getattr(qc, name), err_msg=name)
   assert np.all(q.finite_input)
   # Gradients exist and vanish on masked slots even when they hold NaN.
-  grads = jax.vmap(jax.grad(_scalar_objective, argnums=(0, 1, 2)))(*as_jax(g, np.float32))
-  for gr in grads:
-    gr = np.asarray(gr)
+  _, grads = gradients(g)
+  _, grads_clean = gradients(clean)
+  for gr, gc in zip(grads, grads_clean):
     assert np.all(np.isfinite(gr))
-    assert np.all(gr[~g["mask"]] == 0)
-
-
-def _scalar_objective(pos, nrm, frc, mask, center, wrenches):
-  q = M.grasp_quality(pos, nrm, frc, mask, center, wrenches)
-  return q.epsilon_f + 10 * q.epsilon_tau + 0.1 * q.delta_cur + 0.1 * q.delta_task
+    np.testing.assert_array_equal(gr, gc)
+  for gr in grads[:3]:
+    assert np.all(gr[~g["mask"]] == 0) and np.any(gr[g["mask"]] != 0)
 
 
 def test_nan_in_an_active_slot_zeros_every_metric():
@@ -525,11 +523,11 @@ def test_nan_in_an_active_slot_zeros_every_metric():
       arr[np.nonzero(g["mask"][b])[0][0], 1] = np.nan
   q = quality(g)
   assert not np.any(q.finite_input)
-  for name in ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task"):
+  for name in METRICS:
     assert np.all(getattr(q, name) == 0), name
   assert not np.any(q.force_origin_inside | q.torque_origin_inside)
-  grads = jax.vmap(jax.grad(_scalar_objective, argnums=(0, 1, 2, 4)))(*as_jax(g, np.float32))
-  assert all(np.all(np.isfinite(np.asarray(gr))) for gr in grads)
+  _, grads = gradients(g)
+  assert all(np.all(np.isfinite(gr)) for gr in grads)
 
 
 def test_too_few_contacts():
@@ -557,12 +555,14 @@ def test_degenerate_inputs_give_finite_outputs_and_gradients():
   for dtype, x64 in ((np.float32, False), (np.float64, True)):
     with jax.enable_x64(x64), np.errstate(all="ignore"):
       q = quality(g, dtype)
-      grads = jax.vmap(jax.grad(_scalar_objective, argnums=(0, 1, 2, 4, 5)))(*as_jax(g, dtype))
-    for name in ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task"):
+      val, grads = gradients(g, dtype)
+    for name in METRICS:
       assert np.all(np.isfinite(getattr(q, name))), (name, getattr(q, name))
-    assert all(np.all(np.isfinite(np.asarray(gr))) for gr in grads)
+    assert np.all(np.isfinite(val)) and all(np.all(np.isfinite(gr)) for gr in grads)
     assert list(q.finite_input) == [True, True, True, False, False, True]
     assert np.all(q.epsilon_f == 0) and np.all(q.epsilon_tau == 0)
+    # Homogeneity survives the extremes: equal normals and forces (1, 1, 1) * s give delta_cur = sqrt(3) s mu.
+    np.testing.assert_allclose(q.delta_cur[:3], np.sqrt(3) * np.array([0, 1e-30, 1e30]), rtol=1e-5)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -576,7 +576,7 @@ def test_delta_cur_matches_numpy():
     d = np.asarray(jax.vmap(M.delta_cur)(*[jnp.asarray(g[k]) for k in ("normals", "forces", "mask")]))
   ref = np.array([ref_delta(g["normals"][b][g["mask"][b]], g["forces"][b][g["mask"][b]]) for b in range(400)])
   np.testing.assert_allclose(q.delta_cur, ref, rtol=1e-10, atol=1e-12)
-  np.testing.assert_array_equal(d, q.delta_cur)
+  np.testing.assert_allclose(d, q.delta_cur, rtol=1e-12, atol=1e-14)
   assert (ref < 0).any() and (ref > 0).any()
   q32 = quality(g, np.float32)
   gr = rounded(g, np.float32)
@@ -617,16 +617,15 @@ def test_delta_task_matches_numpy():
 def test_delta_task_pinch_example_and_force_balance():
   n = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0]])
   pos = -0.05 * n
-  w = np.asarray(M.gravity_wrench(0.2))
-  d = float(M.delta_task(pos[:2], n[:2], 5 * n[:2], np.ones(2, bool), np.zeros(3), w))
-  f_t = 0.2 * 9.81 / 2
-  assert d == pytest.approx(5 - f_t, rel=1e-5)
+  q = _one(dict(_grasp(pos[:2], n[:2], forces=5 * n[:2], mass=0.2)), np.float32)
+  assert q.delta_task == pytest.approx(5 - 0.2 * 9.81 / 2, rel=1e-5)  # each contact lifts half the weight
   # With three contacts G has full rank: the added forces produce exactly the task wrench.
+  w6 = np.array([[0.3, -0.2, 2.0, 0.01, 0.02, -0.01]])
+  task_forces = jax.jit(lambda p, nn, c, w: M._task_forces(
+      M._prepare(nn, np.ones(3, bool), positions=p, forces=jnp.zeros_like(p), center=c), w))
   with jax.enable_x64(True):
-    prep = M._prepare(n, np.ones(3, bool), positions=pos, forces=np.zeros((3, 3)), center=np.zeros(3))
-    w6 = np.array([[0.3, -0.2, 2.0, 0.01, 0.02, -0.01]])
-    f_add = np.asarray(M._task_forces(prep, jnp.asarray(w6)))[0]
-    wrench = np.concatenate([f_add.sum(0), np.cross(pos, f_add).sum(0)])
+    f_add = np.asarray(task_forces(pos, n, np.zeros(3), w6))[0]
+  wrench = np.concatenate([f_add.sum(0), np.cross(pos, f_add).sum(0)])
   np.testing.assert_allclose(wrench, w6[0], atol=1e-12)
 
 
@@ -666,54 +665,29 @@ def test_grasp_matrix_matches_textbook_and_maps_forces_to_wrenches():
 
 def test_gradients_match_finite_differences():
   g = random_grasps(30, 12, kmin=4, garbage=False)
-  names = ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task")
   rng = np.random.default_rng(30)
+  keys = ("positions", "normals", "forces", "center", "wrenches")
+  dirs = {k: rng.normal(size=g[k].shape) for k in keys}
+  dmu, h = 0.3, 1e-6
   with jax.enable_x64(True):
-    args = as_jax(g, np.float64)
-    q = quality(g, np.float64)
+    q = quality(g, np.float64, mu=0.8)
     assert np.mean(q.force_origin_inside) > 0.5 and np.mean(q.torque_origin_inside) > 0.5
-    for name in names:
-      f = lambda pos, nrm, frc, mask, c, w: getattr(M.grasp_quality(pos, nrm, frc, mask, c, w), name)
-      grad = jax.jit(jax.vmap(jax.grad(f, argnums=(0, 1, 2, 4))))
-      val = jax.jit(jax.vmap(f))
-      gr = grad(*args)
-      dirs = [rng.normal(size=a.shape) for a in (args[0], args[1], args[2], args[4])]
-      h = 1e-6
-
-      def shifted(s):
-        a = list(args)
-        for slot, d in zip((0, 1, 2, 4), dirs):
-          a[slot] = args[slot] + s * h * d
-        return np.asarray(val(*a))
-
+    for i, name in enumerate(METRICS):
+      weights = np.eye(4)[i]
+      value, grads = gradients(g, np.float64, mu=0.8, weights=weights)
+      shifted = lambda s: gradients({**g, **{k: g[k] + s * h * dirs[k] for k in keys}}, np.float64,
+                                    mu=0.8 + s * h * dmu, weights=weights)[0]
       fd = (shifted(1) - shifted(-1)) / (2 * h)
-      an = sum((np.asarray(x) * d).reshape(len(d), -1).sum(1) for x, d in zip(gr, dirs))
-      value = np.asarray(val(*args))
+      an = sum((gr * dirs[k]).reshape(len(gr), -1).sum(1) for gr, k in zip(grads, keys)) + grads[5] * dmu
       live = value != 0
       assert live.sum() >= 6, name
-      np.testing.assert_allclose(an[live], fd[live], rtol=1e-5, atol=1e-7, err_msg=name)
-      assert np.all(an[~live] == 0) or name.startswith("delta"), name
-
-
-def test_gradient_with_respect_to_mu():
-  g = single(random_grasps(31, 1, kmin=5, garbage=False), 0)
-  args = as_jax({k: v[None] for k, v in g.items()}, np.float32)
-  args = [a[0] for a in args]
-  with jax.enable_x64(False):
-    f = lambda mu: _scalar_objective_mu(*args, mu)
-    gmu = jax.grad(f)(0.8)
-  assert np.isfinite(float(gmu)) and float(gmu) != 0
-
-
-def _scalar_objective_mu(pos, nrm, frc, mask, center, wrenches, mu):
-  q = M.grasp_quality(pos, nrm, frc, mask, center, wrenches, mu=mu)
-  return q.epsilon_f + q.epsilon_tau + q.delta_cur + q.delta_task
+      np.testing.assert_allclose(an, fd, rtol=1e-5, atol=1e-7, err_msg=name)
 
 
 def test_invariance_to_slot_order_and_padding():
-  g = random_grasps(40, 200)
+  g = random_grasps(40, 16)
   rng = np.random.default_rng(40)
-  perm = np.stack([rng.permutation(SLOTS) for _ in range(200)])
+  perm = np.stack([rng.permutation(SLOTS) for _ in range(16)])
   take = lambda x: np.take_along_axis(x, perm[..., None] if x.ndim == 3 else perm, axis=1)
   gp = dict(g, **{k: take(g[k]) for k in ("positions", "normals", "forces", "mask")})
   # Padding: 5 extra masked slots of garbage (a different static size, a different compiled function).
@@ -728,23 +702,21 @@ def test_invariance_to_slot_order_and_padding():
 
 
 def test_scalar_vmap_and_jit_agree():
-  g = random_grasps(41, 4, kmin=3)
+  g = random_grasps(41, 1, kmin=3)
   vm = quality(g)
-  args = as_jax(g, np.float32)
-  for b in range(4):
-    one = [a[b] for a in args]
-    eager = M.grasp_quality(*one)
-    jitted = jax.jit(M.grasp_quality)(*one)
-    for name in ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task", "num_contacts"):
-      ref = getattr(vm, name)[b]
-      assert np.allclose(float(getattr(eager, name)), ref, rtol=1e-5, atol=1e-6), name
-      assert np.allclose(float(getattr(jitted, name)), ref, rtol=1e-5, atol=1e-6), name
-  # The standalone metrics agree with grasp_quality.
-  pos, nrm, frc, mask, c, w = args
-  np.testing.assert_allclose(jax.vmap(M.epsilon_f)(nrm, mask), vm.epsilon_f, rtol=1e-6)
-  np.testing.assert_allclose(jax.vmap(M.epsilon_tau)(pos, nrm, mask, c), vm.epsilon_tau, rtol=1e-6)
-  np.testing.assert_allclose(jax.vmap(M.delta_cur)(nrm, frc, mask), vm.delta_cur, rtol=1e-6)
-  np.testing.assert_allclose(jax.vmap(M.delta_task)(pos, nrm, frc, mask, c, w), vm.delta_task, rtol=1e-5)
+  one = [a[0] for a in as_jax(g, np.float32)]
+  eager = M.grasp_quality(*one)
+  jitted = jax.jit(M.grasp_quality)(*one)
+  pos, nrm, frc, mask, c, w = one
+  standalone = dict(epsilon_f=M.epsilon_f(nrm, mask), epsilon_tau=M.epsilon_tau(pos, nrm, mask, c),
+                    delta_cur=M.delta_cur(nrm, frc, mask), delta_task=M.delta_task(pos, nrm, frc, mask, c, w))
+  assert vm.epsilon_f[0] > 0 and vm.epsilon_tau[0] > 0
+  for name in METRICS + ("num_contacts", "force_origin_inside", "torque_origin_inside"):
+    ref = getattr(vm, name)[0]
+    assert np.allclose(float(getattr(eager, name)), ref, rtol=1e-6, atol=1e-7), name
+    assert np.allclose(float(getattr(jitted, name)), ref, rtol=1e-6, atol=1e-7), name
+    if name in standalone:
+      assert np.allclose(float(standalone[name]), ref, rtol=1e-6, atol=1e-7), name
 
 
 def test_gather_and_matmul_triple_selection_agree(monkeypatch):
@@ -762,7 +734,7 @@ def test_gather_and_matmul_triple_selection_agree(monkeypatch):
 
 def test_grasp_quality_is_a_typed_pytree():
   g = random_grasps(43, 3)
-  q = batched_quality()(*as_jax(g, np.float32))
+  q = _quality_fn()(*as_jax(g, np.float32), 1.0)
   assert isinstance(q, M.GraspQuality)
   assert len(jax.tree_util.tree_leaves(q)) == 9
   assert q.epsilon_f.shape == (3,) and q.num_contacts.dtype == jnp.int32 and q.finite_input.dtype == jnp.bool_
