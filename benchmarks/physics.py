@@ -32,11 +32,21 @@ def closed_grasps(env: GraspEnv, object_type: int, batch: int, key, periods: int
   pick = np.flatnonzero(np.asarray(pool.object_type) == object_type)[:batch]
   cases = jax.tree_util.tree_map(lambda x: x[pick], pool)
   keys = jax.random.split(jax.random.fold_in(key, 1), batch)
-  state = jax.jit(jax.vmap(env.reset))(keys, cases)
-  step = jax.jit(jax.vmap(lambda s: env.step(s, jnp.zeros(9))))
+  reset, step = _jitted(env)
+  state = reset(keys, cases)
   for _ in range(periods):
     state = step(state)
   return state
+
+
+_JITTED = {}
+
+
+def _jitted(env: GraspEnv):
+  """One jitted batched reset/step per env, so every object type reuses the same compiled functions."""
+  if id(env) not in _JITTED:
+    _JITTED[id(env)] = (jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(lambda s: env.step(s, jnp.zeros(9)))))
+  return _JITTED[id(env)]
 
 
 def physics_fn(env: GraspEnv, nsteps: int):

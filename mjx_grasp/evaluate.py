@@ -97,3 +97,36 @@ def records(state: EnvState) -> dict[str, np.ndarray]:
   for k, name in enumerate(TERM_NAMES):
     out[f"final_{name}"] = terms[:, k]
   return out
+
+
+def run_keyed(env: GraspEnv, cases: GraspCase, keys: jax.Array, *, policy_params, env_params: EnvParams, fns,
+              progress: bool | Callable[[str], None] = True, max_periods: int = MAX_PERIODS) -> EnvState:
+  """``run`` over models with explicit reset keys, so a model's episodes do not depend on the batch it is in.
+
+  Args:
+    env: the env.
+    cases: (N,) batched GraspCase shared by every model.
+    keys: (M, N, 2) reset key of each model's episode of each case.
+    policy_params: policy parameters with a leading (M,) axis.
+    env_params: EnvParams with a leading (M,) axis.
+    fns: ``make_batched(env, policy, over_models=True)`` (pass the same object again to reuse its compilation).
+    progress: print a line every 5 periods (True), or a callable that receives the line.
+    max_periods: upper bound on policy periods.
+
+  Returns:
+    Final (frozen) states with leading axes (M, N).
+  """
+  reset, step = fns
+  say = (print if progress is True else progress) if progress else None
+  state = reset(keys, cases, env_params)
+  t0 = time.time()
+  for i in range(max_periods):
+    state = step(state, policy_params, env_params)
+    if i % 5 == 4 or i == max_periods - 1:
+      frac = float(jnp.mean(state.done))
+      if say is not None:
+        rate = (i + 1) * state.done.size / max(time.time() - t0, 1e-9)
+        say(f"  eval period {i + 1}: {frac:.1%} episodes done, {rate:,.0f} env-periods/s")
+      if frac == 1.0:
+        break
+  return state

@@ -10,8 +10,9 @@ Conventions (all arrays in one common frame, e.g. world or hand frame):
   * ``forces[i]`` is the force the hand applies to the object, so a pushing contact has ``f . n > 0``.
   * A task wrench ``(f, tau)`` is the wrench the contacts must apply to the object, e.g. ``(0, 0, m g, 0, 0, 0)``
     against gravity (:func:`gravity_wrench`); torques are taken about ``center`` (the object's centre of mass).
-  * If any input of an active slot (or ``center``, a task wrench, ``mu``) is not finite, every metric is 0 and
+  * If any input of a masked-in slot (or ``center``, a task wrench, ``mu``) is not finite, every metric is 0 and
     :attr:`GraspQuality.finite_input` is False.
+  * Computation runs in the inputs' float type, at least float32.
 
 Metrics:
   * :func:`epsilon_f`, :func:`epsilon_tau`: Mirtich-Canny decoupled force / torque epsilon (paper eqs. 1-2).
@@ -73,7 +74,7 @@ class GraspQuality:
 
   Attributes:
     epsilon_f: () float, force epsilon (distance from the origin to the nearest facet of the force hull), >= 0.
-    epsilon_tau: () float, torque epsilon, same for the torque hull, N*m per unit edge force, >= 0.
+    epsilon_tau: () float, torque epsilon, same for the torque hull of unit edge forces, m, >= 0.
     delta_cur: () float, slip margin of the current contact forces, N (can be negative).
     delta_task: () float, slip margin after adding the task forces, minimum over task wrenches, N.
     num_contacts: () int32, active contacts (mask set and a usable normal).
@@ -103,9 +104,10 @@ class GraspQuality:
 
 
 def _float_dtype(*xs: ArrayLike) -> Any:
+  """The inputs' common float type, at least float32 (half precision cannot resolve the hull facets)."""
   dtype = jnp.result_type(*xs)
-  if not jnp.issubdtype(dtype, jnp.floating):
-    dtype = jnp.result_type(float)
+  if not jnp.issubdtype(dtype, jnp.floating) or jnp.finfo(dtype).bits < 32:
+    dtype = jnp.promote_types(jnp.result_type(float), jnp.float32)
   return dtype
 
 
@@ -225,6 +227,11 @@ def contact_frames(normals: ArrayLike) -> jax.Array:
     >>> (R[0].round(3) + 0.0).tolist()  # columns: n = x, t1 = -z, t2 = y
     [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
   """
+  return _contact_frames(normals)
+
+
+@jax.jit
+def _contact_frames(normals):
   normals = jnp.asarray(normals)
   normals = normals.astype(_float_dtype(normals))
   _check_points("normals", normals)
@@ -270,12 +277,17 @@ def friction_cone_edges(normals: ArrayLike, *, mu: ArrayLike = 1.0, num_edges: i
     ((1, 4, 3), True)
   """
   _check_num_edges(num_edges)
+  return _friction_cone_edges(normals, mu, num_edges)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _friction_cone_edges(normals, mu, num_edges):
   normals = jnp.asarray(normals)
   dtype = _float_dtype(normals, mu)
   normals = normals.astype(dtype)
   _check_points("normals", normals)
   unit, ok = _unit_normals(normals)
-  edges = _cone_edges(unit, jnp.asarray(mu, dtype), num_edges)
+  edges = _cone_edges(unit, _mu(mu, dtype), num_edges)
   return jnp.where(ok[:, None, None], edges, 0)
 
 
@@ -298,7 +310,7 @@ def hull_primitive_count(num_contacts: int, num_edges: int = 4) -> dict[str, int
 #: How the triple differences are formed: "gather" (index the points), "matmul" (multiply by constant +-1 selection
 #: matrices) or "auto" (matmul on CPU, where XLA emits gathers element by element and they dominate the run time;
 #: gather elsewhere, where it fuses into the consumer and avoids writing the differences to memory). Read at trace
-#: time; the result is the same bit for bit up to the order of rounding-free operations.
+#: time. Both give the same differences (the products are by 0 and +-1), so results agree to rounding.
 _TRIPLE_SELECT = "auto"
 
 
@@ -310,11 +322,11 @@ def _triples(num_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 @functools.lru_cache(maxsize=None)
 def _triple_selectors(num_points: int, dtype_name: str) -> np.ndarray:
-  """(4, N, T) constant matrices mapping point coordinates to b - a, c - a, c - b and to a + b + c, per triple."""
+  """(3, N, T) constant matrices mapping point coordinates to b - a and c - a, and flags to a + b + c, per triple."""
   i, j, k = _triples(num_points)
   eye = np.eye(num_points, dtype=dtype_name)
   si, sj, sk = eye[i], eye[j], eye[k]
-  return np.stack([sj - si, sk - si, sk - sj, si + sj + sk]).transpose(0, 2, 1).copy()
+  return np.stack([sj - si, sk - si, si + sj + sk]).transpose(0, 2, 1).copy()
 
 
 def _use_matmul_select() -> bool:
@@ -325,13 +337,13 @@ def _use_matmul_select() -> bool:
   return _TRIPLE_SELECT == "matmul"
 
 
-def _hull_margin(points: jax.Array, valid: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _hull_margin(points: jax.Array, valid: jax.Array, matmul: bool) -> tuple[jax.Array, jax.Array]:
   """Signed inradius about the origin of conv(points[valid]).
 
   Write a full-dimensional polytope as P = {x : u_k . x <= b_k} (|u_k| = 1, one row per facet) with support
   function h(u) = max_{p in P} p . u. Every facet normal gives h(u_k) = b_k. If the origin is strictly inside P,
   r = min_k b_k > 0 is the distance to the nearest facet, the ball of radius r about the origin lies in P, and hence
-  h(u) >= r for EVERY unit u. The facets of a 3-D hull are spanned by three of its points, so r is exactly the
+  h(u) >= r for EVERY unit u. Each facet of a 3-D hull contains three affinely independent input points, so r is the
   minimum of h(u) and h(-u) over the normals u of all point triples: facet triples attain it and all other triples
   only add upper bounds. If the origin is not strictly inside, some facet has b_k <= 0 and so does the minimum.
   If the valid points span only a plane through the origin, the in-plane triples give h = 0; a plane that misses
@@ -341,6 +353,7 @@ def _hull_margin(points: jax.Array, valid: jax.Array) -> tuple[jax.Array, jax.Ar
   Args:
     points: (N, 3) finite points, rows not valid are ignored.
     valid: (N,) bool.
+    matmul: how candidate triples are formed (static, see _TRIPLE_SELECT).
 
   Returns:
     (margin, inside): margin = min over candidate facets of the origin's distance to them (negative when the origin is
@@ -362,7 +375,7 @@ def _hull_margin(points: jax.Array, valid: jax.Array) -> tuple[jax.Array, jax.Ar
   # The search over all triples runs without gradient; the minimum is then recomputed from the 3 + 1 points that
   # attain it. That is the exact gradient almost everywhere (a min/max of smooth pieces is differentiated through
   # its active piece) for the cost of one candidate instead of C(N, 3), and the backward pass stores nothing.
-  cand, use_hi = _facet_candidates(jax.lax.stop_gradient(points), valid, scale)
+  cand, use_hi = _facet_candidates(jax.lax.stop_gradient(points), valid, scale, matmul)
   t = jnp.argmin(cand)
   has = jnp.isfinite(cand[t])
   i, j, k = (jnp.asarray(x) for x in _triples(num))
@@ -375,27 +388,30 @@ def _hull_margin(points: jax.Array, valid: jax.Array) -> tuple[jax.Array, jax.Ar
   return unit * margin, inside
 
 
-def _facet_candidates(points: jax.Array, valid: jax.Array, scale: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _facet_candidates(points: jax.Array, valid: jax.Array, scale: jax.Array,
+                      matmul: bool) -> tuple[jax.Array, jax.Array]:
   """Per point triple t with unit normal u_t: (min(h(u_t), h(-u_t)), or +inf if degenerate; h(u_t) <= h(-u_t)).
 
-  Everything is laid out component-first, (3, T) rather than (T, 3): XLA:CPU runs loops over a trailing axis of
-  length 3 an order of magnitude slower than flat (T,) loops.
+  ``matmul`` selects how the triples are formed (see _TRIPLE_SELECT). Everything is laid out component-first, (3, T) rather than (T, 3): XLA:CPU runs loops over a
+  trailing axis of length 3 an order of magnitude slower than flat (T,) loops.
   """
   num = points.shape[0]
   dtype = points.dtype
   eps = jnp.finfo(dtype).eps
   pt = points.T  # (3, N)
-  if _use_matmul_select():
+  if matmul:
     sel = jnp.asarray(_triple_selectors(num, jnp.dtype(dtype).name))
     # HIGHEST: the products are by 0 and +-1 and must stay exact; TF32 or bf16 passes would round the points.
     hp = jax.lax.Precision.HIGHEST
-    ab, ac, bc = (jnp.matmul(pt, sel[q], precision=hp) for q in range(3))
-    in_use = jnp.matmul(valid.astype(dtype), sel[3], precision=hp) > 2.5
+    ab, ac = (jnp.matmul(pt, sel[q], precision=hp) for q in range(2))
+    in_use = jnp.matmul(valid.astype(dtype), sel[2], precision=hp) > 2.5
   else:
     i, j, k = _triples(num)
-    pa, pb, pc = pt[:, i], pt[:, j], pt[:, k]
-    ab, ac, bc = pb - pa, pc - pa, pc - pb
+    pa = pt[:, i]
+    ab, ac = pt[:, j] - pa, pt[:, k] - pa
     in_use = valid[i] & valid[j] & valid[k]
+  # Only a threshold uses the third side, so (c - a) - (b - a) serves for c - b.
+  bc = ac - ab
   cx = ab[1] * ac[2] - ab[2] * ac[1]
   cy = ab[2] * ac[0] - ab[0] * ac[2]
   cz = ab[0] * ac[1] - ab[1] * ac[0]
@@ -434,6 +450,10 @@ def _torque_points(edges: jax.Array, positions: jax.Array, center: jax.Array) ->
 
 # --------------------------------------------------------------------------------------------------------------
 # Shared preprocessing of one grasp.
+#
+# Each public function is a thin wrapper over a jitted implementation: an eager call then compiles once per input
+# shape instead of dispatching a few hundred small operations, and inside a caller's jit the inner jit is inlined.
+# The wrappers resolve the static choices (num_edges, how triples are formed) so that they are part of the compile key.
 
 
 @dataclasses.dataclass(frozen=True)
@@ -496,7 +516,7 @@ def _mu(mu: ArrayLike, dtype: Any) -> jax.Array:
   return jnp.where(jnp.isfinite(mu), mu, 0)
 
 
-def _epsilons(prep: _Prepared, mu: jax.Array, num_edges: int, *, force: bool, torque: bool):
+def _epsilons(prep: _Prepared, mu: jax.Array, num_edges: int, *, force: bool, torque: bool, matmul: bool):
   """(eps_f, eps_tau, inside_f, inside_tau, enough), computing only the hulls asked for."""
   edges = _cone_edges(prep.unit_normals, mu, num_edges)
   valid = jnp.repeat(prep.active, num_edges)
@@ -505,12 +525,12 @@ def _epsilons(prep: _Prepared, mu: jax.Array, num_edges: int, *, force: bool, to
   zero = jnp.zeros((), prep.dtype)
   out_f = out_t = (zero, jnp.zeros((), bool))
   if force:
-    m, inside = _hull_margin(edges.reshape(-1, 3), valid)
+    m, inside = _hull_margin(edges.reshape(-1, 3), valid, matmul)
     inside &= prep.finite
     out_f = (jnp.where(ok & inside, m, 0), inside)
   if torque:
     tau = _torque_points(edges, prep.positions, prep.center)
-    m, inside = _hull_margin(tau.reshape(-1, 3), valid)
+    m, inside = _hull_margin(tau.reshape(-1, 3), valid, matmul)
     inside &= prep.finite
     out_t = (jnp.where(ok & inside, m, 0), inside)
   return out_f[0], out_t[0], out_f[1], out_t[1], enough
@@ -540,13 +560,19 @@ def epsilon_f(normals: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0, num_e
 
   Example:
     >>> import jax.numpy as jnp
+    >>> import jax
     >>> normals = jnp.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])  # antipodal pinch
-    >>> round(float(epsilon_f(normals, jnp.array([True, True]))), 4)  # nearest facet: plane y + z = 1/sqrt(2)
+    >>> round(float(jax.jit(epsilon_f)(normals, jnp.array([True, True]))), 4)  # nearest facets |y| + |z| = 2**-0.5
     0.5
   """
   _check_num_edges(num_edges)
+  return _epsilon_f(normals, mask, mu, num_edges, _use_matmul_select())
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _epsilon_f(normals, mask, mu, num_edges, matmul):
   prep = _prepare(normals, mask, extra=(mu,))
-  return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=True, torque=False)[0]
+  return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=True, torque=False, matmul=matmul)[0]
 
 
 def epsilon_tau(positions: ArrayLike, normals: ArrayLike, mask: ArrayLike, center: ArrayLike, *,
@@ -570,17 +596,22 @@ def epsilon_tau(positions: ArrayLike, normals: ArrayLike, mask: ArrayLike, cente
     () float, >= 0, in m (torque per unit edge force).
 
   Example:
-    >>> import jax.numpy as jnp
+    >>> import jax, jax.numpy as jnp
     >>> # Three fingers 120 degrees apart on a sphere of radius 0.05 m, pointing at its centre.
     >>> ang = jnp.array([0.0, 2.0944, 4.1888])
     >>> p = 0.05 * jnp.stack([jnp.cos(ang), jnp.sin(ang), jnp.zeros(3)], axis=1)
-    >>> e = epsilon_tau(p, -p, jnp.ones(3, bool), jnp.zeros(3))
+    >>> e = jax.jit(epsilon_tau)(p, -p, jnp.ones(3, bool), jnp.zeros(3))
     >>> bool(e > 0)
     True
   """
   _check_num_edges(num_edges)
+  return _epsilon_tau(positions, normals, mask, center, mu, num_edges, _use_matmul_select())
+
+
+@functools.partial(jax.jit, static_argnums=(5, 6))
+def _epsilon_tau(positions, normals, mask, center, mu, num_edges, matmul):
   prep = _prepare(normals, mask, positions=positions, center=center, extra=(mu,))
-  return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=False, torque=True)[1]
+  return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=False, torque=True, matmul=matmul)[1]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -620,11 +651,17 @@ def grasp_matrix(positions: ArrayLike, normals: ArrayLike, center: ArrayLike, *,
     (6, 3)
   """
   normals = jnp.asarray(normals)
-  n = normals.shape[0] if normals.ndim == 2 else -1
-  mask = jnp.ones((max(n, 0),), bool) if mask is None else mask
+  if mask is None:
+    mask = jnp.ones(normals.shape[:1], bool)
+  return _grasp_matrix(positions, normals, center, mask)
+
+
+@jax.jit
+def _grasp_matrix(positions, normals, center, mask):
+  normals = jnp.asarray(normals)
   prep = _prepare(normals, mask, positions=positions, center=center)
   keep = prep.active & _rows_finite(jnp.asarray(positions).astype(prep.dtype))
-  frames = contact_frames(normals.astype(prep.dtype))
+  frames = _contact_frames(normals.astype(prep.dtype))
   r = prep.positions - prep.center[None, :]
   blocks = jnp.concatenate([frames, _skew(r) @ frames], axis=1)  # (n, 6, 3)
   blocks = jnp.where(keep[:, None, None], blocks, 0)
@@ -671,6 +708,11 @@ def delta_cur(normals: ArrayLike, forces: ArrayLike, mask: ArrayLike, *, mu: Arr
     >>> round(float(delta_cur(n, f, jnp.array([True, True]))), 4)
     1.0
   """
+  return _delta_cur(normals, forces, mask, mu)
+
+
+@jax.jit
+def _delta_cur(normals, forces, mask, mu):
   prep = _prepare(normals, mask, forces=forces, extra=(mu,))
   d = _delta(prep.unit_normals, prep.forces, prep.active, _mu(mu, prep.dtype))
   return jnp.where(prep.finite, d, 0)
@@ -725,14 +767,19 @@ def delta_task(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, mask
     () float, N.
 
   Example:
-    >>> import jax.numpy as jnp
+    >>> import jax, jax.numpy as jnp
     >>> n = jnp.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
     >>> p = -0.05 * n  # pinch a 5 cm-radius object at its equator
     >>> f = 5.0 * n    # squeeze with 5 N, no lift yet
-    >>> d = delta_task(p, n, f, jnp.array([True, True]), jnp.zeros(3), gravity_wrench(0.2))
+    >>> d = jax.jit(delta_task)(p, n, f, jnp.array([True, True]), jnp.zeros(3), gravity_wrench(0.2))
     >>> round(float(d), 3)  # each contact takes half the 1.962 N weight
     4.019
   """
+  return _delta_task_jit(positions, normals, forces, mask, center, task_wrenches, mu)
+
+
+@jax.jit
+def _delta_task_jit(positions, normals, forces, mask, center, task_wrenches, mu):
   prep = _prepare(normals, mask, positions=positions, forces=forces, center=center,
                   extra=(mu, task_wrenches))
   mu = _mu(mu, prep.dtype)
@@ -793,12 +840,18 @@ def grasp_quality(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, m
     (3, True, True)
   """
   _check_num_edges(num_edges)
+  return _grasp_quality(positions, normals, forces, mask, center, task_wrenches, mu, num_edges,
+                        _use_matmul_select())
+
+
+@functools.partial(jax.jit, static_argnums=(7, 8))
+def _grasp_quality(positions, normals, forces, mask, center, task_wrenches, mu, num_edges, matmul):
   prep = _prepare(normals, mask, positions=positions, forces=forces, center=center,
                   extra=(mu, task_wrenches))
   mu = _mu(mu, prep.dtype)
   w = _as_task_wrenches(task_wrenches, prep.dtype)
   w = jnp.where(jnp.isfinite(w), w, 0)
-  eps_f, eps_t, in_f, in_t, enough = _epsilons(prep, mu, num_edges, force=True, torque=True)
+  eps_f, eps_t, in_f, in_t, enough = _epsilons(prep, mu, num_edges, force=True, torque=True, matmul=matmul)
   d_cur = jnp.where(prep.finite, _delta(prep.unit_normals, prep.forces, prep.active, mu), 0)
   d_task = jnp.where(prep.finite, _delta_task(prep, w, mu), 0)
   return GraspQuality(

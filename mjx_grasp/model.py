@@ -131,6 +131,12 @@ def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: 
   return mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
 
 
+def _mount_positions() -> np.ndarray:
+  """(4, 3) board positions at their true place, from the scene MJCF (a compiled model may have them lowered)."""
+  geoms = {g.get("name"): g for g in ET.fromstring(scene_xml()).iter("geom")}
+  return np.array([[float(v) for v in geoms[n].get("pos").split()] for n in hand.MOUNT_GEOMS])
+
+
 def _unit_cylinder(vert: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
   """Unit-radius, unit-length vertices and the axis mask (1 along the cylinder axis) of a scaled prism.
 
@@ -208,7 +214,7 @@ def hand_index(m: mujoco.MjModel) -> HandIndex:
       pad_frame_bodies=ids(B, hand.PAD_FRAME_BODIES), object_geoms=ids(G, hand.OBJECT_GEOMS), mount_geoms=mount,
       object_body=int(ids(B, ["object"])[0]), shell_body=int(ids(B, ["shell"])[0]), cylinder_mesh=mesh_id,
       pad_sensor_adr=m.sensor_adr[sens], sensor_slots=slots, support_found_adr=m.sensor_adr[support],
-      cyl_unit_vert=unit, cyl_axis_mask=axis_mask, mount_pos=np.array(m.geom_pos[mount]),
+      cyl_unit_vert=unit, cyl_axis_mask=axis_mask, mount_pos=_mount_positions(),
   )
 
 
@@ -225,7 +231,8 @@ class Scene:
 def build(sim: SimConfig | None = None) -> Scene:
   """Build the scene for the MJX implementation named in ``sim.impl`` ("jax" here; "warp" needs a CUDA GPU)."""
   sim = sim or SimConfig()
-  m = load_mj_model("box", sim=sim)
+  # The sphere model carries the mount at its true place; apply_case lowers it for the other shapes.
+  m = load_mj_model("sphere", sim=sim)
   impl = "jax" if sim.impl == "auto" else sim.impl
   mx = mjx.put_model(m, impl=impl)
   idx = hand_index(m)

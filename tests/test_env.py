@@ -138,7 +138,7 @@ def test_shell_frame_positions_of_every_pad():
   # Against MuJoCo's own frame transform: mju_mulMatTVec of the shell pose.
   for p in range(7):
     want = np.zeros(3)
-    mujoco.mju_mulMatTVec(want, d.xmat[sb], world[p] - d.xpos[sb])
+    mujoco.mju_mulMatTVec(want, d.xmat[sb].reshape(3, 3), world[p] - d.xpos[sb])
     np.testing.assert_allclose(np.asarray(cs.pos)[p], want, atol=1e-6)
 
 

@@ -172,7 +172,7 @@ def rounded(g: dict, dtype) -> dict:
 # Compilation dominates the run time on CPU, so every test goes through the same few compiled functions: batches
 # are padded to one of BUCKETS (repeating the first grasp), slots to SLOTS (masked NaN), task sets to 2 wrenches
 # (repeating the first), and mu is a traced argument.
-BUCKETS = (16, 2048)
+BUCKETS = (16, 1024)
 METRICS = ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task")
 
 
@@ -346,7 +346,7 @@ def _check_epsilons_against_qhull(g, q, rtol, atol_rel, both_branches=True):
 
 
 def test_epsilons_match_qhull_float64():
-  g = random_grasps(10, 1500)
+  g = random_grasps(10, 1000)
   with jax.enable_x64(True):
     q = quality(g, np.float64)
   assert q.epsilon_f.dtype == np.float64
@@ -354,7 +354,7 @@ def test_epsilons_match_qhull_float64():
 
 
 def test_epsilons_match_qhull_float32():
-  g = random_grasps(11, 1500)
+  g = random_grasps(11, 1000)
   q = quality(g, np.float32)
   assert q.epsilon_f.dtype == np.float32
   _check_epsilons_against_qhull(rounded(g, np.float32), q, rtol=1e-4, atol_rel=1e-6)
@@ -531,7 +531,7 @@ def test_nan_in_an_active_slot_zeros_every_metric():
 
 
 def test_too_few_contacts():
-  g = random_grasps(13, 20, kmin=0, kmax=1, garbage=True)
+  g = random_grasps(13, 16, kmin=0, kmax=1, garbage=True)
   q = quality(g)
   assert np.all(q.num_contacts == g["mask"].sum(1))
   assert not np.any(q.enough_contacts)

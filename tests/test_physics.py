@@ -149,12 +149,16 @@ def test_contact_sensing_matches_mj_contact_force(closed_box):
   c_c = sensing.pad_contacts(jnp.asarray(d.sensordata), idx.pad_sensor_adr, idx.sensor_slots,
                              jnp.asarray(d.xmat[idx.pad_frame_bodies].reshape(7, 3, 3)))
   np.testing.assert_allclose(np.asarray(c_c.force), ref, atol=1e-3 + 1e-3 * np.abs(ref).max())
-  # MJX on the same state (its own solver): same forces to solver tolerance.
+  # MJX on the same state: its contacts and solved forces, read back through MuJoCo C's mj_contactForce.
   mx = mjx.put_model(m)
   dx = jax.jit(mjx.forward)(mx, mjx.put_data(m, d))
   c_x = sensing.pad_contacts(dx.sensordata, idx.pad_sensor_adr, idx.sensor_slots, dx.xmat[idx.pad_frame_bodies])
-  np.testing.assert_allclose(np.asarray(c_x.force), ref, atol=0.05 * np.abs(ref).max() + 0.02)
-  np.testing.assert_array_equal(np.asarray(c_x.active), np.linalg.norm(ref, axis=1) > 0)
+  ref_x = _c_pad_forces(m, mjx.get_data(m, dx))
+  assert (np.linalg.norm(ref_x, axis=1) > 0.05).sum() >= 3
+  np.testing.assert_allclose(np.asarray(c_x.force), ref_x, atol=1e-3 + 1e-3 * np.abs(ref_x).max())
+  np.testing.assert_array_equal(np.asarray(c_x.active), np.linalg.norm(ref_x, axis=1) > 0)
+  # Both engines load the same pads, and every loaded pad pushes against the object along its normal.
+  np.testing.assert_array_equal(np.asarray(c_x.active), np.asarray(c_c.active))
 
 
 def test_normals_point_from_pad_into_object_and_untouched_pad_reads_zero(closed_box):

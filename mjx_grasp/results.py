@@ -1,0 +1,424 @@
+"""Run directory of a sweep: layout, recorded settings and versions, long-format CSV tables and checkpoint slots.
+
+Layout of a run directory ``DIR``::
+
+  DIR/config.json                      the run's settings (configurations, seeds, cases, command), versions, git
+  DIR/checkpoints/<group>/chunk_XXXX/  orbax train-state checkpoints of one model group (the latest two are kept)
+  DIR/episodes/<group>_chunk_XXXX.csv  training episodes that ended in chunk XXXX of a group
+  DIR/test/<group>.csv                 test results of a group; its presence means the group is finished
+  DIR/train_episodes.csv               all training episodes (one row per finished episode)
+  DIR/test_results.csv                 all test results (one row per configuration x seed x test case)
+  DIR/figures/*.png                    training curves and test success by wrist-error case (plots.make_figures)
+  DIR/stats.json                       success tables and the paper's paired t-tests (stats.summarize)
+  DIR/report.md                        the run beside the paper's numbers
+  DIR/DONE                             written last; a run with it is finished
+
+A *group* is a set of configurations that share every static setting (shapes included) and train as one
+model-batched program; its name is the ``+``-joined names of its configurations.
+
+Only the standard library (and, for device names, jax) is used here, so a run directory can be inspected without
+MuJoCo. Every table is written to a temporary file and renamed into place, so an interrupted write never leaves a
+half file that a resume would read.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import importlib.metadata
+import json
+import os
+import platform
+import re
+import shutil
+import subprocess
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+CONFIG_JSON = "config.json"
+TRAIN_EPISODES_CSV = "train_episodes.csv"
+TEST_RESULTS_CSV = "test_results.csv"
+FIGURES_DIR = "figures"
+STATS_JSON = "stats.json"
+REPORT_MD = "report.md"
+DONE_MARKER = "DONE"
+CHECKPOINTS_DIR = "checkpoints"
+EPISODES_DIR = "episodes"
+TEST_DIR = "test"
+
+#: Checkpoints kept per group: the newest and the one before it (in case the newest is damaged on disk).
+KEEP_CHECKPOINTS = 2
+
+#: Keys of config.json that describe where and when a run ran, not what it computes; a resume may differ in them.
+VOLATILE_KEYS = frozenset({"versions", "git", "created", "command", "resumed"})
+
+_CHUNK_RE = re.compile(r"^chunk_(\d{4,})$")
+
+#: Distributions whose versions are recorded.
+_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "orbax-checkpoint", "numpy", "scipy")
+
+
+class RunMismatchError(ValueError):
+  """A run directory holds a different run than the one asked for."""
+
+
+class RunExistsError(RuntimeError):
+  """A run directory already holds a run (finished or not) and neither resume nor overwrite was asked for."""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Versions and git revision.
+
+
+def versions() -> dict[str, Any]:
+  """Versions of Python, the numerical packages and the accelerator of this process.
+
+  Returns:
+    ``{"python": "3.11.x", "jax": ..., ..., "platform": ..., "device_kind": ..., "device_count": n}``; a package
+    that is not installed reads ``None``.
+  """
+  out: dict[str, Any] = {"python": platform.python_version(), "platform": platform.platform()}
+  for name in _PACKAGES:
+    try:
+      out[name] = importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+      out[name] = None
+  try:
+    import jax  # the device is part of what produced the numbers
+
+    devices = jax.devices()
+    out["backend"] = jax.default_backend()
+    out["device_kind"] = devices[0].device_kind if devices else None
+    out["device_count"] = len(devices)
+  except Exception as e:  # a broken accelerator setup must not stop the record of everything else
+    out["backend"] = f"unavailable ({type(e).__name__})"
+  return out
+
+
+def git_revision(path: str | os.PathLike | None = None) -> dict[str, Any]:
+  """Git commit of the source tree (default: the one this package is in) and whether it has local changes.
+
+  Returns:
+    ``{"revision": sha or None, "dirty": bool or None}``; both None when git or the repository is absent (e.g. an
+    installed wheel).
+  """
+  where = Path(path) if path is not None else Path(__file__).resolve().parent
+  try:
+    rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=10)
+    if rev.returncode != 0:
+      return {"revision": None, "dirty": None}
+    status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=where,
+                            capture_output=True, text=True, timeout=10)
+    dirty = bool(status.stdout.strip()) if status.returncode == 0 else None
+    return {"revision": rev.stdout.strip(), "dirty": dirty}
+  except (OSError, subprocess.SubprocessError):
+    return {"revision": None, "dirty": None}
+
+
+def now() -> str:
+  """Current UTC time, ISO 8601 to the second."""
+  return datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Tables.
+
+
+def format_value(v: Any) -> str:
+  """CSV text of one cell: bools as 0/1 (as the stats module reads them), floats with full precision."""
+  if isinstance(v, bool) or type(v).__name__ == "bool_":
+    return "1" if v else "0"
+  if isinstance(v, float) or type(v).__name__ in ("float32", "float64", "float16"):
+    return repr(float(v))
+  if hasattr(v, "item") and not isinstance(v, (str, bytes)):
+    return format_value(v.item())
+  return str(v)
+
+
+def _atomic_target(path: Path) -> Path:
+  path.parent.mkdir(parents=True, exist_ok=True)
+  return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def write_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> int:
+  """Write rows as CSV with the given column order (missing cells empty), atomically.
+
+  Args:
+    path: file to write (parent directories are created).
+    rows: one mapping per row; keys outside ``columns`` raise.
+    columns: header.
+
+  Returns:
+    The number of rows written.
+
+  Raises:
+    ValueError: a row has a key that is not a column (a schema slip would otherwise drop data silently).
+  """
+  path = Path(path)
+  tmp = _atomic_target(path)
+  n = 0
+  allowed = set(columns)
+  with open(tmp, "w", newline="") as f:
+    w = csv.writer(f)
+    w.writerow(columns)
+    for row in rows:
+      extra = set(row) - allowed
+      if extra:
+        raise ValueError(f"{path.name}: row has columns {sorted(extra)} that are not in the header {list(columns)}")
+      w.writerow([format_value(row[c]) if c in row else "" for c in columns])
+      n += 1
+  os.replace(tmp, path)
+  return n
+
+
+def write_columns(path: str | os.PathLike, columns: Mapping[str, Sequence[Any]], order: Sequence[str]) -> int:
+  """Write a columnar table (``{name: values}``, equal lengths) as CSV in the column order ``order``."""
+  missing = [c for c in order if c not in columns]
+  if missing:
+    raise ValueError(f"{Path(path).name}: missing columns {missing}")
+  lengths = {len(columns[c]) for c in order}
+  if len(lengths) > 1:
+    raise ValueError(f"{Path(path).name}: columns differ in length {sorted(lengths)}")
+  n = lengths.pop() if lengths else 0
+  return write_csv(path, ({c: columns[c][i] for c in order} for i in range(n)), order)
+
+
+def read_csv(path: str | os.PathLike) -> tuple[list[str], list[dict[str, str]]]:
+  """Read a CSV written by :func:`write_csv`: ``(header, rows as {column: text})``."""
+  with open(path, newline="") as f:
+    reader = csv.reader(f)
+    header = next(reader, None)
+    if header is None:
+      raise ValueError(f"{path}: empty file, expected a header row")
+    rows = [dict(zip(header, r)) for r in reader]
+  return header, rows
+
+
+def concat_csv(out: str | os.PathLike, parts: Sequence[str | os.PathLike], columns: Sequence[str]) -> int:
+  """Concatenate CSV files of the same header ``columns`` into ``out``; returns the number of rows.
+
+  Raises:
+    ValueError: a part has a different header.
+  """
+  def rows():
+    for p in parts:
+      header, part_rows = read_csv(p)
+      if list(header) != list(columns):
+        raise ValueError(f"{p}: header {header} differs from the expected {list(columns)}")
+      yield from part_rows
+
+  return write_csv(out, rows(), columns)
+
+
+def write_json(path: str | os.PathLike, data: Any) -> None:
+  """Write strict JSON (no NaN), atomically."""
+  path = Path(path)
+  tmp = _atomic_target(path)
+  with open(tmp, "w") as f:
+    json.dump(data, f, indent=2, allow_nan=False)
+    f.write("\n")
+  os.replace(tmp, path)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Run directory.
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+  """Nested mappings (and lists of them) as ``{dotted.key: leaf}``."""
+  if isinstance(d, Mapping):
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+      out.update(_flatten(v, f"{prefix}{k}."))
+    return out
+  return {prefix[:-1]: d}
+
+
+def differing_fields(stored: Mapping[str, Any], wanted: Mapping[str, Any],
+                     ignore: Iterable[str] = VOLATILE_KEYS) -> list[tuple[str, Any, Any]]:
+  """Dotted keys whose values differ between two run settings, as ``(key, stored, wanted)``.
+
+  Top-level keys in ``ignore`` are skipped; a key present on one side only counts as differing (reading
+  ``<absent>`` on the other).
+  """
+  ignore = set(ignore)
+  a = _flatten({k: v for k, v in stored.items() if k not in ignore})
+  b = _flatten({k: v for k, v in json.loads(json.dumps(wanted)).items() if k not in ignore})
+  out = []
+  for k in sorted(set(a) | set(b)):
+    va, vb = a.get(k, "<absent>"), b.get(k, "<absent>")
+    if va != vb:
+      out.append((k, va, vb))
+  return out
+
+
+class RunDir:
+  """Paths and bookkeeping of one run directory (see the module docstring for the layout).
+
+  Args:
+    path: the run directory (need not exist yet).
+  """
+
+  def __init__(self, path: str | os.PathLike):
+    self.path = Path(path)
+
+  # -- paths ------------------------------------------------------------------------------------------------------
+  @property
+  def config_path(self) -> Path:
+    return self.path / CONFIG_JSON
+
+  @property
+  def train_episodes_path(self) -> Path:
+    return self.path / TRAIN_EPISODES_CSV
+
+  @property
+  def test_results_path(self) -> Path:
+    return self.path / TEST_RESULTS_CSV
+
+  @property
+  def figures_dir(self) -> Path:
+    return self.path / FIGURES_DIR
+
+  @property
+  def stats_path(self) -> Path:
+    return self.path / STATS_JSON
+
+  @property
+  def report_path(self) -> Path:
+    return self.path / REPORT_MD
+
+  @property
+  def done_path(self) -> Path:
+    return self.path / DONE_MARKER
+
+  def checkpoint_dir(self, group: str) -> Path:
+    return self.path / CHECKPOINTS_DIR / group
+
+  def checkpoint_path(self, group: str, chunk: int) -> Path:
+    """Checkpoint after ``chunk`` chunks of ``group`` (1-based)."""
+    return self.checkpoint_dir(group) / f"chunk_{chunk:04d}"
+
+  def episodes_path(self, group: str, chunk: int) -> Path:
+    """Training episodes that ended in chunk ``chunk`` (1-based) of ``group``."""
+    return self.path / EPISODES_DIR / f"{group}_chunk_{chunk:04d}.csv"
+
+  def group_test_path(self, group: str) -> Path:
+    """Test results of ``group``; written once the group is trained and evaluated."""
+    return self.path / TEST_DIR / f"{group}.csv"
+
+  # -- state ------------------------------------------------------------------------------------------------------
+  def exists(self) -> bool:
+    """Whether a run was started here (its config.json exists)."""
+    return self.config_path.is_file()
+
+  def is_finished(self) -> bool:
+    """Whether the run completed (every artifact written; the DONE marker exists)."""
+    return self.done_path.is_file()
+
+  def is_empty(self) -> bool:
+    """Whether the directory is absent or holds no files at all."""
+    return not self.path.exists() or not any(self.path.iterdir())
+
+  def mark_finished(self, info: Mapping[str, Any] | None = None) -> None:
+    """Write the DONE marker (JSON: finish time and ``info``)."""
+    write_json(self.done_path, {"finished": now(), **(info or {})})
+
+  def clear(self) -> None:
+    """Delete everything this layout writes (for an overwrite); other files in the directory are left alone."""
+    for name in (CONFIG_JSON, TRAIN_EPISODES_CSV, TEST_RESULTS_CSV, STATS_JSON, REPORT_MD, DONE_MARKER):
+      p = self.path / name
+      if p.is_file():
+        p.unlink()
+    for name in (CHECKPOINTS_DIR, EPISODES_DIR, TEST_DIR, FIGURES_DIR):
+      p = self.path / name
+      if p.is_dir():
+        shutil.rmtree(p)
+
+  # -- settings ---------------------------------------------------------------------------------------------------
+  def write_config(self, run_config: Mapping[str, Any]) -> None:
+    """Write config.json (the run's settings; see :func:`mjx_grasp.sweep.run_config`)."""
+    write_json(self.config_path, dict(run_config))
+
+  def read_config(self) -> dict[str, Any]:
+    """The stored config.json."""
+    with open(self.config_path) as f:
+      return json.load(f)
+
+  def check_compatible(self, run_config: Mapping[str, Any]) -> None:
+    """Raise unless the stored run computes the same thing as ``run_config`` (versions, times may differ).
+
+    Raises:
+      FileNotFoundError: there is no stored run to compare with.
+      RunMismatchError: the settings differ; the message names the differing fields with both values.
+    """
+    if not self.exists():
+      raise FileNotFoundError(f"{self.path} holds no run to resume ({CONFIG_JSON} is missing)")
+    diffs = differing_fields(self.read_config(), run_config)
+    if diffs:
+      shown = "; ".join(f"{k}: stored {a!r}, asked {b!r}" for k, a, b in diffs[:8])
+      more = f" (and {len(diffs) - 8} more)" if len(diffs) > 8 else ""
+      raise RunMismatchError(
+          f"{self.path} holds a different run; {len(diffs)} field(s) differ: {shown}{more}. Resume with the "
+          f"options of the original run (its command is in {self.config_path}), or use --force to start over.")
+
+  # -- checkpoints ------------------------------------------------------------------------------------------------
+  def checkpoints(self, group: str) -> list[tuple[int, Path]]:
+    """Complete checkpoints of ``group`` as ``(chunk, path)``, oldest first (temporary directories ignored)."""
+    d = self.checkpoint_dir(group)
+    if not d.is_dir():
+      return []
+    out = []
+    for p in d.iterdir():
+      m = _CHUNK_RE.match(p.name)
+      if m and p.is_dir():
+        out.append((int(m.group(1)), p))
+    return sorted(out)
+
+  def latest_checkpoint(self, group: str) -> tuple[int, Path] | None:
+    """The newest checkpoint of ``group`` as ``(chunk, path)``, or None."""
+    cps = self.checkpoints(group)
+    return cps[-1] if cps else None
+
+  def prune_checkpoints(self, group: str, keep: int = KEEP_CHECKPOINTS) -> None:
+    """Delete all but the newest ``keep`` checkpoints of ``group`` (and leftovers of interrupted writes)."""
+    cps = self.checkpoints(group)
+    for _, p in cps[:-keep] if keep > 0 else cps:
+      shutil.rmtree(p, ignore_errors=True)
+    d = self.checkpoint_dir(group)
+    if d.is_dir():
+      for p in d.iterdir():
+        if p.name.startswith(".") and (".tmp-" in p.name or ".old-" in p.name):
+          shutil.rmtree(p, ignore_errors=True)
+
+  def episode_parts(self, group: str, chunks: int) -> list[Path]:
+    """Episode files of chunks 1..``chunks`` of ``group``.
+
+    Raises:
+      FileNotFoundError: one is missing (the run directory was damaged).
+    """
+    parts = [self.episodes_path(group, c) for c in range(1, chunks + 1)]
+    missing = [str(p) for p in parts if not p.is_file()]
+    if missing:
+      raise FileNotFoundError(f"training-episode files missing from {self.path}: {missing[:3]}")
+    return parts
+
+  def remove_stale_episode_parts(self, group: str, after_chunk: int) -> None:
+    """Delete episode files of chunks beyond ``after_chunk`` (written before an interruption hit the checkpoint)."""
+    d = self.path / EPISODES_DIR
+    if not d.is_dir():
+      return
+    pat = re.compile(rf"^{re.escape(group)}_chunk_(\d{{4,}})\.csv$")
+    for p in d.iterdir():
+      m = pat.match(p.name)
+      if m and int(m.group(1)) > after_chunk:
+        p.unlink()
+
+
+def describe_layout() -> str:
+  """The module docstring's layout block (for ``--help``)."""
+  doc = sys.modules[__name__].__doc__ or ""
+  start = doc.find("DIR/config.json")
+  end = doc.find("A *group*")
+  return doc[start:end].rstrip() if start >= 0 and end > start else ""

@@ -1,0 +1,986 @@
+"""The paper's study as one vectorized batch: train every (configuration, seed), test every model, report.
+
+    python -m mjx_grasp.sweep --seeds 40                  # the paper's 7 configurations x 40 seeds, 25,000 steps
+    python -m mjx_grasp.sweep --preset smoke              # a CPU-sized run that finishes in minutes
+    python -m mjx_grasp.sweep --experiment sensing --seeds 8 --out runs/sensing8
+    python -m mjx_grasp.sweep --resume --seeds 40         # continue an interrupted run (same options)
+
+Configurations: the reward frameworks eps_delta, eps, delta, beta (with full sensing) and the sensing frameworks
+normal, binary, none (with the eps_delta reward); ``full`` names the eps_delta models in the sensing experiment.
+Configurations that share every static setting (here: the four reward frameworks) form one *group*: one compiled
+program trains all their seeds at once, the reward framework being per-model data. Seed k of every configuration
+starts from the same key, ``fold_in(PRNGKey(base_seed), k)``, alone or among any number of seeds.
+
+Each group trains in chunks of ``sac.checkpoint_every_iters`` iterations (one compiled call each) until every model
+has spent its budget of policy steps, with a checkpoint and the chunk's training episodes written after each chunk;
+``--resume`` continues from the last checkpoint and gives the same results as an uninterrupted run. Then every model
+of the group is tested with its deterministic policy on every test case, in one batch over models and cases.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mjx_grasp import config as config_lib
+from mjx_grasp import results as results_lib
+from mjx_grasp.config import Config
+from mjx_grasp.results import RunDir, RunExistsError, RunMismatchError
+
+FORMAT = "mjx_grasp.sweep.v1"
+
+#: The paper's configurations: name -> (reward framework, sensing framework).
+CONFIGS: dict[str, tuple[str, str]] = {
+    "eps_delta": ("eps_delta", "full"),
+    "eps": ("eps", "full"),
+    "delta": ("delta", "full"),
+    "beta": ("beta", "full"),
+    "normal": ("eps_delta", "normal"),
+    "binary": ("eps_delta", "binary"),
+    "none": ("eps_delta", "none"),
+}
+#: Other names accepted for a configuration.
+ALIASES: dict[str, str] = {"full": "eps_delta"}
+#: Configurations of each experiment (CLI names); ``all`` is their union in this order.
+EXPERIMENT_CONFIGS: dict[str, tuple[str, ...]] = {
+    "rewards": ("eps_delta", "eps", "delta", "beta"),
+    "sensing": ("eps_delta", "normal", "binary", "none"),
+    "all": ("eps_delta", "eps", "delta", "beta", "normal", "binary", "none"),
+}
+#: CLI experiment name -> key of :data:`mjx_grasp.stats.EXPERIMENTS`.
+STATS_EXPERIMENT = {"rewards": "reward", "sensing": "sensing"}
+
+#: Config fields that the configuration name decides; ``--set`` may not change them.
+_NAMED_FIELDS = ("env.reward.framework", "env.sensing.framework")
+
+#: Stream of the test-episode keys, folded into a model's key (apart from the training stream it is split into).
+_EVAL_STREAM = 0x7E57
+
+#: Hard cap on training iterations, in multiples of ceil(total_env_steps / num_envs), when sac.max_iterations is 0.
+#: Reset phases make a model need more iterations than that to fill its policy-step budget (about 1.5x with the
+#: paper's episodes); the cap only stops a run whose models cannot reach their budget.
+ITERATION_CAP_FACTOR = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+  """Defaults that a preset gives to options the command line leaves out.
+
+  Attributes:
+    seeds: number of seeds per configuration.
+    steps: policy steps per model (``sac.total_env_steps``).
+    envs_per_model: parallel envs per model (``sac.num_envs``).
+    configs: configurations, or None for the experiment's.
+    test_objects: objects of each type in the test set (all 8 wrist-error cases each), or None for all.
+    overrides: ``key=value`` config overrides applied before the command line's ``--set``.
+    description: one line for ``--help``.
+  """
+
+  seeds: int
+  steps: int
+  envs_per_model: int
+  configs: tuple[str, ...] | None = None
+  test_objects: int | None = None
+  overrides: tuple[str, ...] = ()
+  description: str = ""
+
+
+PRESETS: dict[str, Preset] = {
+    "paper": Preset(seeds=40, steps=25_000, envs_per_model=32,
+                    description="the paper's protocol: 40 seeds, 25,000 steps, 32 envs per model, 240 test cases"),
+    # Tiny but real: the full env and SAC at toy network and batch sizes. Both configurations share one group, so
+    # one compilation trains all 4 models; a few episodes per model end within the budget.
+    "smoke": Preset(
+        seeds=2, steps=96, envs_per_model=2, configs=("eps_delta", "beta"), test_objects=1,
+        overrides=("sac.hidden_layers=(32,32)", "sac.batch_size=16", "sac.learning_starts=16",
+                   "sac.grad_steps_per_iter=2", "sac.checkpoint_every_iters=24"),
+        description="a CPU-sized run (2 configurations x 2 seeds, 96 steps, 24 test cases) that finishes in minutes"),
+}
+
+
+class UserError(ValueError):
+  """A bad option, configuration name or run directory state: reported in one line, exit code 2."""
+
+
+class SweepInterrupted(KeyboardInterrupt):
+  """Raised after ``stop_after_chunks`` checkpointed chunks (tests of resume); the run can be resumed."""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Specification: what a run computes.
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+  """Everything that decides a sweep's results (config.json records it; a resume must match it).
+
+  Attributes:
+    configs: configuration names in run order (each a key of :data:`CONFIGS`).
+    seeds: seed ids.
+    base_seed: root of every model's key.
+    overrides: config overrides applied to every configuration, in order (preset's, then options, then ``--set``).
+    cases: test-case file, or None for the generated 240-case set.
+    test_objects: objects per type kept from the test set (None: all).
+    experiments: CLI experiment names whose statistics are computed (restricted to the configurations run).
+    preset: preset name.
+  """
+
+  configs: tuple[str, ...]
+  seeds: tuple[int, ...]
+  base_seed: int = 0
+  overrides: tuple[str, ...] = ()
+  cases: str | None = None
+  test_objects: int | None = None
+  experiments: tuple[str, ...] = ("rewards", "sensing")
+  preset: str = "paper"
+
+
+def resolve_config_name(name: str) -> str:
+  """Canonical configuration name of ``name`` (aliases resolved).
+
+  Raises:
+    UserError: unknown name.
+  """
+  name = name.strip()
+  name = ALIASES.get(name, name)
+  if name not in CONFIGS:
+    choices = list(CONFIGS) + list(ALIASES)
+    raise UserError(f"unknown configuration {name!r}; choose from {choices}")
+  return name
+
+
+def parse_configs(text: str) -> tuple[str, ...]:
+  """Comma-separated configuration names -> canonical names, duplicates dropped, order kept."""
+  out: list[str] = []
+  for part in text.split(","):
+    if not part.strip():
+      continue
+    c = resolve_config_name(part)
+    if c not in out:
+      out.append(c)
+  if not out:
+    raise UserError("--configs needs at least one configuration name")
+  return tuple(out)
+
+
+def build_config(name: str, overrides: Sequence[str] = ()) -> Config:
+  """The Config of configuration ``name`` with ``overrides`` applied.
+
+  The replay buffer is sized to hold a model's whole budget (SPEC §7) unless ``sac.replay_size`` is overridden.
+
+  Raises:
+    UserError: unknown name, or an override of a field that the configuration name decides.
+    ValueError: a bad override (the config module's message).
+  """
+  name = resolve_config_name(name)
+  for item in overrides:
+    key = item.split("=", 1)[0].strip()
+    if key in _NAMED_FIELDS:
+      raise UserError(f"--set {key} is decided by the configuration name; choose configurations with --configs "
+                      f"(from {list(CONFIGS)})")
+  reward, sensing = CONFIGS[name]
+  cfg = config_lib.apply_overrides(config_lib.default_config(name, reward, sensing), list(overrides))
+  if not any(item.split("=", 1)[0].strip() == "sac.replay_size" for item in overrides):
+    from mjx_grasp import train  # heavy (jax, brax) but needed by every path that builds a config to run
+
+    budget = train.step_budget(cfg.sac)
+    if cfg.sac.replay_size < budget:
+      cfg = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, replay_size=budget))
+  return cfg
+
+
+def group_key(cfg: Config) -> Config:
+  """The static part of a configuration: its Config without the name and the (per-model) reward framework."""
+  reward = dataclasses.replace(cfg.env.reward, framework=config_lib.RewardConfig().framework)
+  return dataclasses.replace(cfg, name="group", env=dataclasses.replace(cfg.env, reward=reward))
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+  """Configurations trained as one model-batched program; the model axis is (configuration, seed), flattened.
+
+  Attributes:
+    name: ``+``-joined configuration names (directory-safe).
+    configs: configuration names.
+    seeds: seed ids.
+    cfg: the shared static Config (see :func:`group_key`).
+    rewards: reward framework of each configuration.
+    sensing: sensing framework of the group.
+  """
+
+  name: str
+  configs: tuple[str, ...]
+  seeds: tuple[int, ...]
+  cfg: Config
+  rewards: tuple[str, ...]
+  sensing: str
+
+  @property
+  def model_configs(self) -> list[str]:
+    """(M,) configuration name of each model (configuration-major)."""
+    return [c for c in self.configs for _ in self.seeds]
+
+  @property
+  def model_seeds(self) -> list[int]:
+    """(M,) seed of each model."""
+    return [s for _ in self.configs for s in self.seeds]
+
+  @property
+  def model_rewards(self) -> list[str]:
+    """(M,) reward framework of each model."""
+    return [r for r in self.rewards for _ in self.seeds]
+
+  @property
+  def num_models(self) -> int:
+    return len(self.configs) * len(self.seeds)
+
+
+def make_groups(cfgs: Mapping[str, Config], seeds: Sequence[int]) -> list[Group]:
+  """Group configurations whose static settings are equal (order of first appearance kept)."""
+  by_key: dict[Config, list[str]] = {}
+  for name, cfg in cfgs.items():
+    by_key.setdefault(group_key(cfg), []).append(name)
+  groups = []
+  for key, names in by_key.items():
+    groups.append(Group(name="+".join(names), configs=tuple(names), seeds=tuple(seeds), cfg=key,
+                        rewards=tuple(cfgs[n].env.reward.framework for n in names),
+                        sensing=key.env.sensing.framework))
+  return groups
+
+
+def select_test_cases(test_set: Any, objects_per_type: int | None) -> np.ndarray:
+  """Row indices of the test cases to run: every row, or those of the first ``objects_per_type`` objects per type.
+
+  An object is a distinct (type, dimensions, mass); its rows keep their file order, so case ids stay the rows of the
+  full file.
+  """
+  n = len(test_set)
+  if objects_per_type is None:
+    return np.arange(n)
+  seen: dict[str, list[tuple]] = {}
+  keep = []
+  for i in range(n):
+    t = str(test_set.object_type[i])
+    obj = (t, *np.round(test_set.dims[i], 9).tolist(), round(float(test_set.mass[i]), 9))
+    objs = seen.setdefault(t, [])
+    if obj not in objs and len(objs) < objects_per_type:
+      objs.append(obj)
+    if obj in objs:
+      keep.append(i)
+  return np.asarray(keep, dtype=np.int64)
+
+
+def load_test_cases(spec: SweepSpec):
+  """The test cases of a run as ``(GraspCase batch (N,), summary dict)``.
+
+  Raises:
+    ValueError: a malformed case file (the cases module's message).
+  """
+  import jax
+  import jax.numpy as jnp
+
+  from mjx_grasp import cases as cases_lib
+
+  test_set = cases_lib.load_test_cases(spec.cases) if spec.cases else cases_lib.generate_test_set()
+  rows = select_test_cases(test_set, spec.test_objects)
+  full = test_set.to_grasp_cases(as_numpy=True)
+  sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[rows], full)
+  digest = hashlib.sha256()
+  for leaf in jax.tree_util.tree_leaves(sub):
+    digest.update(np.ascontiguousarray(leaf).tobytes())
+  info = {"source": str(spec.cases) if spec.cases else "generated (cases.generate_test_set, seed 2022)",
+          "n_cases": int(len(rows)), "objects_per_type": spec.test_objects, "sha256": digest.hexdigest()}
+  return jax.tree_util.tree_map(jnp.asarray, sub), info
+
+
+def run_config(spec: SweepSpec, cfgs: Mapping[str, Config], groups: Sequence[Group], cases_info: Mapping[str, Any],
+               command: Sequence[str] | None = None) -> dict[str, Any]:
+  """The config.json record of a run (see :class:`mjx_grasp.results.RunDir`)."""
+  from mjx_grasp import train
+
+  any_cfg = next(iter(cfgs.values()))
+  return {
+      "format": FORMAT,
+      "preset": spec.preset,
+      "configs": list(spec.configs),
+      "experiments": list(spec.experiments),
+      "seeds": list(spec.seeds),
+      "n_seeds": len(spec.seeds),
+      "base_seed": spec.base_seed,
+      "total_env_steps": any_cfg.sac.total_env_steps,
+      "policy_step_budget": train.step_budget(any_cfg.sac),
+      "envs_per_model": any_cfg.sac.num_envs,
+      "overrides": list(spec.overrides),
+      "cases": dict(cases_info),
+      "groups": {g.name: {"configs": list(g.configs), "num_models": g.num_models, "sensing": g.sensing}
+                 for g in groups},
+      "config": {name: config_lib.to_dict(cfg) for name, cfg in cfgs.items()},
+      "versions": results_lib.versions(),
+      "git": results_lib.git_revision(),
+      "created": results_lib.now(),
+      "command": list(command) if command is not None else None,
+  }
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Compiled programs, shared by every run in this process that has the same static settings.
+
+
+class TrainingEnv:
+  """GraspEnv as the rollout sees it: ``reset(key, params)`` draws a fresh training case.
+
+  Args:
+    env: the grasp env.
+  """
+
+  uses_params = True
+
+  def __init__(self, env: Any):
+    self.env = env
+
+  @property
+  def observation_size(self) -> int:
+    return self.env.observation_size
+
+  @property
+  def action_size(self) -> int:
+    return self.env.action_size
+
+  def reset(self, key, params=None):
+    return self.env.reset_training(key, params)
+
+  def step(self, state, action, params=None):
+    return self.env.step(state, action, params)
+
+
+@dataclasses.dataclass
+class Programs:
+  """The env and jitted functions of one group's static settings.
+
+  Attributes:
+    env: the GraspEnv.
+    fns: one model's TrainFns.
+    batched: model-batched jitted TrainFns.
+    eval_fns: ``evaluate.make_batched(env, policy, over_models=True)``.
+  """
+
+  env: Any
+  fns: Any
+  batched: Any
+  eval_fns: Any
+
+
+_PROGRAMS: dict[Config, Programs] = {}
+
+
+def programs(cfg: Config) -> Programs:
+  """Env and jitted functions for a group's static Config, built once per process.
+
+  The jitted functions keep their compilations, so a second run with the same settings (a resume in the same
+  process, or the tests) compiles nothing again.
+  """
+  if cfg not in _PROGRAMS:
+    from mjx_grasp import evaluate, train
+    from mjx_grasp.env import GraspEnv
+
+    env = GraspEnv.create(cfg)
+    fns = train.make_train(TrainingEnv(env), cfg.sac)
+
+    def policy(policy_params, obs):
+      return fns.policy_fn(policy_params, obs)
+
+    _PROGRAMS[cfg] = Programs(env=env, fns=fns, batched=train.make_batched(fns),
+                              eval_fns=evaluate.make_batched(env, policy, over_models=True))
+  return _PROGRAMS[cfg]
+
+
+def model_keys(base_seed: int, seeds: Sequence[int]):
+  """(M, 2) uint32 key of each seed: ``fold_in(PRNGKey(base_seed), seed)``, independent of the other seeds."""
+  import jax
+  import jax.numpy as jnp
+
+  root = jax.random.PRNGKey(base_seed)
+  return jax.vmap(lambda s: jax.random.fold_in(root, s))(jnp.asarray(list(seeds), jnp.uint32))
+
+
+def group_params(group: Group):
+  """EnvParams with the (M,) reward framework of each model."""
+  import jax.numpy as jnp
+
+  from mjx_grasp import rewards
+  from mjx_grasp.env import EnvParams
+
+  return EnvParams(reward_framework=jnp.asarray([rewards.framework_index(r) for r in group.model_rewards],
+                                                jnp.int32))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Progress.
+
+
+def _hms(seconds: float) -> str:
+  if not math.isfinite(seconds) or seconds < 0:
+    return "?"
+  s = int(round(seconds))
+  return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+@dataclasses.dataclass
+class ChunkProgress:
+  """What one chunk of a group's training did (handed to the progress callback).
+
+  Attributes:
+    group: group name.
+    group_index: 1-based index of the group among the run's groups.
+    num_groups: groups in the run.
+    chunk: 1-based chunk index.
+    max_chunks: the hard cap on chunks.
+    iteration: iterations completed.
+    env_steps: policy steps of all models so far.
+    budget: policy-step budget of all models.
+    grad_steps: gradient steps of all models so far.
+    episodes: finished training episodes of all models so far.
+    chunk_env_steps: policy steps of this chunk (all models).
+    chunk_grad_steps: gradient steps of this chunk (all models).
+    chunk_seconds: wall time of this chunk (compilation included for the first chunk of a process).
+    elapsed: wall time of the group's training in this process.
+    eta: estimated seconds until the group's models have spent their budgets.
+    compiled: the chunk included compilation.
+    models_finished: models that spent their budget.
+    num_models: models in the group.
+  """
+
+  group: str
+  group_index: int
+  num_groups: int
+  chunk: int
+  max_chunks: int
+  iteration: int
+  env_steps: int
+  budget: int
+  grad_steps: int
+  episodes: int
+  chunk_env_steps: int
+  chunk_grad_steps: int
+  chunk_seconds: float
+  elapsed: float
+  eta: float
+  compiled: bool
+  models_finished: int
+  num_models: int
+
+  def line(self) -> str:
+    """One progress line."""
+    env_rate = self.chunk_env_steps / max(self.chunk_seconds, 1e-9)
+    grad_rate = self.chunk_grad_steps / max(self.chunk_seconds, 1e-9)
+    pct = 100.0 * self.env_steps / max(self.budget, 1)
+    note = " (incl. compile)" if self.compiled else ""
+    return (f"[{self.group_index}/{self.num_groups} {self.group}] chunk {self.chunk} (cap {self.max_chunks}), "
+            f"iter {self.iteration}: env steps {self.env_steps:,}/{self.budget:,} ({pct:.0f}%), "
+            f"{env_rate:,.0f} env steps/s, {grad_rate:,.0f} grad steps/s{note}, "
+            f"{self.episodes:,} episodes, {self.models_finished}/{self.num_models} models done, "
+            f"elapsed {_hms(self.elapsed)}, ETA {_hms(self.eta)}")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Training, evaluation and tables of one group.
+
+#: Columns of train_episodes.csv.
+TRAIN_COLUMNS: tuple[str, ...] = (
+    "config", "reward", "sensing", "seed", "episode", "env_step", "object_type", "lift_success", "hold_success",
+    "return", "length", "nonfinite", "invalid")
+#: Leading columns of test_results.csv; the per-case outcome columns of ``evaluate.records`` follow.
+TEST_KEY_COLUMNS: tuple[str, ...] = ("config", "reward", "sensing", "seed")
+
+
+def chunk_plan(sac_cfg) -> tuple[int, int, int]:
+  """``(iterations per chunk, nominal iterations, hard cap on chunks)`` of a model's training.
+
+  The nominal run is ``ceil(total_env_steps / num_envs)`` iterations (enough if every env step were a policy step);
+  chunks continue until every model spent its budget, up to ``sac.max_iterations`` iterations when it is set, else
+  :data:`ITERATION_CAP_FACTOR` times the nominal run.
+  """
+  nominal = math.ceil(sac_cfg.total_env_steps / sac_cfg.num_envs)
+  cap_iters = sac_cfg.max_iterations or ITERATION_CAP_FACTOR * nominal
+  chunk = sac_cfg.checkpoint_every_iters or cap_iters
+  return chunk, nominal, max(1, math.ceil(cap_iters / chunk))
+
+
+def _checkpoint_meta(group: Group, chunk: int, ts_finished: bool) -> dict[str, Any]:
+  return {"group": group.name, "configs": list(group.configs), "seeds": list(group.seeds),
+          "static_config": config_lib.to_dict(group.cfg), "chunk": chunk, "finished": bool(ts_finished)}
+
+
+def _episode_table(rows: list[dict], group: Group, offsets: np.ndarray) -> list[dict]:
+  """train.episode_rows of one chunk -> rows of train_episodes.csv (episode numbers continued across chunks)."""
+  index = {(c, s): m for m, (c, s) in enumerate(zip(group.model_configs, group.model_seeds))}
+  reward_of = dict(zip(group.configs, group.rewards))
+  out = []
+  for r in rows:
+    m = index[(r["config"], r["seed"])]
+    out.append({"config": r["config"], "reward": reward_of[r["config"]], "sensing": group.sensing,
+                "seed": r["seed"], "episode": int(offsets[m]) + r["episode"], "env_step": r["env_step"],
+                "object_type": r["object"], "lift_success": r["lift_success"], "hold_success": r["hold_success"],
+                "return": r["return"], "length": r["length"], "nonfinite": r["nonfinite"], "invalid": r["invalid"]})
+  return out
+
+
+def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, group_index: int, num_groups: int,
+                say: Callable[[str], None], on_chunk: Callable[[ChunkProgress], None] | None = None):
+  """Train (or continue training) every model of a group; checkpoint and write episodes after each chunk.
+
+  Returns:
+    ``(train_state, chunks, info)``: the final model-batched TrainState, the number of chunks of the whole run and
+    a dict with ``iterations``, ``env_steps``, ``grad_steps``, ``episodes``, ``unfinished_models`` (models that hit
+    the iteration cap), ``train_seconds`` and ``env_steps_per_s`` (of this process's chunks, compile excluded
+    where possible).
+  """
+  import jax
+
+  from mjx_grasp import train
+
+  sac = group.cfg.sac
+  chunk_iters, _, max_chunks = chunk_plan(sac)
+  budget = train.step_budget(sac) * group.num_models
+  latest = run.latest_checkpoint(group.name)
+  if latest is not None:
+    like = jax.eval_shape(progs.batched.init, keys, params)
+    try:
+      ts, meta = train.load_checkpoint(latest[1], like, expected_meta={
+          "group": group.name, "configs": list(group.configs), "seeds": list(group.seeds),
+          "static_config": config_lib.to_dict(group.cfg)})
+    except ValueError as e:
+      raise RunMismatchError(f"cannot resume group {group.name}: {e}") from e
+    chunk = int(meta["chunk"])
+    run.remove_stale_episode_parts(group.name, chunk)
+    say(f"[{group_index}/{num_groups} {group.name}] resuming after chunk {chunk} (iteration "
+        f"{int(np.max(np.asarray(ts.iteration)))}) from {latest[1]}")
+  else:
+    ts = progs.batched.init(keys, params)
+    chunk = 0
+    run.remove_stale_episode_parts(group.name, 0)
+  t_start = time.time()
+  steady_steps, steady_time, first = 0, 0.0, True
+  while not bool(np.all(np.asarray(train.finished(ts, sac)))) and chunk < max_chunks:
+    offsets = np.asarray(ts.episodes).copy()  # read before run_chunk donates ts
+    steps0, grads0 = int(np.sum(np.asarray(ts.env_steps))), int(np.sum(np.asarray(ts.grad_steps)))
+    t0 = time.time()
+    ts, log = progs.batched.run_chunk(ts, chunk_iters, params)
+    jax.block_until_ready(ts)
+    dt = time.time() - t0
+    chunk += 1
+    rows = _episode_table(train.episode_rows(log, group.model_seeds, group.model_configs), group, offsets)
+    results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
+    done_models = np.asarray(train.finished(ts, sac))
+    train.save_checkpoint(run.checkpoint_path(group.name, chunk), ts,
+                          _checkpoint_meta(group, chunk, bool(np.all(done_models))))
+    run.prune_checkpoints(group.name)
+    env_steps, grad_steps = int(np.sum(np.asarray(ts.env_steps))), int(np.sum(np.asarray(ts.grad_steps)))
+    d_steps = env_steps - steps0
+    # The first chunk of a process includes compilation; rates and ETA use the later ones once there are any.
+    if not first:
+      steady_steps, steady_time = steady_steps + d_steps, steady_time + dt
+    rate = steady_steps / steady_time if steady_time > 0 else d_steps / max(dt, 1e-9)
+    prog = ChunkProgress(
+        group=group.name, group_index=group_index, num_groups=num_groups, chunk=chunk, max_chunks=max_chunks,
+        iteration=int(np.max(np.asarray(ts.iteration))), env_steps=env_steps, budget=budget, grad_steps=grad_steps,
+        episodes=int(np.sum(np.asarray(ts.episodes))), chunk_env_steps=d_steps, chunk_grad_steps=grad_steps - grads0,
+        chunk_seconds=dt, elapsed=time.time() - t_start, eta=(budget - env_steps) / max(rate, 1e-9),
+        compiled=first, models_finished=int(np.sum(done_models)), num_models=group.num_models)
+    say(prog.line())
+    first = False
+    if on_chunk is not None:
+      on_chunk(prog)
+  done_models = np.asarray(train.finished(ts, sac))
+  unfinished = [f"{c}/seed{s}" for c, s, d in zip(group.model_configs, group.model_seeds, done_models) if not d]
+  if unfinished:
+    say(f"[{group_index}/{num_groups} {group.name}] WARNING: iteration cap reached ({max_chunks} chunks of "
+        f"{chunk_iters} iterations) before {len(unfinished)} model(s) spent their budget: {unfinished[:6]}; their "
+        "results use fewer policy steps (raise sac.max_iterations)")
+  info = {"chunks": chunk, "iterations": int(np.max(np.asarray(ts.iteration))),
+          "env_steps": int(np.sum(np.asarray(ts.env_steps))), "grad_steps": int(np.sum(np.asarray(ts.grad_steps))),
+          "episodes": int(np.sum(np.asarray(ts.episodes))), "unfinished_models": unfinished,
+          "train_seconds_this_process": time.time() - t_start,
+          "env_steps_per_s": steady_steps / steady_time if steady_time > 0 else None}
+  return ts, chunk, info
+
+
+def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: Callable[[str], None]
+                   ) -> dict[str, np.ndarray]:
+  """Test every model of a group on every case with its deterministic policy (one batch over models and cases).
+
+  Returns:
+    Columns of the group's test results: :data:`TEST_KEY_COLUMNS` then those of ``evaluate.records``, one row per
+    (model, case), model-major.
+  """
+  import jax
+
+  from mjx_grasp import evaluate
+
+  n_cases = int(np.shape(cases.mass)[0])
+  # A model's test keys derive from its own key, so its results do not depend on the other models in the batch.
+  eval_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, _EVAL_STREAM), n_cases))(keys)
+  t0 = time.time()
+  state = evaluate.run_keyed(progs.env, cases, eval_keys, policy_params=ts.policy_params, env_params=params,
+                             fns=progs.eval_fns, progress=say)
+  rec = evaluate.records(state)
+  say(f"  tested {group.num_models} models x {n_cases} cases in {time.time() - t0:.0f} s")
+  reward_of = dict(zip(group.configs, group.rewards))
+  rep = lambda values: np.repeat(np.asarray(values), n_cases)
+  cols = {"config": rep(group.model_configs), "reward": rep([reward_of[c] for c in group.model_configs]),
+          "sensing": np.full(group.num_models * n_cases, group.sensing), "seed": rep(group.model_seeds)}
+  cols.update(rec)
+  return cols
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Statistics, figures, report.
+
+
+def _scored(table: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
+  """Rows that are policy outcomes: the stats module excludes nonfinite rows itself but knows no ``invalid``."""
+  from mjx_grasp import stats
+
+  if "invalid" not in table:
+    return table, 0
+  bad = np.asarray(table["invalid"]).astype(bool)
+  return stats.select(table, ~bad), int(bad.sum())
+
+
+def experiments_of(spec: SweepSpec) -> dict[str, dict[str, str]]:
+  """The stats experiments of a run: ``{stats name: {label: config}}``, restricted to configurations run."""
+  from mjx_grasp import stats
+
+  out = {}
+  for name in spec.experiments:
+    key = STATS_EXPERIMENT[name]
+    labels = {lab: c for lab, c in stats.EXPERIMENTS[key].items() if c in spec.configs}
+    if labels:
+      out[key] = labels
+  # An experiment of one framework compares nothing; keep those only when no experiment has two.
+  if any(len(v) >= 2 for v in out.values()):
+    out = {k: v for k, v in out.items() if len(v) >= 2}
+  return out
+
+
+def write_analysis(run: RunDir, spec: SweepSpec, config_info: dict[str, Any], say: Callable[[str], None]
+                   ) -> dict[str, Any]:
+  """stats.json, figures and report.md from the run's CSV tables."""
+  from mjx_grasp import plots, report, stats
+
+  results, n_invalid = _scored(stats.load_test_results(run.test_results_path))
+  episodes, n_invalid_train = _scored(stats.load_train_episodes(run.train_episodes_path))
+  all_results = stats.load_test_results(run.test_results_path)
+  n = max(len(all_results["config"]), 1)
+  retries = np.asarray(all_results.get("knocked_retries", np.zeros(n)))
+  evaluation = {
+      "n_rows": int(len(all_results["config"])),
+      "fraction_knocked_retry": float(np.mean(retries > 0)) if len(retries) else 0.0,
+      "fraction_nonfinite": float(np.mean(np.asarray(all_results["nonfinite"]).astype(bool))),
+      "fraction_invalid": n_invalid / n,
+      "fraction_unfinished": (float(np.mean(1 - np.asarray(all_results["finished"])))
+                              if "finished" in all_results else 0.0),
+      "n_invalid_excluded": n_invalid,
+      "n_invalid_training_episodes_excluded": n_invalid_train,
+  }
+  summary = stats.summarize(results, episodes, experiments=experiments_of(spec))
+  summary["evaluation"] = evaluation
+  summary["run"] = config_info
+  stats.write_stats_json(summary, run.stats_path)
+  figures = plots.make_figures(summary, run.figures_dir)
+  info = dict(config_info)
+  info["test cases needing a knocked-over retry"] = f"{100 * evaluation['fraction_knocked_retry']:.1f}%"
+  info["test cases ending non-finite (excluded)"] = f"{100 * evaluation['fraction_nonfinite']:.1f}%"
+  info["test cases knocked over on every retry (invalid, excluded)"] = f"{100 * evaluation['fraction_invalid']:.1f}%"
+  report.write_report(run.path, summary, figures, info)
+  say(f"wrote {run.stats_path.name}, {len(figures)} figures and {run.report_path.name}")
+  return summary
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The sweep.
+
+
+def prepare_run(out: str | os.PathLike, record: Mapping[str, Any], *, resume: bool, force: bool,
+                say: Callable[[str], None]) -> tuple[RunDir, bool]:
+  """Check the run directory against the options; returns ``(run_dir, already_finished)``.
+
+  Raises:
+    RunExistsError: a run is there and neither ``resume`` nor ``force`` allows touching it.
+    RunMismatchError: ``resume`` of a run with different settings.
+  """
+  run = RunDir(out)
+  if run.is_finished():
+    if force:
+      say(f"overwriting the finished run in {run.path} (--force)")
+      run.clear()
+    elif resume:
+      run.check_compatible(record)
+      return run, True
+    else:
+      raise RunExistsError(f"{run.path} holds a finished run; choose another --out or pass --force to overwrite it")
+  elif run.exists():
+    if force:
+      say(f"discarding the unfinished run in {run.path} (--force)")
+      run.clear()
+    elif resume:
+      run.check_compatible(record)
+      say(f"resuming the run in {run.path}")
+    else:
+      raise RunExistsError(f"{run.path} holds an unfinished run; pass --resume to continue it (with the same "
+                           "options) or --force to start over")
+  elif resume:
+    say(f"nothing to resume in {run.path}; starting a new run")
+  run.path.mkdir(parents=True, exist_ok=True)
+  if not run.exists():
+    run.write_config(record)
+  return run, False
+
+
+def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, force: bool = False,
+              command: Sequence[str] | None = None, say: Callable[[str], None] = print,
+              on_chunk: Callable[[ChunkProgress], None] | None = None,
+              stop_after_chunks: int | None = None) -> RunDir:
+  """Run (or resume) a sweep and write every artifact into ``out``.
+
+  Args:
+    spec: what to run.
+    out: run directory.
+    resume: continue the unfinished run in ``out`` (its settings must equal ``spec``'s).
+    force: delete a run in ``out`` (finished or not) and start over.
+    command: the command line, recorded in config.json.
+    say: receives progress lines.
+    on_chunk: called after each checkpointed training chunk.
+    stop_after_chunks: raise :class:`SweepInterrupted` after this many chunks (all groups together) have been
+      checkpointed in this call, as an interruption would (for tests of resume).
+
+  Returns:
+    The run directory.
+
+  Raises:
+    UserError, ValueError: bad configuration values or case file.
+    RunExistsError, RunMismatchError: see :func:`prepare_run`.
+  """
+  if resume and force:
+    raise UserError("--resume and --force exclude each other")
+  try:
+    cfgs = {name: build_config(name, spec.overrides) for name in spec.configs}
+    groups = make_groups(cfgs, spec.seeds)
+    cases, cases_info = load_test_cases(spec)
+  except UserError:
+    raise
+  except ValueError as e:  # a bad override value or case file: the user's, reported before any work starts
+    raise UserError(str(e)) from e
+  record = run_config(spec, cfgs, groups, cases_info, command)
+  run, finished = prepare_run(out, record, resume=resume, force=force, say=say)
+  if finished:
+    say(f"{run.path} is already finished; nothing to do")
+    return run
+  t0 = time.time()
+  say(f"sweep: {len(spec.configs)} configuration(s) x {len(spec.seeds)} seed(s) in {len(groups)} group(s), "
+      f"{cfgs[spec.configs[0]].sac.total_env_steps:,} steps per model, {cases_info['n_cases']} test cases -> "
+      f"{run.path}")
+
+  chunks_done = 0
+
+  def counting(prog: ChunkProgress) -> None:
+    nonlocal chunks_done
+    chunks_done += 1
+    if on_chunk is not None:
+      on_chunk(prog)
+    if stop_after_chunks is not None and chunks_done >= stop_after_chunks:
+      raise SweepInterrupted(f"stopped after {chunks_done} chunk(s) as asked")
+
+  group_info: dict[str, Any] = {}
+  for gi, group in enumerate(groups, start=1):
+    test_path = run.group_test_path(group.name)
+    latest = run.latest_checkpoint(group.name)
+    if test_path.is_file() and latest is not None:
+      say(f"[{gi}/{len(groups)} {group.name}] already trained and tested; skipped")
+      group_info[group.name] = {"chunks": latest[0], "skipped": True}
+      continue
+    progs = programs(group.cfg)
+    keys = model_keys(spec.base_seed, group.model_seeds)
+    params = group_params(group)
+    say(f"[{gi}/{len(groups)} {group.name}] {group.num_models} models ({len(group.configs)} configuration(s) x "
+        f"{len(group.seeds)} seeds), obs size {progs.env.observation_size}")
+    ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups), say=say,
+                                   on_chunk=counting)
+    cols = evaluate_group(group, progs, ts, keys, params, cases, say)
+    order = list(TEST_KEY_COLUMNS) + [c for c in cols if c not in TEST_KEY_COLUMNS]
+    results_lib.write_columns(test_path, cols, order)
+    group_info[group.name] = info
+
+  # Tables of the whole run, in group order (finished groups' rows come from their files).
+  test_parts = [run.group_test_path(g.name) for g in groups]
+  header, _ = results_lib.read_csv(test_parts[0])
+  n_test = results_lib.concat_csv(run.test_results_path, test_parts, header)
+  episode_parts = []
+  for g in groups:
+    latest = run.latest_checkpoint(g.name)
+    episode_parts += run.episode_parts(g.name, latest[0] if latest else 0)
+  n_train = results_lib.concat_csv(run.train_episodes_path, episode_parts, TRAIN_COLUMNS)
+  say(f"wrote {n_test:,} test results and {n_train:,} training episodes")
+
+  stored = run.read_config()
+  config_info = {
+      "preset": spec.preset, "configs": ", ".join(spec.configs), "n_seeds": len(spec.seeds),
+      "total_env_steps": stored["total_env_steps"], "envs_per_model": stored["envs_per_model"],
+      "test cases": f"{cases_info['n_cases']} ({cases_info['source']})",
+      "device": f"{stored['versions'].get('device_kind')} ({stored['versions'].get('backend')})",
+      "versions": {k: stored["versions"].get(k) for k in ("jax", "mujoco", "brax", "python")},
+      "git revision": stored["git"].get("revision") or "unknown",
+      "wall time of this call": _hms(time.time() - t0),
+  }
+  for name, info in group_info.items():
+    if info.get("unfinished_models"):
+      config_info[f"{name}: models that hit the iteration cap"] = ", ".join(info["unfinished_models"])
+    if info.get("env_steps_per_s"):
+      config_info[f"{name}: training env steps/s (all models)"] = f"{info['env_steps_per_s']:,.0f}"
+  write_analysis(run, spec, config_info, say)
+  run.mark_finished({"groups": group_info, "test_rows": n_test, "train_episodes": n_train})
+  say(f"done in {_hms(time.time() - t0)}: {run.report_path}")
+  return run
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Command line.
+
+
+def _positive(text: str) -> int:
+  try:
+    v = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+  if v < 1:
+    raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+  return v
+
+
+class _Parser(argparse.ArgumentParser):
+  def error(self, message: str):  # one line and exit code 2, like every other user error
+    self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+  """The CLI's argument parser."""
+  presets = "\n".join(f"  {k:<6} {p.description}" for k, p in PRESETS.items())
+  layout = "\n".join("  " + line.strip() for line in results_lib.describe_layout().splitlines())
+  p = _Parser(
+      prog="python -m mjx_grasp.sweep",
+      description=__doc__,
+      formatter_class=argparse.RawDescriptionHelpFormatter,
+      epilog=f"presets:\n{presets}\n\nrun directory:\n{layout}\n\nexit codes: 0 done, 2 bad options or run "
+             "directory state, 130 interrupted (resume with --resume)")
+  p.add_argument("--experiment", choices=("rewards", "sensing", "all"), default=None,
+                 help="which of the paper's experiments to run (default: all = the 7 distinct configurations; "
+                      "smoke preset: eps_delta and beta)")
+  p.add_argument("--configs", default=None, metavar="A,B,...",
+                 help=f"comma-separated configurations instead of an experiment's, from {list(CONFIGS)} "
+                      "('full' = eps_delta)")
+  p.add_argument("--seeds", type=_positive, default=None, metavar="N",
+                 help="seeds per configuration, ids 0..N-1 (default: 40; smoke preset: 2)")
+  p.add_argument("--base-seed", type=int, default=0, metavar="S", help="root PRNG seed of every model (default 0)")
+  p.add_argument("--steps", type=_positive, default=None, metavar="N",
+                 help="policy steps per model, sac.total_env_steps (default 25,000)")
+  p.add_argument("--envs-per-model", type=_positive, default=None, metavar="E",
+                 help="parallel envs per model, sac.num_envs (default 32)")
+  p.add_argument("--cases", default=None, metavar="PATH",
+                 help="test-case CSV in the authors' schema (default: the generated 240-case set)")
+  p.add_argument("--test-objects", type=_positive, default=None, metavar="K",
+                 help="test only the first K objects of each type (8 wrist-error cases each; default: all)")
+  p.add_argument("--out", default=None, metavar="DIR", help="run directory (default runs/<preset>)")
+  p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                 help="override any config field, e.g. --set sac.learning_rate=3e-4 (repeatable; applied after the "
+                      "preset and the options above)")
+  p.add_argument("--preset", choices=tuple(PRESETS), default="paper",
+                 help="defaults for the options above (default: paper)")
+  p.add_argument("--resume", action="store_true",
+                 help="continue the unfinished run in --out from its last checkpoints (give the original options)")
+  p.add_argument("--force", action="store_true", help="overwrite a run (finished or not) in --out")
+  p.add_argument("--compile-cache", default=None, metavar="DIR",
+                 help="JAX persistent compilation cache ('off' to disable; default $MJX_GRASP_JAX_CACHE or "
+                      "~/.cache/mjx_grasp/jax)")
+  p.add_argument("--quiet", action="store_true", help="print only warnings and the final line")
+  return p
+
+
+def spec_from_args(args: argparse.Namespace) -> SweepSpec:
+  """The SweepSpec of parsed arguments (preset defaults filled in).
+
+  Raises:
+    UserError: an unknown configuration name.
+  """
+  preset = PRESETS[args.preset]
+  if args.configs is not None:
+    configs = parse_configs(args.configs)
+    experiments = ("rewards", "sensing")
+  elif args.experiment is None and preset.configs is not None:
+    configs, experiments = preset.configs, ("rewards", "sensing")
+  else:
+    experiment = args.experiment or "all"
+    configs = EXPERIMENT_CONFIGS[experiment]
+    experiments = ("rewards", "sensing") if experiment == "all" else (experiment,)
+  seeds = args.seeds if args.seeds is not None else preset.seeds
+  steps = args.steps if args.steps is not None else preset.steps
+  envs = args.envs_per_model if args.envs_per_model is not None else preset.envs_per_model
+  overrides = (*preset.overrides, f"sac.total_env_steps={steps}", f"sac.num_envs={envs}", *args.set)
+  test_objects = args.test_objects if args.test_objects is not None else preset.test_objects
+  return SweepSpec(configs=tuple(configs), seeds=tuple(range(seeds)), base_seed=args.base_seed,
+                   overrides=tuple(overrides), cases=args.cases, test_objects=test_objects,
+                   experiments=tuple(experiments), preset=args.preset)
+
+
+def _setup_compile_cache(option: str | None) -> None:
+  import jax
+
+  if option == "off" or (option is None and jax.config.jax_compilation_cache_dir):
+    return  # off, or already set by the embedding program (e.g. the tests)
+  path = option or os.environ.get("MJX_GRASP_JAX_CACHE") or str(Path.home() / ".cache" / "mjx_grasp" / "jax")
+  jax.config.update("jax_compilation_cache_dir", path)
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = None,
+         on_chunk: Callable[[ChunkProgress], None] | None = None) -> int:
+  """Command-line entry point; returns the exit code.
+
+  Args:
+    argv: arguments (default ``sys.argv[1:]``).
+    stop_after_chunks: see :func:`run_sweep` (tests only; the run stops as if interrupted, exit code 130).
+    on_chunk: see :func:`run_sweep`.
+  """
+  argv = list(sys.argv[1:] if argv is None else argv)
+  parser = build_parser()
+  args = parser.parse_args(argv)
+  say = (lambda line: None) if args.quiet else (lambda line: print(line, flush=True))
+  out = args.out or os.path.join("runs", args.preset)
+  try:
+    spec = spec_from_args(args)
+    if args.cases is not None and not os.path.isfile(args.cases):
+      raise UserError(f"--cases {args.cases}: no such file")
+    _setup_compile_cache(args.compile_cache)
+    run_sweep(spec, out, resume=args.resume, force=args.force, command=["python", "-m", "mjx_grasp.sweep", *argv],
+              say=say, on_chunk=on_chunk, stop_after_chunks=stop_after_chunks)
+  except (UserError, RunExistsError, RunMismatchError) as e:
+    print(f"{parser.prog}: error: {e}", file=sys.stderr)
+    return 2
+  except KeyboardInterrupt as e:
+    print(f"{parser.prog}: interrupted ({e or 'Ctrl-C'}); finished chunks are checkpointed in {out}: continue with "
+          "the same options and --resume", file=sys.stderr)
+    return 130
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
