@@ -73,9 +73,9 @@ def _memory(compiled, batch: int) -> dict:
 
 
 def _estimated_bytes_per_grasp(itemsize: int, matmul: bool) -> float:
-  """Arrays alive per hull: triple differences (3 x 3 x T, only when formed by matmul), u (3 x T), max/min/cand."""
+  """Arrays alive per hull: triple differences (2 x 3 x T, only when formed by matmul), u (3 x T), max/min/cand."""
   t = M.hull_primitive_count(NUM_CONTACTS, NUM_EDGES)["triples"]
-  per_hull = (9 * t if matmul else 0) + 3 * t + 3 * t
+  per_hull = (6 * t if matmul else 0) + 3 * t + 3 * t
   return 2 * per_hull * itemsize
 
 
@@ -136,6 +136,7 @@ def device_info() -> dict:
   return {"platform": dev.platform, "device": getattr(dev, "device_kind", str(dev)),
           "num_devices": jax.device_count(), "jax": jax.__version__, "jaxlib": jaxlib_version, "numpy": np.__version__,
           "python": platform.python_version(), "cpu_count": os.cpu_count(),
+          "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
           "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
 
 
@@ -143,7 +144,7 @@ def main(argv: list[str] | None = None) -> dict:
   parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
   parser.add_argument("--out", required=True, help="output directory (metrics.json is written there)")
   parser.add_argument("--batch", type=int, nargs="+", default=None,
-                      help="batch sizes (default: 64 256 1024 on CPU, 1024 8192 65536 262144 elsewhere)")
+                      help="batch sizes (default: 64 256 1024 on CPU, 1024 8192 65536 131072 elsewhere)")
   parser.add_argument("--repeats", type=int, default=5, help="timed calls per batch size (after one warm-up)")
   parser.add_argument("--qhull-grasps", type=int, default=2000, help="grasps for the qhull peer")
   parser.add_argument("--select", nargs="+", default=["gather", "matmul"], choices=["auto", "gather", "matmul"],
@@ -156,7 +157,7 @@ def main(argv: list[str] | None = None) -> dict:
     jax.config.update("jax_enable_x64", True)
   dtype = np.float64 if args.x64 else np.float32
   backend = jax.default_backend()
-  batches = args.batch or ([64, 256, 1024] if backend == "cpu" else [1024, 8192, 65536, 262144])
+  batches = args.batch or ([64, 256, 1024] if backend == "cpu" else [1024, 8192, 65536, 131072])
   n_data = max(max(batches), args.qhull_grasps)
   g = random_grasps(n_data)
   print(f"device: {jax.devices()[0]} ({backend}), jax {jax.__version__}, dtype {np.dtype(dtype).name}", flush=True)
@@ -188,7 +189,12 @@ def main(argv: list[str] | None = None) -> dict:
       for batch in batches:
         d = _device_arrays({k: v[:batch] for k, v in g.items()}, dtype)
         eps_args = (d["positions"], d["normals"], d["mask"], d["center"])
-        r = time_fn(jax.vmap(_epsilons), eps_args, args.repeats)
+        try:
+          r = time_fn(jax.vmap(_epsilons), eps_args, args.repeats)
+        except Exception as err:  # noqa: BLE001 - e.g. out of device memory: record it and go on
+          results.append({"select": select, "batch": batch, "metric": "epsilon_f+epsilon_tau", "error": repr(err)})
+          print(f"  {select:6s} batch {batch:7d}: failed: {err!r}"[:300], flush=True)
+          continue
         row = {"select": select, "uses_matmul": matmul, "batch": batch, "metric": "epsilon_f+epsilon_tau",
                "compile_s": r["compile_s"], "median_s": r["median_s"], "best_s": r["best_s"],
                "grasps_per_s": batch / r["median_s"], "speedup_vs_qhull_1core": batch / r["median_s"]
@@ -200,7 +206,12 @@ def main(argv: list[str] | None = None) -> dict:
               f"temp {row.get('temp_bytes_per_grasp', float('nan')) / 1e3:.0f} kB/grasp", flush=True)
         if not args.no_quality:
           q_args = (d["positions"], d["normals"], d["forces"], d["mask"], d["center"], d["wrenches"])
-          rq = time_fn(jax.vmap(_quality), q_args, args.repeats)
+          try:
+            rq = time_fn(jax.vmap(_quality), q_args, args.repeats)
+          except Exception as err:  # noqa: BLE001
+            results.append({"select": select, "batch": batch, "metric": "grasp_quality", "error": repr(err)})
+            print(f"  {select:6s} batch {batch:7d}: grasp_quality failed: {err!r}"[:300], flush=True)
+            continue
           results.append({"select": select, "uses_matmul": matmul, "batch": batch, "metric": "grasp_quality",
                           "compile_s": rq["compile_s"], "median_s": rq["median_s"], "best_s": rq["best_s"],
                           "grasps_per_s": batch / rq["median_s"], **_memory(rq["compiled"], batch)})

@@ -63,6 +63,7 @@ _INSIDE_ULPS = 64.0
 # Relative singular-value cutoff of the grasp-matrix pseudoinverse, in machine epsilons. A constant (not numpy's
 # max(M, N) * eps) keeps delta_task independent of how many padded slots the grasp carries.
 _PINV_ULPS = 256.0
+_HIGHEST = jax.lax.Precision.HIGHEST
 
 
 @jax.tree_util.register_dataclass
@@ -392,8 +393,9 @@ def _facet_candidates(points: jax.Array, valid: jax.Array, scale: jax.Array,
                       matmul: bool) -> tuple[jax.Array, jax.Array]:
   """Per point triple t with unit normal u_t: (min(h(u_t), h(-u_t)), or +inf if degenerate; h(u_t) <= h(-u_t)).
 
-  ``matmul`` selects how the triples are formed (see _TRIPLE_SELECT). Everything is laid out component-first, (3, T) rather than (T, 3): XLA:CPU runs loops over a
-  trailing axis of length 3 an order of magnitude slower than flat (T,) loops.
+  ``matmul`` selects how the triples are formed (see _TRIPLE_SELECT). Everything is laid out component-first,
+  (3, T) rather than (T, 3): XLA:CPU runs loops over a trailing axis of length 3 an order of magnitude slower than
+  flat (T,) loops.
   """
   num = points.shape[0]
   dtype = points.dtype
@@ -402,9 +404,8 @@ def _facet_candidates(points: jax.Array, valid: jax.Array, scale: jax.Array,
   if matmul:
     sel = jnp.asarray(_triple_selectors(num, jnp.dtype(dtype).name))
     # HIGHEST: the products are by 0 and +-1 and must stay exact; TF32 or bf16 passes would round the points.
-    hp = jax.lax.Precision.HIGHEST
-    ab, ac = (jnp.matmul(pt, sel[q], precision=hp) for q in range(2))
-    in_use = jnp.matmul(valid.astype(dtype), sel[2], precision=hp) > 2.5
+    ab, ac = (jnp.matmul(pt, sel[q], precision=_HIGHEST) for q in range(2))
+    in_use = jnp.matmul(valid.astype(dtype), sel[2], precision=_HIGHEST) > 2.5
   else:
     i, j, k = _triples(num)
     pa = pt[:, i]
@@ -663,7 +664,8 @@ def _grasp_matrix(positions, normals, center, mask):
   keep = prep.active & _rows_finite(jnp.asarray(positions).astype(prep.dtype))
   frames = _contact_frames(normals.astype(prep.dtype))
   r = prep.positions - prep.center[None, :]
-  blocks = jnp.concatenate([frames, _skew(r) @ frames], axis=1)  # (n, 6, 3)
+  # HIGHEST everywhere a matmul touches metric data: on GPUs the default may round float32 operands to TF32.
+  blocks = jnp.concatenate([frames, jnp.matmul(_skew(r), frames, precision=_HIGHEST)], axis=1)  # (n, 6, 3)
   blocks = jnp.where(keep[:, None, None], blocks, 0)
   return jnp.transpose(blocks, (1, 0, 2)).reshape(6, 3 * normals.shape[0])
 
@@ -731,7 +733,7 @@ def _task_forces(prep: _Prepared, task_wrenches: jax.Array) -> jax.Array:
   g = jnp.transpose(blocks, (1, 0, 2)).reshape(6, 3 * n)
   rtol = _PINV_ULPS * jnp.finfo(prep.dtype).eps
   g_pinv = jnp.linalg.pinv(g, rtol=rtol)  # (3n, 6)
-  return (task_wrenches @ g_pinv.T).reshape(-1, n, 3)
+  return jnp.matmul(task_wrenches, g_pinv.T, precision=_HIGHEST).reshape(-1, n, 3)
 
 
 def _as_task_wrenches(task_wrenches: ArrayLike, dtype: Any) -> jax.Array:

@@ -733,12 +733,12 @@ def test_gather_and_matmul_triple_selection_agree(monkeypatch):
 
 
 def test_grasp_quality_is_a_typed_pytree():
-  g = random_grasps(43, 3)
+  g, _ = _standardize(random_grasps(43, 3))
   q = _quality_fn()(*as_jax(g, np.float32), 1.0)
   assert isinstance(q, M.GraspQuality)
   assert len(jax.tree_util.tree_leaves(q)) == 9
-  assert q.epsilon_f.shape == (3,) and q.num_contacts.dtype == jnp.int32 and q.finite_input.dtype == jnp.bool_
-  r = q.replace(delta_task=jnp.zeros(3))
+  assert q.epsilon_f.shape == (16,) and q.num_contacts.dtype == jnp.int32 and q.finite_input.dtype == jnp.bool_
+  r = q.replace(delta_task=jnp.zeros(16))
   assert isinstance(r, M.GraspQuality) and np.all(np.asarray(r.delta_task) == 0)
   assert np.array_equal(np.asarray(r.epsilon_f), np.asarray(q.epsilon_f))
 
