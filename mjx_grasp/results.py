@@ -16,8 +16,8 @@ Layout of a run directory ``DIR``::
 A *group* is a set of configurations that share every static setting (shapes included) and train as one
 model-batched program; its name is the ``+``-joined names of its configurations.
 
-Only the standard library (and, for device names, jax) is used here, so a run directory can be inspected without
-MuJoCo. Every table is written to a temporary file and renamed into place, so an interrupted write never leaves a
+Only the standard library and numpy (and, for device names, jax) are used here, so a run directory can be inspected
+without MuJoCo. Every table is written to a temporary file and renamed into place, so an interrupted write never leaves a
 half file that a resume would read.
 """
 
@@ -36,6 +36,8 @@ import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 CONFIG_JSON = "config.json"
 TRAIN_EPISODES_CSV = "train_episodes.csv"
@@ -127,13 +129,17 @@ def now() -> str:
 
 
 def format_value(v: Any) -> str:
-  """CSV text of one cell: bools as 0/1 (as the stats module reads them), floats with full precision."""
-  if isinstance(v, bool) or type(v).__name__ == "bool_":
+  """CSV text of one cell: bools as 0/1 (as the stats module reads them), floats with full precision.
+
+  numpy scalars are written as the Python value they hold (``np.float32(0.1)`` as ``0.10000000149011612``, the
+  float64 it reads back as).
+  """
+  if isinstance(v, np.generic):
+    v = v.item()
+  if isinstance(v, bool):
     return "1" if v else "0"
-  if isinstance(v, float) or type(v).__name__ in ("float32", "float64", "float16"):
-    return repr(float(v))
-  if hasattr(v, "item") and not isinstance(v, (str, bytes)):
-    return format_value(v.item())
+  if isinstance(v, float):
+    return repr(v)
   return str(v)
 
 

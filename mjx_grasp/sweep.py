@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+# MuJoCo, brax and the modules built on them are imported inside the functions that need them, so that --help and
+# option errors answer without loading them.
 from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
 from mjx_grasp.config import Config
@@ -82,6 +84,7 @@ class Preset:
     envs_per_model: parallel envs per model (``sac.num_envs``).
     configs: configurations, or None for the experiment's.
     test_objects: objects of each type in the test set (all 8 wrist-error cases each), or None for all.
+    test_cases: test cases kept, evenly spaced (after ``test_objects``), or None for all.
     overrides: ``key=value`` config overrides applied before the command line's ``--set``.
     description: one line for ``--help``.
   """
@@ -91,6 +94,7 @@ class Preset:
   envs_per_model: int
   configs: tuple[str, ...] | None = None
   test_objects: int | None = None
+  test_cases: int | None = None
   overrides: tuple[str, ...] = ()
   description: str = ""
 
@@ -98,13 +102,15 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     "paper": Preset(seeds=40, steps=25_000, envs_per_model=32,
                     description="the paper's protocol: 40 seeds, 25,000 steps, 32 envs per model, 240 test cases"),
-    # Tiny but real: the full env and SAC at toy network and batch sizes. Both configurations share one group, so
-    # one compilation trains all 4 models; a few episodes per model end within the budget.
+    # Tiny but real: the full env and SAC at toy network and batch sizes, on physics at half the paper's rate (the
+    # CPU cost is almost all physics). Both configurations share one group, so one compilation trains all 4 models;
+    # every env ends its first episode within the budget.
     "smoke": Preset(
-        seeds=2, steps=96, envs_per_model=2, configs=("eps_delta", "beta"), test_objects=1,
-        overrides=("sac.hidden_layers=(32,32)", "sac.batch_size=16", "sac.learning_starts=16",
-                   "sac.grad_steps_per_iter=2", "sac.checkpoint_every_iters=24"),
-        description="a CPU-sized run (2 configurations x 2 seeds, 96 steps, 24 test cases) that finishes in minutes"),
+        seeds=2, steps=64, envs_per_model=2, configs=("eps_delta", "beta"), test_cases=6,
+        overrides=("sim.timestep=1/240", "sac.hidden_layers=(32,32)", "sac.batch_size=16", "sac.learning_starts=16",
+                   "sac.grad_steps_per_iter=4", "sac.checkpoint_every_iters=16"),
+        description="a CPU-sized run (2 configurations x 2 seeds, 64 steps, 6 test cases, physics at 1/240 s) that "
+                    "finishes in minutes"),
 }
 
 
@@ -131,6 +137,7 @@ class SweepSpec:
     overrides: config overrides applied to every configuration, in order (preset's, then options, then ``--set``).
     cases: test-case file, or None for the generated 240-case set.
     test_objects: objects per type kept from the test set (None: all).
+    test_cases: number of test cases kept, evenly spaced over the (object-subset) set (None: all).
     experiments: CLI experiment names whose statistics are computed (restricted to the configurations run).
     preset: preset name.
   """
@@ -141,6 +148,7 @@ class SweepSpec:
   overrides: tuple[str, ...] = ()
   cases: str | None = None
   test_objects: int | None = None
+  test_cases: int | None = None
   experiments: tuple[str, ...] = ("rewards", "sensing")
   preset: str = "paper"
 
@@ -258,12 +266,26 @@ def make_groups(cfgs: Mapping[str, Config], seeds: Sequence[int]) -> list[Group]
   return groups
 
 
-def select_test_cases(test_set: Any, objects_per_type: int | None) -> np.ndarray:
-  """Row indices of the test cases to run: every row, or those of the first ``objects_per_type`` objects per type.
+def select_test_cases(test_set: Any, objects_per_type: int | None, num_cases: int | None = None) -> np.ndarray:
+  """Row indices of the test cases to run.
 
-  An object is a distinct (type, dimensions, mass); its rows keep their file order, so case ids stay the rows of the
-  full file.
+  Args:
+    test_set: the TestSet.
+    objects_per_type: keep the rows of the first this many objects of each type (None: all). An object is a
+      distinct (type, dimensions, mass).
+    num_cases: then keep this many rows, evenly spaced in file order (None: all). In the generated set's order
+      (spheres, cylinders, boxes, cases A..H per object), 3 rows are one case of each type.
+
+  Returns:
+    (N,) increasing row indices; case ids stay the rows of the full file.
   """
+  rows = _object_rows(test_set, objects_per_type)
+  if num_cases is not None and num_cases < len(rows):
+    rows = rows[np.unique(np.round(np.linspace(0, len(rows) - 1, num_cases)).astype(np.int64))]
+  return rows
+
+
+def _object_rows(test_set: Any, objects_per_type: int | None) -> np.ndarray:
   n = len(test_set)
   if objects_per_type is None:
     return np.arange(n)
@@ -292,14 +314,15 @@ def load_test_cases(spec: SweepSpec):
   from mjx_grasp import cases as cases_lib
 
   test_set = cases_lib.load_test_cases(spec.cases) if spec.cases else cases_lib.generate_test_set()
-  rows = select_test_cases(test_set, spec.test_objects)
+  rows = select_test_cases(test_set, spec.test_objects, spec.test_cases)
   full = test_set.to_grasp_cases(as_numpy=True)
   sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[rows], full)
   digest = hashlib.sha256()
   for leaf in jax.tree_util.tree_leaves(sub):
     digest.update(np.ascontiguousarray(leaf).tobytes())
   info = {"source": str(spec.cases) if spec.cases else "generated (cases.generate_test_set, seed 2022)",
-          "n_cases": int(len(rows)), "objects_per_type": spec.test_objects, "sha256": digest.hexdigest()}
+          "n_cases": int(len(rows)), "objects_per_type": spec.test_objects, "num_cases": spec.test_cases,
+          "sha256": digest.hexdigest()}
   return jax.tree_util.tree_map(jnp.asarray, sub), info
 
 
@@ -484,7 +507,7 @@ class ChunkProgress:
     env_rate = self.chunk_env_steps / max(self.chunk_seconds, 1e-9)
     grad_rate = self.chunk_grad_steps / max(self.chunk_seconds, 1e-9)
     pct = 100.0 * self.env_steps / max(self.budget, 1)
-    note = " (incl. compile)" if self.compiled else ""
+    note = " (first chunk of this process: includes any compilation)" if self.compiled else ""
     return (f"[{self.group_index}/{self.num_groups} {self.group}] chunk {self.chunk} (cap {self.max_chunks}), "
             f"iter {self.iteration}: env steps {self.env_steps:,}/{self.budget:,} ({pct:.0f}%), "
             f"{env_rate:,.0f} env steps/s, {grad_rate:,.0f} grad steps/s{note}, "
@@ -899,6 +922,8 @@ def build_parser() -> argparse.ArgumentParser:
                  help="test-case CSV in the authors' schema (default: the generated 240-case set)")
   p.add_argument("--test-objects", type=_positive, default=None, metavar="K",
                  help="test only the first K objects of each type (8 wrist-error cases each; default: all)")
+  p.add_argument("--test-cases", type=_positive, default=None, metavar="N",
+                 help="test only N cases, evenly spaced over the test set (after --test-objects; default: all)")
   p.add_argument("--out", default=None, metavar="DIR", help="run directory (default runs/<preset>)")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="override any config field, e.g. --set sac.learning_rate=3e-4 (repeatable; applied after the "
@@ -936,8 +961,9 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
   envs = args.envs_per_model if args.envs_per_model is not None else preset.envs_per_model
   overrides = (*preset.overrides, f"sac.total_env_steps={steps}", f"sac.num_envs={envs}", *args.set)
   test_objects = args.test_objects if args.test_objects is not None else preset.test_objects
+  test_cases = args.test_cases if args.test_cases is not None else preset.test_cases
   return SweepSpec(configs=tuple(configs), seeds=tuple(range(seeds)), base_seed=args.base_seed,
-                   overrides=tuple(overrides), cases=args.cases, test_objects=test_objects,
+                   overrides=tuple(overrides), cases=args.cases, test_objects=test_objects, test_cases=test_cases,
                    experiments=tuple(experiments), preset=args.preset)
 
 
@@ -963,7 +989,10 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
   argv = list(sys.argv[1:] if argv is None else argv)
   parser = build_parser()
   args = parser.parse_args(argv)
-  say = (lambda line: None) if args.quiet else (lambda line: print(line, flush=True))
+  def say(line: str) -> None:
+    if not args.quiet or "WARNING" in line or line.startswith("done in"):
+      print(line, flush=True)
+
   out = args.out or os.path.join("runs", args.preset)
   try:
     spec = spec_from_args(args)

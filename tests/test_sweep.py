@@ -1,0 +1,180 @@
+"""The sweep CLI end to end on CPU: one tiny sweep, the same sweep interrupted and resumed, and the user errors.
+
+Every sweep here runs in this process through ``sweep.main`` with the same sizes, so the jitted training and test
+programs are compiled once (``sweep.programs`` keeps them per static configuration) and reused by the interrupted
+and resumed runs. The sizes are the smallest that still end at least one training episode per model: 2
+configurations of one group (eps_delta and beta) x 2 seeds, one env per model, a 3-step refine stage and 3 test
+cases, one of each object type.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from mjx_grasp import results as results_lib
+from mjx_grasp import stats as stats_lib
+from mjx_grasp import sweep
+
+CONFIGS = ("eps_delta", "beta")
+SEEDS = 2
+TEST_CASES = 3
+CHUNK = 8
+STEPS = 8
+
+# The smoke preset made smaller still: one env per model, an 8-step budget, a 3-step refine stage and a 2-step lift
+# and hold, and physics at 1/120 s (a quarter of the paper's rate; the CPU cost is almost all physics).
+ARGS = [
+    "--preset", "smoke", "--configs", ",".join(CONFIGS), "--seeds", str(SEEDS), "--steps", str(STEPS),
+    "--envs-per-model", "1", "--test-cases", str(TEST_CASES),
+    "--set", "sim.timestep=1/120", "--set", "env.refine_steps=3", "--set", "env.lift_steps=2",
+    "--set", "env.hold_steps=2", "--set", f"sac.checkpoint_every_iters={CHUNK}", "--set", "sac.max_iterations=64",
+    "--set", "sac.learning_starts=4", "--set", "sac.batch_size=8",
+]
+
+
+def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+  with open(path, newline="") as f:
+    reader = csv.DictReader(f)
+    return list(reader.fieldnames or []), list(reader)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory) -> Path:
+  out = tmp_path_factory.mktemp("sweep") / "full"
+  assert sweep.main([*ARGS, "--out", str(out)]) == 0
+  return out
+
+
+@pytest.fixture(scope="module")
+def resumed_run(full_run, tmp_path_factory) -> dict:
+  """The same sweep stopped after its first checkpointed chunk, checked for refusals, then resumed."""
+  out = tmp_path_factory.mktemp("sweep") / "resumed"
+  seen = []
+  code = sweep.main([*ARGS, "--out", str(out)], stop_after_chunks=1, on_chunk=seen.append)
+  run = results_lib.RunDir(out)
+  state = {"interrupt_code": code, "chunks_seen": len(seen), "finished_after_interrupt": run.is_finished(),
+           "checkpoints_after_interrupt": [c for c, _ in run.checkpoints("eps_delta+beta")]}
+  # An unfinished run is neither overwritten nor resumed with different settings.
+  state["rerun_code"] = sweep.main([*ARGS, "--out", str(out)])
+  state["mismatch_code"] = sweep.main([*ARGS, "--seeds", str(SEEDS + 1), "--out", str(out), "--resume"])
+  state["resume_code"] = sweep.main([*ARGS, "--out", str(out), "--resume"])
+  state["out"] = out
+  return state
+
+
+def test_artifacts(full_run):
+  run = results_lib.RunDir(full_run)
+  assert run.is_finished()
+  for p in (run.config_path, run.train_episodes_path, run.test_results_path, run.stats_path, run.report_path):
+    assert p.is_file() and p.stat().st_size > 0, p
+  cfg = json.loads(run.config_path.read_text())
+  assert cfg["total_env_steps"] == STEPS and cfg["cases"]["n_cases"] == TEST_CASES
+  assert cfg["configs"] == list(CONFIGS) and cfg["seeds"] == list(range(SEEDS))
+  assert {"jax", "jaxlib", "mujoco", "brax", "flax", "optax", "python", "device_kind"} <= set(cfg["versions"])
+  assert "revision" in cfg["git"]
+  assert cfg["config"]["beta"]["env"]["reward"]["framework"] == "beta"
+  assert cfg["config"]["eps_delta"]["sac"]["num_envs"] == 1
+
+
+def test_test_results_schema(full_run):
+  header, rows = _rows(full_run / "test_results.csv")
+  expected = ["config", "reward", "sensing", "seed", "case_id", "object_type", "wrist_case", "lift_success",
+              "hold_success", "episode_length", "nonfinite", "invalid", "knocked_retries", "final_epsilon_f",
+              "final_epsilon_tau", "final_delta_cur", "final_delta_task"]
+  assert set(expected) <= set(header)
+  assert header[:4] == ["config", "reward", "sensing", "seed"]
+  assert len(rows) == len(CONFIGS) * SEEDS * TEST_CASES
+  keys = {(r["config"], r["seed"], r["case_id"]) for r in rows}
+  assert len(keys) == len(rows)
+  assert {r["object_type"] for r in rows} == {"box", "cylinder", "sphere"}
+  for r in rows:
+    assert r["lift_success"] in ("0", "1") and r["hold_success"] in ("0", "1")
+    assert r["sensing"] == "full" and r["reward"] == r["config"]
+  table = stats_lib.load_test_results(full_run / "test_results.csv")
+  assert table["seed"].dtype.kind == "i"
+
+
+def test_train_episodes(full_run):
+  header, rows = _rows(full_run / "train_episodes.csv")
+  assert set(stats_lib.TRAIN_REQUIRED_COLUMNS) <= set(header)
+  assert set(sweep.TRAIN_COLUMNS) == set(header)
+  done = json.loads((full_run / "DONE").read_text())
+  # The rows are the logged episodes; the counter is the train state's own count of ended episodes.
+  assert len(rows) == done["groups"]["eps_delta+beta"]["episodes"] == done["train_episodes"]
+  per_model = {}
+  for r in rows:
+    per_model.setdefault((r["config"], r["seed"]), []).append(int(r["episode"]))
+  assert set(per_model) == {(c, str(s)) for c in CONFIGS for s in range(SEEDS)}, "every model ends an episode"
+  for eps in per_model.values():
+    assert eps == list(range(len(eps))), "episodes numbered 0, 1, ... per model across chunks"
+  for r in rows:
+    assert r["object_type"] in ("box", "cylinder", "sphere")
+    assert 0 < int(r["env_step"]) <= STEPS
+
+
+def test_stats_figures_report(full_run):
+  s = json.loads((full_run / "stats.json").read_text())
+  test = s["experiments"]["reward"]["tests"]["eps_delta>beta"]
+  assert {"statistic", "pvalue", "n", "mean_a", "mean_b"} <= set(test)
+  assert test["n"] + test["n_dropped_nonfinite"] <= SEEDS * TEST_CASES
+  assert "sensing" not in s["experiments"], "an experiment with one framework run is left out"
+  assert 0.0 <= s["evaluation"]["fraction_knocked_retry"] <= 1.0
+  figures = sorted((full_run / "figures").glob("*.png"))
+  assert figures
+  for f in figures:
+    data = f.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 1000, f
+  report = (full_run / "report.md").read_text()
+  assert "83.6" in report
+  assert "figures/" in report
+
+
+def test_resume_reproduces(full_run, resumed_run):
+  assert resumed_run["interrupt_code"] == 130
+  assert resumed_run["chunks_seen"] == 1
+  assert not resumed_run["finished_after_interrupt"]
+  assert resumed_run["checkpoints_after_interrupt"] == [1]
+  assert resumed_run["rerun_code"] == 2, "an unfinished run is not overwritten without --resume or --force"
+  assert resumed_run["mismatch_code"] == 2, "a resume with other settings is refused"
+  assert resumed_run["resume_code"] == 0
+  out = resumed_run["out"]
+  for name in ("test_results.csv", "train_episodes.csv"):
+    assert (out / name).read_text() == (full_run / name).read_text(), name
+
+
+def test_refuses_finished_run(full_run, capsys):
+  assert sweep.main([*ARGS, "--out", str(full_run)]) == 2
+  assert "finished run" in capsys.readouterr().err
+  assert sweep.main([*ARGS, "--out", str(full_run), "--resume"]) == 0  # nothing to do
+
+
+def test_user_errors(tmp_path, capsys):
+  assert sweep.main(["--configs", "eps_delta,nonsense", "--out", str(tmp_path / "x")]) == 2
+  err = capsys.readouterr().err
+  assert "unknown configuration 'nonsense'" in err and "eps_delta" in err
+  assert sweep.main(["--set", "env.reward.mu=abc", "--out", str(tmp_path / "x")]) == 2
+  assert "error" in capsys.readouterr().err
+  assert sweep.main(["--set", "env.sensing.framework=full", "--out", str(tmp_path / "x")]) == 2
+  assert "--configs" in capsys.readouterr().err
+  with pytest.raises(SystemExit) as e:
+    sweep.main(["--experiment", "nonsense"])
+  assert e.value.code == 2
+  assert not (tmp_path / "x").exists(), "nothing is written for a user error"
+
+
+def test_run_dir_compatibility(tmp_path):
+  run = results_lib.RunDir(tmp_path / "r")
+  run.path.mkdir()
+  run.write_config({"seeds": [0, 1], "config": {"a": {"sac": {"lr": 1e-4}}}, "versions": {"jax": "1"}})
+  run.check_compatible({"seeds": [0, 1], "config": {"a": {"sac": {"lr": 1e-4}}}, "versions": {"jax": "2"}})
+  with pytest.raises(results_lib.RunMismatchError, match=r"config\.a\.sac\.lr"):
+    run.check_compatible({"seeds": [0, 1], "config": {"a": {"sac": {"lr": 3e-4}}}})
+  for chunk in (1, 2, 3):
+    run.checkpoint_path("g", chunk).mkdir(parents=True)
+  run.prune_checkpoints("g")
+  assert [c for c, _ in run.checkpoints("g")] == [2, 3]
+  assert run.latest_checkpoint("g")[0] == 3
