@@ -68,18 +68,8 @@ def run(env: GraspEnv, cases: GraspCase, key: jax.Array, *, policy: PolicyFn = z
     keys = jax.vmap(lambda k: jax.random.split(k, n))(jax.random.split(key, m))
   else:
     keys = jax.random.split(key, n)
-  state = reset(keys, cases, env_params)
-  t0 = time.time()
-  for i in range(max_periods):
-    state = step(state, policy_params, env_params)
-    if i % 5 == 4 or i == max_periods - 1:
-      frac = float(jnp.mean(state.done))
-      if progress:
-        rate = (i + 1) * state.done.size / max(time.time() - t0, 1e-9)
-        print(f"  eval period {i + 1}: {frac:.1%} episodes done, {rate:,.0f} env-periods/s", flush=True)
-      if frac == 1.0:
-        break
-  return state
+  return run_keyed(env, cases, keys, policy_params=policy_params, env_params=env_params, fns=(reset, step),
+                   progress=progress, max_periods=max_periods)
 
 
 def records(state: EnvState) -> dict[str, np.ndarray]:
@@ -101,7 +91,7 @@ def records(state: EnvState) -> dict[str, np.ndarray]:
 
 def run_keyed(env: GraspEnv, cases: GraspCase, keys: jax.Array, *, policy_params, env_params: EnvParams, fns,
               progress: bool | Callable[[str], None] = True, max_periods: int = MAX_PERIODS) -> EnvState:
-  """``run`` over models with explicit reset keys, so a model's episodes do not depend on the batch it is in.
+  """``run`` with explicit reset keys (over models: a model's episodes then do not depend on the batch it is in).
 
   Args:
     env: the env.
