@@ -32,9 +32,6 @@ TICKS_PER_STEP = 20
 #: Approach: the hand starts this far behind the grasp pose along its approach axis and servos in over this time.
 APPROACH_DISTANCE = 0.05
 APPROACH_TICKS = 30
-SETTLE_TICKS = 30  # 0.5 s
-CLOSE_PERIOD_TICKS = 3  # 20 Hz
-CLOSE_TIMEOUT_TICKS = 360  # 6 s
 OBS_WINDOW = 0.025
 
 
@@ -275,7 +272,8 @@ class GraspEnv:
     alpha = jnp.clip((st["phase_tick"] + 1) / APPROACH_TICKS, 0.0, 1.0)
     start, final = st["approach_pose"], st["wrist_pose"]
     approach_pose = final.at[:3, 3].set(start[:3, 3] + alpha * (final[:3, 3] - start[:3, 3]))
-    close_now = in_close & (st["phase_tick"] % CLOSE_PERIOD_TICKS == 0)
+    close_period = max(1, int(round(ecfg.close_period / TICK)))  # 3 ticks: 20 Hz
+    close_now = in_close & (st["phase_tick"] % close_period == 0)
     motor = jnp.where(close_now & ~st["touched"], st["motor"] + ecfg.close_increment, st["motor"])
     motor = jnp.clip(motor, 0.0, hand.MOTOR_MAX)
     lift_rate = ecfg.lift_height / (ecfg.lift_steps * TICKS_PER_STEP)
@@ -298,8 +296,8 @@ class GraspEnv:
     # OI §3.1 step 6: stop once every finger touched (or touched / is past 3.5 rad), or after 6 s.
     tick_next = st["phase_tick"] + 1
     approach_done = in_approach & (tick_next >= APPROACH_TICKS)
-    close_done = in_close & (jnp.all(touched | (motor >= 3.5)) | (tick_next >= CLOSE_TIMEOUT_TICKS))
-    settle_done = in_settle & (tick_next >= SETTLE_TICKS)
+    close_done = in_close & (jnp.all(touched | (motor >= 3.5)) | (tick_next >= round(ecfg.close_timeout / TICK)))
+    settle_done = in_settle & (tick_next >= max(1, int(round(ecfg.settle_time / TICK))))
     new_stage = jnp.select([approach_done, close_done], [Stage.CLOSE, Stage.SETTLE], stage)
     # SETTLE stays until the period ends; the env then starts refining (or retries after a knock-over).
     phase_tick = jnp.where(new_stage != stage, 0, tick_next)
