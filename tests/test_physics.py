@@ -131,6 +131,9 @@ def _c_pad_forces(m, d):
   f6 = np.zeros(6)
   for i in range(d.ncon):
     c = d.contact[i]
+    # Only active contacts carry constraint force (a candidate inside the margin but apart has no valid efc row).
+    if c.efc_address < 0 or c.dist - c.includemargin >= 0:
+      continue
     for p, g in enumerate(idx.pad_geoms):
       if {c.geom1, c.geom2} & {g} and ({c.geom1, c.geom2} & set(idx.object_geoms)):
         mujoco.mj_contactForce(m, d, i, f6)
