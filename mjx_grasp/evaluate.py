@@ -41,14 +41,30 @@ def _episode_fns(env: GraspEnv, policy: PolicyFn):
   return reset, step
 
 
-def make_batched(env: GraspEnv, policy: PolicyFn, *, over_models: bool):
-  """Jitted reset/step over cases (and over models when ``over_models``)."""
+def make_batched(env: GraspEnv, policy: PolicyFn, *, over_models: bool, mesh: jax.sharding.Mesh | None = None):
+  """Jitted reset/step over cases (and over models when ``over_models``).
+
+  Args:
+    env: the env.
+    policy: ``policy(policy_params, obs) -> action``.
+    over_models: add a leading model axis (keys, policy and env parameters, states).
+    mesh: with ``over_models``, a one-axis mesh (``train.model_mesh``) whose devices each step their own block of
+      models, on every case (the cases are replicated); the number of models must be a multiple of its size.
+  """
   reset, step = _episode_fns(env, policy)
   reset_c = jax.vmap(reset, in_axes=(0, 0, None))
   step_c = jax.vmap(step, in_axes=(0, None, None))
   if over_models:
     reset_c = jax.vmap(reset_c, in_axes=(0, None, 0))
     step_c = jax.vmap(step_c, in_axes=(0, 0, 0))
+    if mesh is not None:
+      P = jax.sharding.PartitionSpec
+      models = P(mesh.axis_names[0])
+      # No collectives: a device's models run alone, so the result of a model does not depend on the device count.
+      reset_c = jax.shard_map(reset_c, mesh=mesh, in_specs=(models, P(), models), out_specs=models, check_vma=False)
+      step_c = jax.shard_map(step_c, mesh=mesh, in_specs=models, out_specs=models, check_vma=False)
+  elif mesh is not None:
+    raise ValueError("make_batched: a mesh partitions the model axis; pass over_models=True")
   return jax.jit(reset_c), jax.jit(step_c, donate_argnums=0)
 
 
@@ -99,6 +115,8 @@ def run_keyed(env: GraspEnv, cases: GraspCase, keys: jax.Array, *, policy_params
     keys: (M, N, 2) reset key of each model's episode of each case.
     policy_params: policy parameters with a leading (M,) axis.
     env_params: EnvParams with a leading (M,) axis.
+    (With ``fns`` built over a mesh, keys, policy_params and env_params are sharded along M, ``cases`` replicated;
+    the returned states stay sharded: ``train.gather_models`` brings them to the host.)
     fns: ``make_batched(env, policy, over_models=True)`` (pass the same object again to reuse its compilation).
     progress: print a line every 5 periods (True), or a callable that receives the line.
     max_periods: upper bound on policy periods.

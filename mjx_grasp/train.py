@@ -22,7 +22,10 @@ update of the target critics with ``tau``.
 
 Every function here is for ONE model. ``make_batched`` returns the jitted versions vmapped over a leading model axis
 (seeds and configurations of equal shapes), the train-vmap site of the design. A model's randomness derives only
-from its own key, so a seed gives the same result alone and inside a batch.
+from its own key, so a seed gives the same result alone and inside a batch. Given a device mesh (``model_mesh``),
+``make_batched`` partitions the model axis over the devices: each device runs the vmapped program on its own
+models, with no communication between devices (``pad_models``, ``shard_models`` and ``gather_models`` move
+model-batched trees to and from the devices).
 
 Example:
   >>> fns = make_train(env, SACConfig())                          # doctest: +SKIP
@@ -414,27 +417,124 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
                   budget=budget, networks=networks, sac_cfg=sac_cfg)
 
 
-def make_batched(fns: TrainFns) -> BatchedTrainFns:
+def make_batched(fns: TrainFns, mesh: jax.sharding.Mesh | None = None) -> BatchedTrainFns:
   """Jit ``fns`` vmapped over a leading model axis (seeds, and configurations with equal shapes).
 
   ``env_params`` (when given) must carry the same leading (M,) axis as the keys or states. ``run_chunk`` donates its
   input train state so the replay buffers are updated in place.
+
+  Args:
+    fns: one model's functions.
+    mesh: a one-axis mesh from ``model_mesh``, or None for one device. With a mesh, every argument and result is
+      partitioned along its leading model axis (``P(MODEL_AXIS)``): each device holds and steps M / D models, and
+      the models never exchange data, so M must be a multiple of the device count D (see ``pad_models``). A model's
+      results do not depend on D beyond float rounding of the local batch size.
   """
 
   def init(keys, env_params=None):
-    return jax.vmap(fns.init)(keys, env_params)
+    return _per_device(jax.vmap(fns.init), mesh)(keys, env_params)
 
   def run_chunk(train_state, num_iters, env_params=None):
-    return jax.vmap(lambda ts, p: fns.run_chunk(ts, num_iters, p))(train_state, env_params)
+    body = jax.vmap(lambda ts, p: fns.run_chunk(ts, num_iters, p))
+    return _per_device(body, mesh)(train_state, env_params)
 
   def train(keys, env_params=None):
-    return jax.vmap(fns.train)(keys, env_params)
+    return _per_device(jax.vmap(fns.train), mesh)(keys, env_params)
 
   return BatchedTrainFns(
       init=jax.jit(init),
       run_chunk=jax.jit(run_chunk, static_argnums=1, donate_argnums=0),
       train=jax.jit(train),
   )
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Devices: the model axis partitioned over a mesh.
+
+#: Name of the mesh axis that the model axis is partitioned over.
+MODEL_AXIS = "models"
+
+
+def model_mesh(devices: Sequence[jax.Device]) -> jax.sharding.Mesh:
+  """A one-axis mesh (axis :data:`MODEL_AXIS`) over ``devices``, in the given order."""
+  return jax.sharding.Mesh(np.asarray(list(devices), dtype=object), (MODEL_AXIS,))
+
+
+def model_sharding(mesh: jax.sharding.Mesh) -> jax.sharding.NamedSharding:
+  """Sharding of an array whose leading axis is the model axis: that axis split over the mesh, the rest whole."""
+  return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(MODEL_AXIS))
+
+
+def replicated_sharding(mesh: jax.sharding.Mesh) -> jax.sharding.NamedSharding:
+  """Sharding of an array every device needs whole (e.g. test cases shared by all models)."""
+  return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+
+
+def _per_device(fn: Callable, mesh: jax.sharding.Mesh | None) -> Callable:
+  """``fn`` (vmapped over the leading model axis of every argument and result) run on each device's models."""
+  if mesh is None:
+    return fn
+  spec = jax.sharding.PartitionSpec(MODEL_AXIS)
+  # No collectives inside: each device's block of models is an independent vmapped program.
+  return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+
+
+def padded_size(num_models: int, num_devices: int) -> int:
+  """Smallest multiple of ``num_devices`` that holds ``num_models`` models."""
+  return -(-num_models // num_devices) * num_devices
+
+
+def pad_models(tree: PyTree, size: int) -> PyTree:
+  """Host copy of a model-batched tree with its model axis padded to ``size`` by repeating the last model.
+
+  A padding model is a copy of the last real one (same key, same parameters), so it computes the same thing as that
+  model and never influences any other; drop it from every result (``gather_models(..., num_models)``).
+  """
+
+  def pad(x):
+    x = np.asarray(x)
+    extra = size - x.shape[0]
+    if extra < 0:
+      raise ValueError(f"pad_models: {x.shape[0]} models do not fit {size}")
+    return x if extra == 0 else np.concatenate([x, np.repeat(x[-1:], extra, axis=0)], axis=0)
+
+  return jax.tree_util.tree_map(pad, tree)
+
+
+def _place(x: np.ndarray, sharding: jax.sharding.Sharding) -> jax.Array:
+  # Every process builds only its own shards from the (identical) host array, so this also serves several hosts.
+  x = np.asarray(x)
+  return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+
+def shard_models(tree: PyTree, mesh: jax.sharding.Mesh) -> PyTree:
+  """Place a model-batched tree (host or device arrays, model axis a multiple of the mesh size) on the mesh."""
+  sharding = model_sharding(mesh)
+  return jax.tree_util.tree_map(lambda x: _place(np.asarray(x), sharding), tree)
+
+
+def replicate(tree: PyTree, mesh: jax.sharding.Mesh) -> PyTree:
+  """Place a tree whole on every device of the mesh."""
+  sharding = replicated_sharding(mesh)
+  return jax.tree_util.tree_map(lambda x: _place(np.asarray(x), sharding), tree)
+
+
+def gather_models(tree: PyTree, num_models: int | None = None) -> PyTree:
+  """Host (numpy) copy of a model-batched tree, keeping the first ``num_models`` models (padding dropped).
+
+  With several processes (``jax.distributed``) every process must call this together: the models held by other
+  hosts are gathered to each of them.
+  """
+  if jax.process_count() > 1:
+    from jax.experimental import multihost_utils
+
+    host = multihost_utils.process_allgather(tree, tiled=True)
+  else:
+    host = jax.device_get(tree)
+  host = jax.tree_util.tree_map(np.asarray, host)
+  if num_models is None:
+    return host
+  return jax.tree_util.tree_map(lambda x: x[:num_models], host)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -520,7 +620,8 @@ def save_checkpoint(path: str | os.PathLike, train_state: PyTree, meta: dict) ->
 
   Args:
     path: checkpoint directory (created; an existing one is replaced).
-    train_state: pytree of arrays, e.g. TrainState or TrainState[M].
+    train_state: pytree of arrays, e.g. TrainState or TrainState[M] (a host copy from ``gather_models`` for a state
+      sharded over devices: the checkpoint then holds no device layout and restores onto any number of devices).
     meta: JSON-serializable metadata (config, seed ids, chunk index ...; dataclasses and numpy values are
       converted); returned by ``load_checkpoint`` as read back from JSON.
   """
@@ -536,7 +637,7 @@ def save_checkpoint(path: str | os.PathLike, train_state: PyTree, meta: dict) ->
   parent = os.path.dirname(path)
   os.makedirs(parent, exist_ok=True)
   tmp = os.path.join(parent, f".{os.path.basename(path)}.tmp-{uuid.uuid4().hex[:8]}")
-  checkpointer = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+  checkpointer = _checkpointer(ocp)
   try:
     checkpointer.save(tmp, args=ocp.args.Composite(
         state=ocp.args.PyTreeSave(arrays), record=ocp.args.JsonSave(record)))
@@ -551,8 +652,8 @@ def save_checkpoint(path: str | os.PathLike, train_state: PyTree, meta: dict) ->
     shutil.rmtree(old, ignore_errors=True)
 
 
-def load_checkpoint(path: str | os.PathLike, like_state: PyTree,
-                    expected_meta: dict | None = None) -> tuple[PyTree, dict]:
+def load_checkpoint(path: str | os.PathLike, like_state: PyTree, expected_meta: dict | None = None, *,
+                    place: Callable[[np.ndarray], Any] | None = None) -> tuple[PyTree, dict]:
   """Restore a checkpoint written by ``save_checkpoint`` into the structure of ``like_state``.
 
   Args:
@@ -560,6 +661,9 @@ def load_checkpoint(path: str | os.PathLike, like_state: PyTree,
     like_state: a state of the expected structure (arrays or ``jax.ShapeDtypeStruct``, e.g. from
       ``jax.eval_shape(batched.init, keys)``).
     expected_meta: optional entries that the stored meta must equal (e.g. ``{"sac": to_dict(cfg.sac)}``).
+    place: called with each restored host leaf (numpy, model axis leading) to put it where the caller wants it,
+      e.g. padded and sharded over a mesh of another size than the run that saved it; by default a leaf goes where
+      the corresponding ``like_state`` leaf is (committed arrays) or to the default device.
 
   Returns:
     ``(state, meta)``: the restored state (same tree as ``like_state``) and the stored meta dict.
@@ -574,7 +678,7 @@ def load_checkpoint(path: str | os.PathLike, like_state: PyTree,
   path = os.path.abspath(os.fspath(path))
   if not os.path.isdir(path):
     raise FileNotFoundError(f"no checkpoint directory at {path}")
-  checkpointer = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+  checkpointer = _checkpointer(ocp)
   try:
     record = checkpointer.restore(path, args=ocp.args.Composite(record=ocp.args.JsonRestore()))["record"]
     if not isinstance(record, dict) or record.get("format") != _FORMAT:
@@ -597,11 +701,29 @@ def load_checkpoint(path: str | os.PathLike, like_state: PyTree,
   for i, (w, like) in enumerate(zip(wanted, like_leaves)):
     host = arrays.get(f"leaf_{i:05d}")
     host = np.zeros(tuple(w["shape"]), np.dtype(w["dtype"])) if host is None else np.asarray(host, np.dtype(w["dtype"]))
-    if isinstance(like, jax.Array) and like.committed:
+    if place is not None:
+      leaves.append(place(host))
+    elif isinstance(like, jax.Array) and like.committed:
       leaves.append(jax.device_put(host, like.sharding))
     else:
       leaves.append(jnp.asarray(host))  # uncommitted, on the default device, like the outputs of a fresh init
   return jax.tree_util.tree_unflatten(treedef, leaves), meta
+
+
+def _checkpointer(ocp: Any) -> Any:
+  """An orbax Checkpointer for this process.
+
+  With several processes (``jax.distributed``) each process reads checkpoints alone and only the sweep's process 0
+  writes them (host copies of the gathered state), so orbax is told that the calling process is the only one taking
+  part and holds no barriers with the others.
+  """
+  if jax.process_count() == 1:
+    return ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+  me = jax.process_index()
+  mp = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
+  return ocp.Checkpointer(
+      ocp.CompositeCheckpointHandler(composite_options=ocp.CompositeOptions(multiprocessing_options=mp)),
+      multiprocessing_options=mp)
 
 
 def _check_meta(path: str, meta: dict, expected: dict | None) -> None:
