@@ -53,8 +53,9 @@ TEST_DIR = "test"
 #: Checkpoints kept per group: the newest and the one before it (in case the newest is damaged on disk).
 KEEP_CHECKPOINTS = 2
 
-#: Keys of config.json that describe where and when a run ran, not what it computes; a resume may differ in them.
-VOLATILE_KEYS = frozenset({"versions", "git", "created", "command", "resumed"})
+#: Keys of config.json that describe where and when a run ran, not what it computes; a resume may differ in them
+#: (``devices``: a model's results do not depend on the number of devices it was spread over).
+VOLATILE_KEYS = frozenset({"versions", "git", "created", "command", "resumed", "devices"})
 
 _CHUNK_RE = re.compile(r"^chunk_(\d{4,})$")
 

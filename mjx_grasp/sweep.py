@@ -4,6 +4,7 @@
     python -m mjx_grasp.sweep --preset smoke              # a CPU-sized run that finishes in minutes
     python -m mjx_grasp.sweep --experiment sensing --seeds 8 --out runs/sensing8
     python -m mjx_grasp.sweep --resume --seeds 40         # continue an interrupted run (same options)
+    python -m mjx_grasp.sweep --seeds 40 --devices 4      # spread the models over 4 of the visible devices
 
 Configurations: the reward frameworks eps_delta, eps, delta, beta (with full sensing) and the sensing frameworks
 normal, binary, none (with the eps_delta reward); ``full`` names the eps_delta models in the sensing experiment.
@@ -15,6 +16,15 @@ Each group trains in chunks of ``sac.checkpoint_every_iters`` iterations (one co
 has spent its budget of policy steps, with a checkpoint and the chunk's training episodes written after each chunk;
 ``--resume`` continues from the last checkpoint and gives the same results as an uninterrupted run. Then every model
 of the group is tested with its deterministic policy on every test case, in one batch over models and cases.
+
+Devices: the model axis is partitioned over every visible device (``--devices N``: the first N) with a one-axis
+``jax.sharding.Mesh``; each device trains and tests its own block of models and the devices exchange nothing but the
+host's reads of results. A group whose model count is not a multiple of the device count is padded with copies of
+its last model, which appear in no table, checkpoint or statistic. A model's results do not depend on the device
+count beyond float rounding (its key is its own and it never meets another model; only the number of models that
+one device vectorizes changes), so a run may be resumed on another number of devices.
+Several hosts: start one process per host with ``--distributed`` (``jax.distributed.initialize``); the mesh then spans
+every device of every process and only process 0 writes the run directory, which must be shared by all hosts.
 """
 
 from __future__ import annotations
@@ -327,8 +337,12 @@ def load_test_cases(spec: SweepSpec):
 
 
 def run_config(spec: SweepSpec, cfgs: Mapping[str, Config], groups: Sequence[Group], cases_info: Mapping[str, Any],
-               command: Sequence[str] | None = None) -> dict[str, Any]:
-  """The config.json record of a run (see :class:`mjx_grasp.results.RunDir`)."""
+               command: Sequence[str] | None = None, devices: Mapping[str, Any] | None = None) -> dict[str, Any]:
+  """The config.json record of a run (see :class:`mjx_grasp.results.RunDir`).
+
+  ``devices`` (``Devices.describe()``) is recorded as the run's first call used it; like the versions it is no
+  setting, so a resume on another device count is allowed (the results do not depend on it).
+  """
   from mjx_grasp import train
 
   any_cfg = next(iter(cfgs.values()))
@@ -348,6 +362,7 @@ def run_config(spec: SweepSpec, cfgs: Mapping[str, Config], groups: Sequence[Gro
       "groups": {g.name: {"configs": list(g.configs), "num_models": g.num_models, "sensing": g.sensing}
                  for g in groups},
       "config": {name: config_lib.to_dict(cfg) for name, cfg in cfgs.items()},
+      "devices": dict(devices) if devices is not None else None,
       "versions": results_lib.versions(),
       "git": results_lib.git_revision(),
       "created": results_lib.now(),
@@ -403,16 +418,16 @@ class Programs:
   eval_fns: Any
 
 
-_PROGRAMS: dict[Config, Programs] = {}
+_PROGRAMS: dict[tuple[Config, Any], Programs] = {}
 
 
-def programs(cfg: Config) -> Programs:
-  """Env and jitted functions for a group's static Config, built once per process.
+def programs(cfg: Config, mesh: Any = None) -> Programs:
+  """Env and jitted functions for a group's static Config (over ``mesh``'s devices), built once per process.
 
   The jitted functions keep their compilations, so a second run with the same settings (a resume in the same
   process, or the tests) compiles nothing again.
   """
-  if cfg not in _PROGRAMS:
+  if (cfg, mesh) not in _PROGRAMS:
     from mjx_grasp import evaluate, train
     from mjx_grasp.env import GraspEnv
 
@@ -422,9 +437,93 @@ def programs(cfg: Config) -> Programs:
     def policy(policy_params, obs):
       return fns.policy_fn(policy_params, obs)
 
-    _PROGRAMS[cfg] = Programs(env=env, fns=fns, batched=train.make_batched(fns),
-                              eval_fns=evaluate.make_batched(env, policy, over_models=True))
-  return _PROGRAMS[cfg]
+    _PROGRAMS[(cfg, mesh)] = Programs(
+        env=env, fns=fns, batched=train.make_batched(fns, mesh),
+        eval_fns=evaluate.make_batched(env, policy, over_models=True, mesh=mesh))
+  return _PROGRAMS[(cfg, mesh)]
+
+
+@dataclasses.dataclass(frozen=True)
+class Devices:
+  """The devices a run spreads its models over, and the moves of model-batched trees to and from them.
+
+  Attributes:
+    devices: the jax devices, in mesh order.
+    mesh: one-axis mesh over them (``train.model_mesh``), or None for a single device of a single process (the
+      plain jitted programs, no sharding).
+  """
+
+  devices: tuple[Any, ...]
+  mesh: Any = None
+
+  @property
+  def count(self) -> int:
+    return len(self.devices)
+
+  def padded(self, num_models: int) -> int:
+    """Models per group on the devices: ``num_models`` rounded up to a multiple of the device count."""
+    from mjx_grasp import train
+
+    return train.padded_size(num_models, self.count) if self.mesh is not None else num_models
+
+  def put(self, tree: Any, num_models: int) -> Any:
+    """A tree of ``num_models`` models (model axis leading), padded and sharded over the mesh."""
+    if self.mesh is None:
+      return tree
+    from mjx_grasp import train
+
+    return train.shard_models(train.pad_models(tree, self.padded(num_models)), self.mesh)
+
+  def placer(self, num_models: int) -> Callable[[np.ndarray], Any] | None:
+    """``put`` for one host leaf (for ``train.load_checkpoint``); None without a mesh."""
+    if self.mesh is None:
+      return None
+    return lambda leaf: self.put(leaf, num_models)
+
+  def replicate(self, tree: Any) -> Any:
+    """A tree that every device needs whole (the test cases)."""
+    if self.mesh is None:
+      return tree
+    from mjx_grasp import train
+
+    return train.replicate(tree, self.mesh)
+
+  def host(self, tree: Any, num_models: int) -> Any:
+    """Host (numpy) copy of the first ``num_models`` models of a model-batched tree: padding dropped."""
+    from mjx_grasp import train
+
+    return train.gather_models(tree, num_models)
+
+  def describe(self) -> dict[str, Any]:
+    """JSON record of the devices (config.json, DONE, checkpoint metadata)."""
+    import jax
+
+    d = self.devices[0]
+    return {"count": self.count, "platform": d.platform, "device_kind": getattr(d, "device_kind", str(d)),
+            "processes": jax.process_count(), "sharded": self.mesh is not None}
+
+
+def select_devices(count: int | None = None) -> Devices:
+  """The first ``count`` visible devices (default: all of them, of every process of a distributed run).
+
+  Raises:
+    UserError: ``count`` is outside 1..visible, or a subset was asked for in a run of several processes.
+  """
+  import jax
+
+  from mjx_grasp import train
+
+  visible = jax.devices()
+  n = len(visible) if count is None else count
+  if not 1 <= n <= len(visible):
+    raise UserError(f"--devices {n}: this process sees {len(visible)} {visible[0].platform} device(s); choose "
+                    f"1 to {len(visible)} (or leave --devices out to use them all)")
+  if jax.process_count() > 1 and n != len(visible):
+    raise UserError(f"--devices {n}: a run of {jax.process_count()} processes uses all {len(visible)} devices of "
+                    "all of them; leave --devices out (or limit each host's devices, e.g. CUDA_VISIBLE_DEVICES)")
+  chosen = tuple(visible[:n])
+  mesh = train.model_mesh(chosen) if n > 1 or jax.process_count() > 1 else None
+  return Devices(devices=chosen, mesh=mesh)
 
 
 def model_keys(base_seed: int, seeds: Sequence[int]):
@@ -539,9 +638,11 @@ def chunk_plan(sac_cfg) -> tuple[int, int, int]:
   return chunk, nominal, max(1, math.ceil(cap_iters / chunk))
 
 
-def _checkpoint_meta(group: Group, chunk: int, ts_finished: bool) -> dict[str, Any]:
+def _checkpoint_meta(group: Group, chunk: int, ts_finished: bool, devices: int = 1) -> dict[str, Any]:
+  # The state holds the group's models only (no padding); ``devices`` is informational, not checked on resume.
   return {"group": group.name, "configs": list(group.configs), "seeds": list(group.seeds),
-          "static_config": config_lib.to_dict(group.cfg), "chunk": chunk, "finished": bool(ts_finished)}
+          "static_config": config_lib.to_dict(group.cfg), "chunk": chunk, "finished": bool(ts_finished),
+          "devices": devices}
 
 
 def _episode_table(rows: list[dict], group: Group, offsets: np.ndarray) -> list[dict]:
@@ -559,56 +660,85 @@ def _episode_table(rows: list[dict], group: Group, offsets: np.ndarray) -> list[
 
 
 def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, group_index: int, num_groups: int,
-                say: Callable[[str], None], on_chunk: Callable[[ChunkProgress], None] | None = None):
+                say: Callable[[str], None], on_chunk: Callable[[ChunkProgress], None] | None = None,
+                devices: Devices | None = None, write: bool = True):
   """Train (or continue training) every model of a group; checkpoint and write episodes after each chunk.
 
+  Args:
+    run: run directory.
+    group: the group.
+    progs: its programs (built over ``devices.mesh``).
+    keys: (M, 2) model keys.
+    params: EnvParams of the M models.
+    group_index: 1-based index of the group (progress lines).
+    num_groups: groups in the run.
+    say: receives progress lines.
+    on_chunk: called after each checkpointed chunk.
+    devices: where the models run (default: one device).
+    write: write episodes and checkpoints (False on the processes other than 0 of a distributed run).
+
   Returns:
-    ``(train_state, chunks, info)``: the final model-batched TrainState, the number of chunks of the whole run and
-    a dict with ``iterations``, ``env_steps``, ``grad_steps``, ``episodes``, ``unfinished_models`` (models that hit
-    the iteration cap), ``train_seconds`` and ``env_steps_per_s`` (of this process's chunks, compile excluded
-    where possible).
+    ``(train_state, chunks, info)``: the final model-batched TrainState (on the devices, padded to
+    ``devices.padded(M)`` models), the number of chunks of the whole run and a dict with ``iterations``,
+    ``env_steps``, ``grad_steps``, ``episodes``, ``unfinished_models`` (models that hit the iteration cap),
+    ``train_seconds`` and ``env_steps_per_s`` (of this process's chunks, compile excluded where possible), all of
+    the group's M models only.
   """
   import jax
 
   from mjx_grasp import train
 
+  dev = devices or Devices(devices=(jax.devices()[0],))
+  m = group.num_models
   sac = group.cfg.sac
   chunk_iters, _, max_chunks = chunk_plan(sac)
-  budget = train.step_budget(sac) * group.num_models
+  model_budget = train.step_budget(sac)
+  budget = model_budget * m
+  params_d = dev.put(params, m)
   latest = run.latest_checkpoint(group.name)
   if latest is not None:
-    like = jax.eval_shape(progs.batched.init, keys, params)
+    # Checkpoints hold the M models alone, so they restore onto any number of devices (re-padded here).
+    like = jax.eval_shape(jax.vmap(progs.fns.init), keys, params)
     try:
       ts, meta = train.load_checkpoint(latest[1], like, expected_meta={
           "group": group.name, "configs": list(group.configs), "seeds": list(group.seeds),
-          "static_config": config_lib.to_dict(group.cfg)})
+          "static_config": config_lib.to_dict(group.cfg)}, place=dev.placer(m))
     except ValueError as e:
       raise RunMismatchError(f"cannot resume group {group.name}: {e}") from e
     chunk = int(meta["chunk"])
-    run.remove_stale_episode_parts(group.name, chunk)
+    if write:
+      run.remove_stale_episode_parts(group.name, chunk)
+    counts = dev.host(_counters(ts), m)
     say(f"[{group_index}/{num_groups} {group.name}] resuming after chunk {chunk} (iteration "
-        f"{int(np.max(np.asarray(ts.iteration)))}) from {latest[1]}")
+        f"{int(np.max(counts['iteration']))}) from {latest[1]}")
   else:
-    ts = progs.batched.init(keys, params)
+    ts = progs.batched.init(dev.put(keys, m), params_d)
     chunk = 0
-    run.remove_stale_episode_parts(group.name, 0)
+    if write:
+      run.remove_stale_episode_parts(group.name, 0)
+    counts = dev.host(_counters(ts), m)
   t_start = time.time()
   steady_steps, steady_time, first = 0, 0.0, True
-  while not bool(np.all(np.asarray(train.finished(ts, sac)))) and chunk < max_chunks:
-    offsets = np.asarray(ts.episodes).copy()  # read before run_chunk donates ts
-    steps0, grads0 = int(np.sum(np.asarray(ts.env_steps))), int(np.sum(np.asarray(ts.grad_steps)))
+  while not bool(np.all(counts["env_steps"] >= model_budget)) and chunk < max_chunks:
+    offsets = counts["episodes"].copy()
+    steps0, grads0 = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
     t0 = time.time()
-    ts, log = progs.batched.run_chunk(ts, chunk_iters, params)
+    ts, log = progs.batched.run_chunk(ts, chunk_iters, params_d)  # donates the previous ts
     jax.block_until_ready(ts)
     dt = time.time() - t0
     chunk += 1
+    log = dev.host(log, m)
     rows = _episode_table(train.episode_rows(log, group.model_seeds, group.model_configs), group, offsets)
-    results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
-    done_models = np.asarray(train.finished(ts, sac))
-    train.save_checkpoint(run.checkpoint_path(group.name, chunk), ts,
-                          _checkpoint_meta(group, chunk, bool(np.all(done_models))))
-    run.prune_checkpoints(group.name)
-    env_steps, grad_steps = int(np.sum(np.asarray(ts.env_steps))), int(np.sum(np.asarray(ts.grad_steps)))
+    host_ts = dev.host(ts, m)
+    counts = _counters(host_ts)
+    done_models = counts["env_steps"] >= model_budget
+    if write:
+      results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
+      train.save_checkpoint(run.checkpoint_path(group.name, chunk), host_ts,
+                            _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count))
+      run.prune_checkpoints(group.name)
+    del host_ts
+    env_steps, grad_steps = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
     d_steps = env_steps - steps0
     # The first chunk of a process includes compilation; rates and ETA use the later ones once there are any.
     if not first:
@@ -616,52 +746,72 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     rate = steady_steps / steady_time if steady_time > 0 else d_steps / max(dt, 1e-9)
     prog = ChunkProgress(
         group=group.name, group_index=group_index, num_groups=num_groups, chunk=chunk, max_chunks=max_chunks,
-        iteration=int(np.max(np.asarray(ts.iteration))), env_steps=env_steps, budget=budget, grad_steps=grad_steps,
-        episodes=int(np.sum(np.asarray(ts.episodes))), chunk_env_steps=d_steps, chunk_grad_steps=grad_steps - grads0,
+        iteration=int(np.max(counts["iteration"])), env_steps=env_steps, budget=budget, grad_steps=grad_steps,
+        episodes=int(np.sum(counts["episodes"])), chunk_env_steps=d_steps, chunk_grad_steps=grad_steps - grads0,
         chunk_seconds=dt, elapsed=time.time() - t_start, eta=(budget - env_steps) / max(rate, 1e-9),
-        compiled=first, models_finished=int(np.sum(done_models)), num_models=group.num_models)
+        compiled=first, models_finished=int(np.sum(done_models)), num_models=m)
     say(prog.line())
     first = False
     if on_chunk is not None:
       on_chunk(prog)
-  done_models = np.asarray(train.finished(ts, sac))
+  done_models = counts["env_steps"] >= model_budget
   unfinished = [f"{c}/seed{s}" for c, s, d in zip(group.model_configs, group.model_seeds, done_models) if not d]
   if unfinished:
     say(f"[{group_index}/{num_groups} {group.name}] WARNING: iteration cap reached ({max_chunks} chunks of "
         f"{chunk_iters} iterations) before {len(unfinished)} model(s) spent their budget: {unfinished[:6]}; their "
         "results use fewer policy steps (raise sac.max_iterations)")
-  info = {"chunks": chunk, "iterations": int(np.max(np.asarray(ts.iteration))),
-          "env_steps": int(np.sum(np.asarray(ts.env_steps))), "grad_steps": int(np.sum(np.asarray(ts.grad_steps))),
-          "episodes": int(np.sum(np.asarray(ts.episodes))), "unfinished_models": unfinished,
+  info = {"chunks": chunk, "iterations": int(np.max(counts["iteration"])),
+          "env_steps": int(np.sum(counts["env_steps"])), "grad_steps": int(np.sum(counts["grad_steps"])),
+          "episodes": int(np.sum(counts["episodes"])), "unfinished_models": unfinished,
           "train_seconds_this_process": time.time() - t_start,
-          "env_steps_per_s": steady_steps / steady_time if steady_time > 0 else None}
+          "env_steps_per_s": steady_steps / steady_time if steady_time > 0 else None,
+          "devices": dev.count, "models_on_devices": dev.padded(m)}
   return ts, chunk, info
 
 
-def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: Callable[[str], None]
-                   ) -> dict[str, np.ndarray]:
+def _counters(ts) -> dict[str, Any]:
+  """The per-model counters of a (model-batched) TrainState that the host loop reads."""
+  return {"env_steps": ts.env_steps, "grad_steps": ts.grad_steps, "episodes": ts.episodes,
+          "iteration": ts.iteration}
+
+
+def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: Callable[[str], None],
+                   devices: Devices | None = None) -> dict[str, np.ndarray]:
   """Test every model of a group on every case with its deterministic policy (one batch over models and cases).
+
+  Args:
+    group: the group.
+    progs: its programs (built over ``devices.mesh``).
+    ts: the trained state as ``train_group`` returns it (on the devices, padded).
+    keys: (M, 2) model keys.
+    params: EnvParams of the M models.
+    cases: (N,) test cases, shared by every model (replicated on every device).
+    say: receives progress lines.
+    devices: where the models run (default: one device).
 
   Returns:
     Columns of the group's test results: :data:`TEST_KEY_COLUMNS` then those of ``evaluate.records``, one row per
-    (model, case), model-major.
+    (model, case), model-major; padding models are dropped.
   """
   import jax
 
   from mjx_grasp import evaluate
 
+  dev = devices or Devices(devices=(jax.devices()[0],))
+  m = group.num_models
   n_cases = int(np.shape(cases.mass)[0])
   # A model's test keys derive from its own key, so its results do not depend on the other models in the batch.
   eval_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, _EVAL_STREAM), n_cases))(keys)
   t0 = time.time()
-  state = evaluate.run_keyed(progs.env, cases, eval_keys, policy_params=ts.policy_params, env_params=params,
-                             fns=progs.eval_fns, progress=say)
-  rec = evaluate.records(state)
-  say(f"  tested {group.num_models} models x {n_cases} cases in {time.time() - t0:.0f} s")
+  state = evaluate.run_keyed(progs.env, dev.replicate(cases), dev.put(eval_keys, m),
+                             policy_params=ts.policy_params, env_params=dev.put(params, m), fns=progs.eval_fns,
+                             progress=say)
+  rec = evaluate.records(dev.host(state, m))
+  say(f"  tested {m} models x {n_cases} cases in {time.time() - t0:.0f} s")
   reward_of = dict(zip(group.configs, group.rewards))
   rep = lambda values: np.repeat(np.asarray(values), n_cases)
   cols = {"config": rep(group.model_configs), "reward": rep([reward_of[c] for c in group.model_configs]),
-          "sensing": np.full(group.num_models * n_cases, group.sensing), "seed": rep(group.model_seeds)}
+          "sensing": np.full(m * n_cases, group.sensing), "seed": rep(group.model_seeds)}
   cols.update(rec)
   return cols
 
@@ -735,18 +885,24 @@ def write_analysis(run: RunDir, spec: SweepSpec, config_info: dict[str, Any], sa
 
 
 def prepare_run(out: str | os.PathLike, record: Mapping[str, Any], *, resume: bool, force: bool,
-                say: Callable[[str], None]) -> tuple[RunDir, bool]:
+                say: Callable[[str], None], write: bool = True) -> tuple[RunDir, bool]:
   """Check the run directory against the options; returns ``(run_dir, already_finished)``.
+
+  With ``write`` False the same checks are made and the same answer given, but nothing is cleared, created or
+  written (the processes other than 0 of a distributed run).
 
   Raises:
     RunExistsError: a run is there and neither ``resume`` nor ``force`` allows touching it.
     RunMismatchError: ``resume`` of a run with different settings.
   """
   run = RunDir(out)
+  if not write:
+    say = lambda line: None
   if run.is_finished():
     if force:
       say(f"overwriting the finished run in {run.path} (--force)")
-      run.clear()
+      if write:
+        run.clear()
     elif resume:
       run.check_compatible(record)
       return run, True
@@ -755,7 +911,8 @@ def prepare_run(out: str | os.PathLike, record: Mapping[str, Any], *, resume: bo
   elif run.exists():
     if force:
       say(f"discarding the unfinished run in {run.path} (--force)")
-      run.clear()
+      if write:
+        run.clear()
     elif resume:
       run.check_compatible(record)
       say(f"resuming the run in {run.path}")
@@ -764,16 +921,27 @@ def prepare_run(out: str | os.PathLike, record: Mapping[str, Any], *, resume: bo
                            "options) or --force to start over")
   elif resume:
     say(f"nothing to resume in {run.path}; starting a new run")
-  run.path.mkdir(parents=True, exist_ok=True)
-  if not run.exists():
-    run.write_config(record)
+  if write:
+    run.path.mkdir(parents=True, exist_ok=True)
+    if not run.exists():
+      run.write_config(record)
   return run, False
+
+
+def _barrier(name: str) -> None:
+  """Wait for every process of a distributed run (no-op with one process)."""
+  import jax
+
+  if jax.process_count() > 1:
+    from jax.experimental import multihost_utils
+
+    multihost_utils.sync_global_devices(name)
 
 
 def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, force: bool = False,
               command: Sequence[str] | None = None, say: Callable[[str], None] = print,
               on_chunk: Callable[[ChunkProgress], None] | None = None,
-              stop_after_chunks: int | None = None) -> RunDir:
+              stop_after_chunks: int | None = None, devices: Devices | int | None = None) -> RunDir:
   """Run (or resume) a sweep and write every artifact into ``out``.
 
   Args:
@@ -786,6 +954,9 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     on_chunk: called after each checkpointed training chunk.
     stop_after_chunks: raise :class:`SweepInterrupted` after this many chunks (all groups together) have been
       checkpointed in this call, as an interruption would (for tests of resume).
+    devices: a :class:`Devices`, or the number of visible devices to use (default: all; see
+      :func:`select_devices`). Only process 0 of a distributed run writes files and reports progress; the others
+      return once the last group is tested.
 
   Returns:
     The run directory.
@@ -796,6 +967,12 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
   """
   if resume and force:
     raise UserError("--resume and --force exclude each other")
+  import jax
+
+  dev = devices if isinstance(devices, Devices) else select_devices(devices)
+  writer = jax.process_index() == 0
+  if not writer:
+    say = lambda line: None
   try:
     cfgs = {name: build_config(name, spec.overrides) for name in spec.configs}
     groups = make_groups(cfgs, spec.seeds)
@@ -804,15 +981,20 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     raise
   except ValueError as e:  # a bad override value or case file: the user's, reported before any work starts
     raise UserError(str(e)) from e
-  record = run_config(spec, cfgs, groups, cases_info, command)
-  run, finished = prepare_run(out, record, resume=resume, force=force, say=say)
+  record = run_config(spec, cfgs, groups, cases_info, command, dev.describe())
+  if jax.process_count() > 1:
+    # Every process checks the directory before process 0 changes it, then all read the state it left.
+    prepare_run(out, record, resume=resume, force=force, say=say, write=False)
+    _barrier("mjx_grasp.sweep.checked")
+  run, finished = prepare_run(out, record, resume=resume, force=force, say=say, write=writer)
+  _barrier("mjx_grasp.sweep.prepared")
   if finished:
     say(f"{run.path} is already finished; nothing to do")
     return run
   t0 = time.time()
   say(f"sweep: {len(spec.configs)} configuration(s) x {len(spec.seeds)} seed(s) in {len(groups)} group(s), "
-      f"{cfgs[spec.configs[0]].sac.total_env_steps:,} steps per model, {cases_info['n_cases']} test cases -> "
-      f"{run.path}")
+      f"{cfgs[spec.configs[0]].sac.total_env_steps:,} steps per model, {cases_info['n_cases']} test cases, "
+      f"{dev.count} {dev.devices[0].platform} device(s) -> {run.path}")
 
   chunks_done = 0
 
@@ -832,17 +1014,26 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       say(f"[{gi}/{len(groups)} {group.name}] already trained and tested; skipped")
       group_info[group.name] = {"chunks": latest[0], "skipped": True}
       continue
-    progs = programs(group.cfg)
+    progs = programs(group.cfg, dev.mesh)
     keys = model_keys(spec.base_seed, group.model_seeds)
     params = group_params(group)
+    pad = dev.padded(group.num_models) - group.num_models
     say(f"[{gi}/{len(groups)} {group.name}] {group.num_models} models ({len(group.configs)} configuration(s) x "
-        f"{len(group.seeds)} seeds), obs size {progs.env.observation_size}")
+        f"{len(group.seeds)} seeds), obs size {progs.env.observation_size}"
+        + (f", on {dev.count} devices" if dev.count > 1 else "")
+        + (f" (+{pad} padding copies of the last model, never reported)" if pad else ""))
     ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups), say=say,
-                                   on_chunk=counting)
-    cols = evaluate_group(group, progs, ts, keys, params, cases, say)
-    order = list(TEST_KEY_COLUMNS) + [c for c in cols if c not in TEST_KEY_COLUMNS]
-    results_lib.write_columns(test_path, cols, order)
+                                   on_chunk=counting, devices=dev, write=writer)
+    cols = evaluate_group(group, progs, ts, keys, params, cases, say, devices=dev)
+    del ts
+    if writer:
+      order = list(TEST_KEY_COLUMNS) + [c for c in cols if c not in TEST_KEY_COLUMNS]
+      results_lib.write_columns(test_path, cols, order)
     group_info[group.name] = info
+
+  _barrier("mjx_grasp.sweep.tested")
+  if not writer:
+    return run
 
   # Tables of the whole run, in group order (finished groups' rows come from their files).
   test_parts = [run.group_test_path(g.name) for g in groups]
@@ -861,6 +1052,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       "total_env_steps": stored["total_env_steps"], "envs_per_model": stored["envs_per_model"],
       "test cases": f"{cases_info['n_cases']} ({cases_info['source']})",
       "device": f"{stored['versions'].get('device_kind')} ({stored['versions'].get('backend')})",
+      "devices used by this call": f"{dev.count} ({jax.process_count()} process(es))",
       "versions": {k: stored["versions"].get(k) for k in ("jax", "mujoco", "brax", "python")},
       "git revision": stored["git"].get("revision") or "unknown",
       "wall time of this call": _hms(time.time() - t0),
@@ -871,7 +1063,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     if info.get("env_steps_per_s"):
       config_info[f"{name}: training env steps/s (all models)"] = f"{info['env_steps_per_s']:,.0f}"
   write_analysis(run, spec, config_info, say)
-  run.mark_finished({"groups": group_info, "test_rows": n_test, "train_episodes": n_train})
+  run.mark_finished({"groups": group_info, "test_rows": n_test, "train_episodes": n_train,
+                    "devices": dev.describe()})
   say(f"done in {_hms(time.time() - t0)}: {run.report_path}")
   return run
 
@@ -933,6 +1126,13 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--resume", action="store_true",
                  help="continue the unfinished run in --out from its last checkpoints (give the original options)")
   p.add_argument("--force", action="store_true", help="overwrite a run (finished or not) in --out")
+  p.add_argument("--devices", type=_positive, default=None, metavar="N",
+                 help="spread the models over the first N visible devices (default: all; results do not depend "
+                      "on N beyond float rounding, so a run may be resumed with another N)")
+  p.add_argument("--distributed", action="store_true",
+                 help="one process of a run over several hosts: call jax.distributed.initialize() first (its "
+                      "settings from the cluster environment or the JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and "
+                      "JAX_PROCESS_ID variables); only process 0 writes --out, which every host must share")
   p.add_argument("--compile-cache", default=None, metavar="DIR",
                  help="JAX persistent compilation cache ('off' to disable; default $MJX_GRASP_JAX_CACHE or "
                       "~/.cache/mjx_grasp/jax)")
@@ -977,6 +1177,25 @@ def _setup_compile_cache(option: str | None) -> None:
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+def _init_distributed() -> None:
+  """``jax.distributed.initialize()`` before any other use of jax (one process per host).
+
+  On a cluster that jax detects (SLURM, Open MPI, Kubernetes, TPU pods) it needs no arguments; elsewhere set
+  ``JAX_COORDINATOR_ADDRESS`` (host:port of process 0), ``JAX_NUM_PROCESSES`` and ``JAX_PROCESS_ID`` on every host.
+  """
+  import jax
+
+  kwargs: dict[str, Any] = {}
+  for name, key, kind in (("JAX_COORDINATOR_ADDRESS", "coordinator_address", str),
+                          ("JAX_NUM_PROCESSES", "num_processes", int), ("JAX_PROCESS_ID", "process_id", int)):
+    if os.environ.get(name):
+      try:
+        kwargs[key] = kind(os.environ[name])
+      except ValueError:
+        raise UserError(f"--distributed: {name}={os.environ[name]!r} is not a valid {key}") from None
+  jax.distributed.initialize(**kwargs)
+
+
 def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = None,
          on_chunk: Callable[[ChunkProgress], None] | None = None) -> int:
   """Command-line entry point; returns the exit code.
@@ -995,12 +1214,15 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
 
   out = args.out or os.path.join("runs", args.preset)
   try:
+    if args.distributed:
+      _init_distributed()
     spec = spec_from_args(args)
     if args.cases is not None and not os.path.isfile(args.cases):
       raise UserError(f"--cases {args.cases}: no such file")
     _setup_compile_cache(args.compile_cache)
+    devices = select_devices(args.devices)
     run_sweep(spec, out, resume=args.resume, force=args.force, command=["python", "-m", "mjx_grasp.sweep", *argv],
-              say=say, on_chunk=on_chunk, stop_after_chunks=stop_after_chunks)
+              say=say, on_chunk=on_chunk, stop_after_chunks=stop_after_chunks, devices=devices)
   except (UserError, RunExistsError, RunMismatchError) as e:
     print(f"{parser.prog}: error: {e}", file=sys.stderr)
     return 2
