@@ -75,6 +75,8 @@ class EnvConfig:
   close_increment: float = 0.1
   close_period: float = 0.05
   close_timeout: float = 6.0
+  # Motor increment (rad) added to every finger once closing stops: the original's tighten_incr, 0 in the paper.
+  close_tighten: float = 0.0
   settle_time: float = 0.5
   max_wrist_translation: float = 0.005
   max_wrist_rotation_deg: float = 0.5
@@ -143,12 +145,23 @@ def default_config(name: str = "eps_delta", reward: str = "eps_delta", sensing: 
   return apply_overrides(cfg, [f"env.reward.framework={reward}", f"env.sensing.framework={sensing}"])
 
 
+#: Numeric fields with a bounded range (inclusive).
+_RANGES: dict[str, tuple[float, float]] = {
+    "env.close_tighten": (0.0, 3.55),
+    "env.close_increment": (1e-3, 3.55),
+}
+
+
 def validate(cfg: Config) -> Config:
   """Raise ValueError naming the field and allowed values for any out-of-set choice."""
   for key, choices in _CHOICES.items():
     value = get_field(cfg, key)
     if value not in choices:
       raise ValueError(f"{key} must be one of {choices}, got {value!r}")
+  for key, (lo, hi) in _RANGES.items():
+    value = get_field(cfg, key)
+    if not lo <= value <= hi:
+      raise ValueError(f"{key} must be in [{lo}, {hi}], got {value!r}")
   return cfg
 
 

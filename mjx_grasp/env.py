@@ -299,6 +299,8 @@ class GraspEnv:
     close_done = in_close & (jnp.all(touched | (motor >= 3.5)) | (tick_next >= round(ecfg.close_timeout / TICK)))
     settle_done = in_settle & (tick_next >= max(1, int(round(ecfg.settle_time / TICK))))
     new_stage = jnp.select([approach_done, close_done], [Stage.CLOSE, Stage.SETTLE], stage)
+    if ecfg.close_tighten:
+      motor = jnp.where(close_done, jnp.clip(motor + ecfg.close_tighten, 0.0, hand.MOTOR_MAX), motor)
     # SETTLE stays until the period ends; the env then starts refining (or retries after a knock-over).
     phase_tick = jnp.where(new_stage != stage, 0, tick_next)
     sampled = tick_index >= st["first_sample_tick"]
