@@ -201,9 +201,72 @@ def _experiment_section(name: str, exp: Mapping[str, Any], paper: Mapping[str, A
   return lines
 
 
+#: Heading of the rendered-episodes section (``add_renders`` replaces the section under it).
+RENDERS_HEADING = "## Rendered test episodes"
+
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".gif", ".svg", ".webp")
+
+
+def _embed(label: str, path: str | os.PathLike, run_dir: Path) -> str:
+  """Markdown that shows an image (or links a video or other file) relative to ``run_dir``."""
+  p = Path(path)
+  if not p.is_file():
+    return f"({label}: file missing: {p})"
+  rel = _rel(p, run_dir)
+  return f"![{label}]({rel})" if p.suffix.lower() in _IMAGE_SUFFIXES else f"[{label}]({rel})"
+
+
+def renders_section(renders: Mapping[str, Sequence[Sequence[Any]]], run_dir: str | os.PathLike) -> list[str]:
+  """Markdown lines of the rendered-episodes section.
+
+  Args:
+    renders: ``{object type: [(label, animation, signals) or (label, path), ...]}`` as from
+      :func:`mjx_grasp.render.render_report_examples`; an animation and its signals strip are shown side by side.
+    run_dir: the directory links are relative to.
+  """
+  run_dir = Path(run_dir)
+  lines = [RENDERS_HEADING, "",
+           "Test episodes re-simulated from the checkpoints with the deterministic policy "
+           "(`python -m mjx_grasp.render`): contact points and normals drawn at the pads (arrows grow with the "
+           "normal force), the stage and the outcome in the caption; beside each, the signals the reward saw "
+           "(stages shaded: grey reset, blue refine, orange lift, green hold).", ""]
+  for obj, items in renders.items():
+    lines += [f"### {obj}", ""]
+    if not items:
+      lines += ["No scored test episode of this object type.", ""]
+      continue
+    rows = []
+    for item in items:
+      label, *paths = item
+      rows.append([str(label)] + [_embed(str(label), p, run_dir) for p in paths] + [""] * (2 - len(paths)))
+    lines += _table(["Episode", "Animation", "Signals"], rows) + [""]
+  return lines
+
+
+def add_renders(run_dir: str | os.PathLike, renders: Mapping[str, Sequence[Sequence[Any]]]) -> Path:
+  """Put the rendered-episodes section into ``run_dir/report.md`` (replacing an earlier one; the rest is kept).
+
+  Returns:
+    Path of the report (created with only this section if there was none).
+  """
+  run_dir = Path(run_dir)
+  path = run_dir / "report.md"
+  text = path.read_text() if path.is_file() else "# Grasp refinement sweep: results\n"
+  lines = text.splitlines()
+  if RENDERS_HEADING in lines:
+    start = lines.index(RENDERS_HEADING)
+    end = next((k for k in range(start + 1, len(lines)) if lines[k].startswith("## ")), len(lines))
+    lines = lines[:start] + lines[end:]
+  while lines and not lines[-1].strip():
+    lines.pop()
+  path.write_text("\n".join(lines + [""] + renders_section(renders, run_dir)))
+  return path
+
+
 def write_report(run_dir: str | os.PathLike, stats_dict: Mapping[str, Any], figure_paths: Any,
                  config_info: Mapping[str, Any], paper: Mapping[str, Any] = PAPER,
-                 media: Sequence[tuple[str, str | os.PathLike]] | None = None, title: str | None = None) -> Path:
+                 media: Sequence[tuple[str, str | os.PathLike]] | None = None, title: str | None = None,
+                 renders: Mapping[str, Sequence[Sequence[Any]]] | None = None) -> Path:
   """Write ``run_dir/report.md``.
 
   Args:
@@ -216,6 +279,8 @@ def write_report(run_dir: str | os.PathLike, stats_dict: Mapping[str, Any], figu
     paper: the paper's numbers, default :data:`mjx_grasp.stats.PAPER`.
     media: optional (label, path) pairs (images, videos) to embed or link after the figures.
     title: report title.
+    renders: optional rendered test episodes per object type (see :func:`renders_section`), shown after the
+      figures.
 
   Returns:
     Path of the written report.
@@ -274,6 +339,8 @@ def write_report(run_dir: str | os.PathLike, stats_dict: Mapping[str, Any], figu
         lines += [f"**{figure_caption(label)}**", "", f"![{label}]({_rel(path, run_dir)})", ""]
       else:
         lines += [f"- {label}: figure missing ({path})", ""]
+  if renders:
+    lines += renders_section(renders, run_dir)
   if media:
     lines += ["## Media", ""]
     for label, path in media:
