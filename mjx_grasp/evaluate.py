@@ -88,17 +88,28 @@ def run(env: GraspEnv, cases: GraspCase, key: jax.Array, *, policy: PolicyFn = z
                    progress=progress, max_periods=max_periods)
 
 
-def records(state: EnvState) -> dict[str, np.ndarray]:
-  """Per-episode outcome columns (flattened over leading axes) for results tables."""
+def outcomes(state: EnvState) -> dict[str, object]:
+  """The part of final states that ``records`` reads: a small pytree to bring to the host (from every device)
+  instead of the whole physics state."""
+  return {"case_id": state.case.case_id, "object_type": state.case.object_type, "wrist_case": state.case.wrist_case,
+          "lift_success": state.lift_success, "hold_success": state.hold_success, "step_count": state.step_count,
+          "nonfinite": state.nonfinite, "invalid": state.invalid, "done": state.done, "retries": state.retries,
+          "reward_terms": state.reward_terms}
+
+
+def records(state: EnvState | dict) -> dict[str, np.ndarray]:
+  """Per-episode outcome columns (flattened over leading axes) for results tables, from final states or their
+  ``outcomes``."""
+  o = state if isinstance(state, dict) else outcomes(state)
   g = lambda x: np.asarray(x).reshape(-1)
-  terms = np.asarray(state.reward_terms).reshape(-1, len(TERM_NAMES))
+  terms = np.asarray(o["reward_terms"]).reshape(-1, len(TERM_NAMES))
   out = {
-      "case_id": g(state.case.case_id), "object_type": np.array(OBJECT_TYPES)[g(state.case.object_type)],
-      "wrist_case": np.array(list(WRIST_CASES) + ["train"])[g(state.case.wrist_case)],
-      "lift_success": g(state.lift_success).astype(int), "hold_success": g(state.hold_success).astype(int),
-      "episode_length": g(state.step_count), "nonfinite": g(state.nonfinite).astype(int),
-      "invalid": g(state.invalid).astype(int), "finished": g(state.done).astype(int),
-      "knocked_retries": g(state.retries),
+      "case_id": g(o["case_id"]), "object_type": np.array(OBJECT_TYPES)[g(o["object_type"])],
+      "wrist_case": np.array(list(WRIST_CASES) + ["train"])[g(o["wrist_case"])],
+      "lift_success": g(o["lift_success"]).astype(int), "hold_success": g(o["hold_success"]).astype(int),
+      "episode_length": g(o["step_count"]), "nonfinite": g(o["nonfinite"]).astype(int),
+      "invalid": g(o["invalid"]).astype(int), "finished": g(o["done"]).astype(int),
+      "knocked_retries": g(o["retries"]),
   }
   for k, name in enumerate(TERM_NAMES):
     out[f"final_{name}"] = terms[:, k]

@@ -806,7 +806,7 @@ def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: 
   state = evaluate.run_keyed(progs.env, dev.replicate(cases), dev.put(eval_keys, m),
                              policy_params=ts.policy_params, env_params=dev.put(params, m), fns=progs.eval_fns,
                              progress=say)
-  rec = evaluate.records(dev.host(state, m))
+  rec = evaluate.records(dev.host(evaluate.outcomes(state), m))  # padding dropped
   say(f"  tested {m} models x {n_cases} cases in {time.time() - t0:.0f} s")
   reward_of = dict(zip(group.configs, group.rewards))
   rep = lambda values: np.repeat(np.asarray(values), n_cases)
