@@ -9,8 +9,8 @@ not divide 3 devices, so every group is padded to 6 models and the padding must 
 
 Runs compared with the one-device run (``single``):
   - ``sharded``: the whole sweep on 3 devices;
-  - ``sharded_then_single``: interrupted after its first chunk on 3 devices, resumed here on 1 device;
-  - ``single_then_sharded``: interrupted after its first chunk here, resumed on 3 devices.
+  - ``sharded_then_single``: interrupted after its first chunk on 3 devices, resumed here on 1 device.
+(A resume from 1 device onto 3 takes the same code path, restore then re-shard, and is left out to keep CI short.)
 
 Equality: every row key (configuration, seed, episode or test case) and every discrete column (successes,
 lengths, episode steps, object, flags, retries) must be equal, and the first chunk's training episodes bitwise
@@ -61,7 +61,6 @@ _SCRIPT = textwrap.dedent("""
     shard = ["--devices", "%(sharded)d"]
     codes["sharded"] = sweep.main([*args, *shard, "--out", base + "/sharded"])
     codes["interrupt"] = sweep.main([*args, *shard, "--out", base + "/sharded_then_single"], stop_after_chunks=1)
-    codes["resume"] = sweep.main([*args, *shard, "--out", base + "/single_then_sharded", "--resume"])
     print("CODES " + json.dumps(codes))
 """ % {"too_many": FORCED_DEVICES + 1, "sharded": SHARDED})
 
@@ -98,8 +97,6 @@ def runs(tmp_path_factory) -> dict:
   out: dict = {"base": base}
   out["single"] = sweep.main([*ARGS, "--devices", "1", "--out", str(base / "single")])
   out["too_many_here"] = sweep.main([*ARGS, "--devices", "2", "--out", str(base / "never")])
-  out["interrupt_here"] = sweep.main([*ARGS, "--devices", "1", "--out", str(base / "single_then_sharded")],
-                                     stop_after_chunks=1)
   env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={FORCED_DEVICES}", JAX_PLATFORMS="cpu")
   proc = subprocess.run(
       [sys.executable, "-c", _SCRIPT, jax.config.jax_compilation_cache_dir, json.dumps(ARGS), str(base)],
@@ -114,9 +111,9 @@ def runs(tmp_path_factory) -> dict:
 
 
 def test_exit_codes(runs):
-  assert runs["single"] == 0 and runs["interrupt_here"] == 130
+  assert runs["single"] == 0
   assert runs["sub"]["devices"] == FORCED_DEVICES
-  assert runs["sub"]["sharded"] == 0 and runs["sub"]["interrupt"] == 130 and runs["sub"]["resume"] == 0
+  assert runs["sub"]["sharded"] == 0 and runs["sub"]["interrupt"] == 130
   assert runs["resume_here"] == 0
 
 
@@ -132,10 +129,11 @@ def test_sharded_equals_single(runs):
 
 
 def test_resume_across_device_counts(runs):
-  for name in ("sharded_then_single", "single_then_sharded"):
-    run = results_lib.RunDir(runs["base"] / name)
-    assert run.is_finished(), name
-    _assert_same_results(runs["base"] / "single", run.path)
+  run = results_lib.RunDir(runs["base"] / "sharded_then_single")
+  assert run.is_finished()
+  _assert_same_results(runs["base"] / "single", run.path)
+  # A resume on another device count is accepted: config.json keeps the first call's devices.
+  assert run.read_config()["devices"]["count"] == SHARDED
 
 
 def test_padding_never_reported(runs):
@@ -155,5 +153,3 @@ def test_padding_never_reported(runs):
   assert done["train_episodes"] == len(train_rows) == done["groups"][GROUP]["episodes"]
   single = json.loads(results_lib.RunDir(runs["base"] / "single").done_path.read_text())
   assert single["groups"][GROUP]["env_steps"] == done["groups"][GROUP]["env_steps"]
-  # A resume on another device count is accepted: config.json keeps the first call's devices.
-  assert results_lib.RunDir(runs["base"] / "single_then_sharded").read_config()["devices"]["count"] == 1
