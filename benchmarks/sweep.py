@@ -1,0 +1,258 @@
+"""The sweep against the physics floor and the CPU peer, measured in one run.
+
+    python -m benchmarks.sweep --out DIR [--sweep-args "--configs eps_delta,eps,delta,beta --seeds 40 --steps 2000"]
+                               [--peer-threads 16] [--sb3]
+
+1. Runs one sweep (``mjx_grasp.sweep``, the options of ``--sweep-args``) and times it: compilation (the first chunk
+   of each group minus its steady-state time), training chunks, evaluation, analysis and I/O (the rest).
+2. The floor: ``mjx.step`` alone (``benchmarks.physics.physics_fn``) on grasp states at the sweep's total batch
+   (models x envs per model of the largest group) and timestep. The sweep's effective physics rate is its steady
+   training env steps/s x physics steps per env step; ``physics_fraction`` = effective / floor.
+3. The env step alone on the same batch (``GraspEnv.step`` vmapped, no learning): training time minus the env-step
+   time of its iterations estimates the learner's share (a derived split, labelled so).
+4. The peer a user would pick instead, measured here: MuJoCo C through ``mujoco.rollout`` on all CPU cores for the
+   same scene and timestep, and (``--sb3``, where stable-baselines3 and torch import) SB3 SAC gradient steps/s with
+   the same networks and batch size on torch's best device. The peer's time for the paper's protocol
+   (280 models x 25,000 steps, one gradient step per env step) is a **projection** from those rates, and so is ours
+   when the sweep run here is a slice; both are labelled in the output.
+
+Writes DIR/sweep_benchmark.json and prints a table; the sweep's run directory is DIR/run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import shlex
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.common import device_info, write_json
+
+#: The paper's protocol: 7 configurations x 40 seeds, 25,000 policy steps each, 240 test episodes per model.
+PAPER_MODELS = 7 * 40
+PAPER_STEPS = 25_000
+PAPER_TEST_EPISODES = 240
+
+
+def peak_memory_gb() -> float | None:
+  stats = getattr(jax.devices()[0], "memory_stats", lambda: None)()
+  if not stats:
+    return None
+  peak = stats.get("peak_bytes_in_use") or stats.get("bytes_in_use")
+  return None if peak is None else peak / 2**30
+
+
+def run_sweep_timed(out: Path, sweep_args: list[str]) -> dict:
+  """Run one sweep; returns its phase timings and rates."""
+  from mjx_grasp import sweep
+
+  args = sweep.build_parser().parse_args(sweep_args + ["--out", str(out / "run"), "--force"])
+  spec = sweep.spec_from_args(args)
+  chunks, lines = [], []
+  tested = []
+
+  def say(line: str) -> None:
+    lines.append(line)
+    print(line, flush=True)
+    m = re.search(r"tested (\d+) models x (\d+) cases in (\d+) s", line)
+    if m:
+      tested.append({"models": int(m.group(1)), "cases": int(m.group(2)), "seconds": float(m.group(3))})
+
+  def on_chunk(prog) -> None:
+    chunks.append({"group": prog.group, "chunk": prog.chunk, "seconds": prog.chunk_seconds,
+                   "env_steps": prog.chunk_env_steps, "grad_steps": prog.chunk_grad_steps,
+                   "compiled": bool(prog.compiled), "models": prog.num_models})
+
+  t0 = time.perf_counter()
+  sweep.run_sweep(spec, out / "run", force=True, say=say, on_chunk=on_chunk, devices=args.devices)
+  wall = time.perf_counter() - t0
+  steady = [c for c in chunks if not c["compiled"]]
+  steady_rate = (sum(c["env_steps"] for c in steady) / sum(c["seconds"] for c in steady)) if steady else None
+  steady_grad_rate = (sum(c["grad_steps"] for c in steady) / sum(c["seconds"] for c in steady)) if steady else None
+  compile_s = 0.0
+  for c in chunks:
+    if c["compiled"] and steady_rate:
+      compile_s += max(c["seconds"] - c["env_steps"] / steady_rate, 0.0)
+  train_s = sum(c["seconds"] for c in chunks)
+  eval_s = sum(t["seconds"] for t in tested)
+  return {"sweep_args": sweep_args, "wall_s": wall, "compile_s_est": compile_s, "train_chunks_s": train_s,
+          "train_steady_s": train_s - compile_s, "eval_s": eval_s,
+          "analysis_and_io_s": wall - train_s - eval_s, "steady_env_steps_per_s": steady_rate,
+          "steady_grad_steps_per_s": steady_grad_rate, "chunks": chunks, "tested": tested,
+          "models": sum(t["models"] for t in tested),
+          "env_steps_total": sum(c["env_steps"] for c in chunks),
+          "grad_steps_total": sum(c["grad_steps"] for c in chunks)}
+
+
+def floor_and_env(cfg, batch: int, repeats: int = 3) -> dict:
+  """Raw physics and the env step alone at ``batch`` envs (grasp states, all object types)."""
+  from benchmarks.physics import physics_fn
+  from mjx_grasp.env import GraspEnv
+
+  env = GraspEnv.create(cfg)
+  params = env.default_params()
+  reset = jax.jit(jax.vmap(env.reset_training, in_axes=(0, None)))
+  step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, None)))
+  state = reset(jax.random.split(jax.random.PRNGKey(7), batch), params)
+  act = jnp.zeros((batch, env.action_size))
+  for _ in range(8):  # through the reset phases, compile included
+    state = step(state, act, params)
+  jax.block_until_ready(state.obs)
+  t0 = time.perf_counter()
+  for _ in range(repeats):
+    state = step(state, act, params)
+  jax.block_until_ready(state.obs)
+  env_s = (time.perf_counter() - t0) / repeats
+  per_step = env.substeps * 20
+  phys = physics_fn(env, per_step)
+  jax.block_until_ready(phys(state.data, state.case))
+  t0 = time.perf_counter()
+  for _ in range(repeats):
+    d = phys(state.data, state.case)
+  jax.block_until_ready(d.qpos)
+  phys_s = (time.perf_counter() - t0) / repeats
+  return {"batch": batch, "physics_steps_per_env_step": per_step, "env_steps_per_s": batch / env_s,
+          "floor_physics_steps_per_s": batch * per_step / phys_s, "floor_env_steps_per_s": batch / phys_s,
+          "env": env, "state": state}
+
+
+def sb3_grad_rate(obs_size: int, act_size: int, hidden: tuple[int, ...], batch_size: int, steps: int = 2000
+                  ) -> dict | None:
+  """SB3 SAC gradient steps/s with the same networks and batch size (None where SB3 or torch is missing)."""
+  try:
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import SAC
+  except ImportError as e:
+    print(f"stable-baselines3 peer skipped: {e}", flush=True)
+    return None
+
+  class _Env(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, (obs_size,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (act_size,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+      return self.observation_space.sample(), {}
+
+    def step(self, action):
+      return self.observation_space.sample(), 0.0, False, False, {}
+
+  device = "cuda" if torch.cuda.is_available() else "cpu"
+  model = SAC("MlpPolicy", _Env(), batch_size=batch_size, learning_starts=0, buffer_size=10_000, device=device,
+              policy_kwargs={"net_arch": list(hidden)}, verbose=0)
+  model.learn(total_timesteps=batch_size + 10)  # fills the buffer past one batch
+  model.train(gradient_steps=50, batch_size=batch_size)  # warm-up
+  if device == "cuda":
+    torch.cuda.synchronize()
+  t0 = time.perf_counter()
+  model.train(gradient_steps=steps, batch_size=batch_size)
+  if device == "cuda":
+    torch.cuda.synchronize()
+  dt = time.perf_counter() - t0
+  import stable_baselines3
+
+  return {"grad_steps_per_s": steps / dt, "device": device, "torch": torch.__version__,
+          "stable_baselines3": stable_baselines3.__version__, "batch_size": batch_size, "hidden": list(hidden)}
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--out", required=True)
+  p.add_argument("--sweep-args", default="--configs eps_delta,eps,delta,beta --seeds 10 --steps 1000",
+                 help="options of mjx_grasp.sweep for the measured run (default: a slice of the rewards group)")
+  p.add_argument("--peer-threads", type=int, default=0, help="MuJoCo C rollout threads (0: all CPU cores)")
+  p.add_argument("--peer-batch", type=int, default=256)
+  p.add_argument("--sb3", action="store_true", help="measure stable-baselines3 SAC gradient steps/s")
+  p.add_argument("--skip-sweep", action="store_true", help="only the floor and the peers (for a quick check)")
+  args = p.parse_args(argv)
+  out = Path(args.out)
+  info = device_info()
+  print(info, flush=True)
+  from mjx_grasp import sweep as sweep_lib
+
+  sweep_args = shlex.split(args.sweep_args)
+  sargs = sweep_lib.build_parser().parse_args(sweep_args + ["--out", str(out / "run")])
+  spec = sweep_lib.spec_from_args(sargs)
+  cfgs = {c: sweep_lib.build_config(c, spec.overrides) for c in spec.configs}
+  cfg = cfgs[spec.configs[0]]
+  groups = sweep_lib.make_groups(cfgs, spec.seeds)
+  batch = max(g.num_models for g in groups) * cfg.sac.num_envs
+  result: dict = {"info": info}
+  if not args.skip_sweep:
+    sw = run_sweep_timed(out, sweep_args)
+    sw["peak_device_memory_gb"] = peak_memory_gb()
+    result["sweep"] = sw
+  fe = floor_and_env(cfg, batch)
+  env, state = fe.pop("env"), fe.pop("state")
+  result["floor"] = fe
+  print(f"floor at batch {batch}: {fe['floor_physics_steps_per_s']:,.0f} physics steps/s; env step alone "
+        f"{fe['env_steps_per_s']:,.0f} env steps/s (physics alone {fe['floor_env_steps_per_s']:,.0f})", flush=True)
+  import os
+
+  from benchmarks.physics import mujoco_c_peer
+
+  threads = args.peer_threads or os.cpu_count()
+  peer_c = mujoco_c_peer(env, state, "box", min(args.peer_batch, batch), fe["physics_steps_per_env_step"], threads)
+  result["peer_mujoco_c"] = peer_c
+  print(f"MuJoCo C rollout ({threads} threads): {peer_c['physics_steps_per_s']:,.0f} physics steps/s", flush=True)
+  from mjx_grasp.config import SACConfig
+
+  paper_sac = SACConfig()  # the paper preset's learner: networks, batch size, one gradient step per policy step
+  sb3 = (sb3_grad_rate(env.observation_size, env.action_size, tuple(paper_sac.hidden_layers), paper_sac.batch_size)
+         if args.sb3 else None)
+  result["peer_sb3"] = sb3
+  if sb3:
+    print(f"stable-baselines3 SAC ({sb3['device']}): {sb3['grad_steps_per_s']:,.0f} gradient steps/s", flush=True)
+
+  # Projections for the paper's protocol (labelled: computed from rates measured above).
+  per = fe["physics_steps_per_env_step"]
+  paper_env_steps = PAPER_MODELS * PAPER_STEPS
+  grads_per_env_step = paper_sac.grad_steps_per_iter / paper_sac.num_envs
+  proj = {"paper_env_steps": paper_env_steps, "paper_grad_steps": paper_env_steps * grads_per_env_step}
+  peer_s = paper_env_steps * per / peer_c["physics_steps_per_s"]
+  proj["peer_physics_s_projection"] = peer_s
+  if sb3:
+    proj["peer_learner_s_projection"] = proj["paper_grad_steps"] / sb3["grad_steps_per_s"]
+    proj["peer_total_s_projection"] = peer_s + proj["peer_learner_s_projection"]
+  if "sweep" in result and result["sweep"]["steady_env_steps_per_s"]:
+    sw = result["sweep"]
+    eff = sw["steady_env_steps_per_s"] * per
+    result["physics_fraction"] = eff / fe["floor_physics_steps_per_s"]
+    result["effective_physics_steps_per_s"] = eff
+    # Env stepping share of training, estimated from the env step alone at the same batch.
+    env_share = sw["env_steps_total"] / fe["env_steps_per_s"]
+    sw["train_env_stepping_s_est"] = env_share
+    sw["train_learner_s_est"] = max(sw["train_steady_s"] - env_share, 0.0)
+    eval_rate = (sw["models"] * PAPER_TEST_EPISODES / sw["eval_s"]) if sw["eval_s"] else None
+    ours = paper_env_steps / sw["steady_env_steps_per_s"]
+    proj["ours_train_s_projection"] = ours
+    if eval_rate:
+      proj["ours_eval_s_projection"] = PAPER_MODELS * PAPER_TEST_EPISODES / eval_rate
+    proj["ours_total_s_projection"] = ours + proj.get("ours_eval_s_projection", 0.0) + sw["compile_s_est"]
+    if "peer_total_s_projection" in proj:
+      result["peer_speedup_projection"] = proj["peer_total_s_projection"] / proj["ours_total_s_projection"]
+  result["projection"] = proj
+  write_json(out, "sweep_benchmark.json", result)
+  print("\n| quantity | value |\n|---|---|")
+  if "sweep" in result:
+    sw = result["sweep"]
+    for k in ("wall_s", "compile_s_est", "train_steady_s", "train_env_stepping_s_est", "train_learner_s_est",
+              "eval_s", "analysis_and_io_s", "steady_env_steps_per_s", "steady_grad_steps_per_s",
+              "peak_device_memory_gb", "models"):
+      v = sw.get(k)
+      print(f"| sweep {k} | {v:,.2f} |" if isinstance(v, float) else f"| sweep {k} | {v} |")
+  for k in ("physics_fraction", "effective_physics_steps_per_s", "peer_speedup_projection"):
+    if k in result:
+      print(f"| {k} | {result[k]:,.3f} |")
+  for k, v in proj.items():
+    print(f"| {k} | {v:,.0f} |")
+  return 0
+
+
+if __name__ == "__main__":
+  raise SystemExit(main())
