@@ -13,9 +13,10 @@ of the same MJCF (``model.load_mj_model`` with the case's object size and mass) 
 renderer, with each touching pad's contact point and normal added to the scene (the arrow grows with the normal
 force) and a caption with the time, the stage and the outcome.
 
-Per episode it writes ``<name>.gif`` (or ``.mp4`` with ``--format mp4`` where ffmpeg is on PATH) and
-``<name>_signals.png``: epsilon_f, epsilon_tau, delta, the reward, the per-pad normal forces and the wrist's
-position error over time, stages shaded.
+Per episode it writes ``<name>.gif`` (or ``.mp4`` with ``--format mp4`` where ffmpeg is on PATH),
+``<name>_signals.png`` (epsilon_f, epsilon_tau, delta, the reward, the per-pad normal forces and the wrist's
+position error over time, stages shaded) and ``<name>_trace.npz`` (the per-tick record, see ``EpisodeTrace``);
+``manifest.json`` lists the episodes of the directory with their frame counts and outcomes.
 
 Rendering backend: ``MUJOCO_GL`` if set, else EGL on a machine with an NVIDIA device and OSMesa otherwise (each
 probed in a subprocess; the first that works is used).
@@ -393,6 +394,27 @@ class EpisodeTrace:
     """(T,) time at the end of each tick (s)."""
     return (np.arange(self.num_ticks) + 1) * TICK
 
+  def save(self, path: str | os.PathLike) -> Path:
+    """Write the trace as a compressed ``.npz`` (arrays as named; outcome and case as JSON text)."""
+    import json
+
+    path = Path(path)
+    arrays = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("outcome", "case")}
+    meta = json.dumps({"outcome": self.outcome, "case": {k: np.asarray(v).tolist() for k, v in self.case.items()}})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, meta=np.array(meta), **arrays)
+    return path
+
+  @classmethod
+  def load(cls, path: str | os.PathLike) -> "EpisodeTrace":
+    """Read a trace written by :meth:`save`."""
+    import json
+
+    with np.load(path) as z:
+      meta = json.loads(str(z["meta"]))
+      arrays = {k: z[k] for k in z.files if k != "meta"}
+    return cls(**arrays, outcome=meta["outcome"], case={k: np.asarray(v) for k, v in meta["case"].items()})
+
 
 class _Recorder:
   """Host side of the per-tick callback: a list of tick records."""
@@ -438,31 +460,31 @@ def _traced_env_class():
   return TracedEnv
 
 
+#: mjx.Data fields that a step reads as its input (MuJoCo's integration state, controls and warm start); the rest
+#: is derived by the step's own forward pass.
+_STEP_INPUTS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "mocap_pos", "mocap_quat", "time", "qfrc_applied",
+                "xfrc_applied")
+
+
 def _light_reset_env_class():
-  import jax.numpy as jnp
   from mujoco import mjx
 
-  from mjx_grasp import hand
-  from mjx_grasp import model as model_lib
-  from mjx_grasp.env import GraspEnv, matrix_rpy
+  from mjx_grasp.env import GraspEnv
 
   @dataclasses.dataclass(frozen=True)
   class LightResetEnv(GraspEnv):
-    """GraspEnv whose reset skips the initial ``mjx.forward``.
+    """GraspEnv whose reset keeps only the step inputs of its initial ``mjx.forward`` (the rest left as made).
 
-    The first ``step`` starts with ``mjx.step``, which recomputes every derived quantity from qpos, qvel and ctrl
-    (forward does not touch the warm start), and the reset reads only qpos; so the episode is the same, and the
-    reset compiles in seconds instead of minutes on a CPU. Only its ``reset`` is used.
+    The first ``step`` starts with ``mjx.step``, which recomputes every derived quantity from those inputs, and the
+    reset itself reads only qpos; so the episode is the same (checked bit for bit on a box and a sphere episode),
+    while the compiler drops the unused forward pass: the reset compiles in seconds instead of about a minute on a
+    CPU. Only its ``reset`` is used; the traced step keeps the env's own retry path.
     """
 
     def _initial_data(self, mx, case, pose):
-      idx = self.scene.index
-      d = mjx.make_data(mx)
-      qpos = d.qpos.at[idx.wrist_qpos].set(jnp.concatenate([pose[:3, 3], matrix_rpy(pose[:3, :3])[::-1]]))
-      z = model_lib.object_rest_height(case.object_type, case.size)
-      obj = jnp.array([hand.OBJECT_XY[0], hand.OBJECT_XY[1], 0.0, 1.0, 0.0, 0.0, 0.0]).at[2].set(z)
-      qpos = qpos.at[idx.object_qpos:idx.object_qpos + 7].set(obj)
-      return d.replace(qpos=qpos, ctrl=self._ctrl(pose, jnp.zeros(3)))
+      full = super()._initial_data(mx, case, pose)
+      names = [f for f in _STEP_INPUTS if hasattr(full, f)]
+      return mjx.make_data(mx).replace(**{f: getattr(full, f) for f in names})
 
   return LightResetEnv
 
@@ -699,8 +721,15 @@ def stage_labels(cfg, trace: EpisodeTrace) -> list[str]:
   return out
 
 
+#: Normal arrows: length (m) = base + per newton of normal force, capped.
+ARROW_BASE, ARROW_PER_NEWTON, ARROW_MAX = 0.03, 0.005, 0.1
+#: Alpha of the object in the frames, so that contacts and normals on its far side show.
+OBJECT_ALPHA = 0.55
+
+
 def _add_contacts(scene, pos, normal, force, active) -> None:
-  """Contact points (spheres) and normals (arrows from the pad side into the object, longer with more force)."""
+  """Contact points (red spheres) and normals (yellow arrows ending at the point, pointing into the object along
+  the normal, longer with more normal force)."""
   import mujoco
 
   for p in np.nonzero(active)[0]:
@@ -709,14 +738,16 @@ def _add_contacts(scene, pos, normal, force, active) -> None:
     point = np.asarray(pos[p], np.float64)
     n = np.asarray(normal[p], np.float64)
     g = scene.geoms[scene.ngeom]
-    mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.full(3, 0.004), point, np.eye(3).ravel(),
-                        np.array([1.0, 0.15, 0.1, 1.0], np.float32))
+    mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.full(3, 0.006), point, np.eye(3).ravel(),
+                        np.array([1.0, 0.1, 0.1, 1.0], np.float32))
+    g.emission = 0.6
     scene.ngeom += 1
-    length = min(0.015 + 0.003 * max(float(force[p]), 0.0), 0.08)
+    length = min(ARROW_BASE + ARROW_PER_NEWTON * max(float(force[p]), 0.0), ARROW_MAX)
     g = scene.geoms[scene.ngeom]
     mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
-                        np.array([1.0, 0.85, 0.1, 1.0], np.float32))
-    mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_ARROW, 0.003, point - length * n, point)
+                        np.array([1.0, 0.9, 0.1, 1.0], np.float32))
+    mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_ARROW, 0.005, point - length * n, point)
+    g.emission = 0.6
     scene.ngeom += 1
 
 
@@ -753,16 +784,19 @@ def render_frames(cfg, trace: EpisodeTrace, ep: EpisodeSpec, ticks: np.ndarray, 
   """Render the given ticks of an episode as captioned RGB frames."""
   import mujoco
 
+  from mjx_grasp import model as model_lib
+
   m = _c_model(cfg, trace)
+  m.geom_rgba[model_lib.hand_index(m).object_geoms, 3] = OBJECT_ALPHA
   d = mujoco.MjData(m)
   renderer = make_renderer(m, width, height)
   cam = mujoco.MjvCamera()
   cam.type = mujoco.mjtCamera.mjCAMERA_FREE
   start = object_path[0]
   cam.lookat[:] = start + np.array([0.0, 0.0, 0.5 * cfg.env.lift_height])
-  cam.distance = 0.65
-  cam.azimuth = 215.0
-  cam.elevation = -18.0
+  cam.distance = 0.6
+  cam.azimuth = 165.0
+  cam.elevation = -25.0
   labels = stage_labels(cfg, trace)
   frames = []
   t0 = last = time.time()
@@ -871,7 +905,7 @@ def plot_signals(path: Path, trace: EpisodeTrace, errors: Mapping[str, np.ndarra
   axes[2].plot(t, trace.delta_task, color="#d62728", label="delta_task (reward while refining)")
   axes[2].plot(t, trace.delta_cur, color="#ff7f0e", label="delta_cur (reward in lift, hold)")
   axes[2].set_ylabel("delta")
-  axes[2].legend(fontsize=7, loc="upper right")
+  axes[2].legend(fontsize=7, loc="best", framealpha=0.7)
   axes[3].plot(t, np.where(trace.stage <= 2, trace.reward_sample, np.nan), color="#7f7f7f", lw=0.8,
                label="sample (every tick)")
   # Step rewards at the end of each step the policy acted in.
@@ -881,17 +915,17 @@ def plot_signals(path: Path, trace: EpisodeTrace, errors: Mapping[str, np.ndarra
   axes[3].plot(step_end[acted], trace.step_reward[:len(step_end)][acted], "o", color="#2ca02c", ms=4,
                label="reward of the step")
   axes[3].set_ylabel("reward")
-  axes[3].legend(fontsize=7, loc="upper right")
+  axes[3].legend(fontsize=7, loc="best", framealpha=0.7)
   for p, name in enumerate(PADS):
     axes[4].plot(t, np.where(trace.active[:, p], trace.normal_force[:, p], 0.0), color=_PAD_COLORS[p], lw=1,
                  label=name)
   axes[4].set_ylabel("pad normal force [N]")
-  axes[4].legend(fontsize=7, ncol=4, loc="upper right")
-  axes[5].plot(t, 100 * errors["grasp"], color="#8c564b", label="TCP vs error-free grasp point (object frame)")
+  axes[4].legend(fontsize=7, ncol=4, loc="best", framealpha=0.7)
+  axes[5].plot(t, 100 * errors["grasp"], color="#8c564b", label="TCP vs error-free grasp point, relative to the object")
   axes[5].plot(t, 100 * errors["servo"], "--", color="#17becf", label="shell vs commanded (servo)")
   axes[5].set_ylabel("wrist position\nerror [cm]")
   axes[5].set_xlabel("time [s]")
-  axes[5].legend(fontsize=7, loc="upper right")
+  axes[5].legend(fontsize=7, loc="best", framealpha=0.7)
   handles = [Patch(color=c, alpha=0.6, label=n) for n, c in _STAGE_COLORS.items()]
   fig.legend(handles=handles, loc="upper center", ncol=4, fontsize=8, bbox_to_anchor=(0.5, 0.965))
   fig.suptitle(title, fontsize=10)
@@ -964,6 +998,7 @@ def render_episode(info: RunInfo, model: _Model, ep: EpisodeSpec, out_dir: str |
   title = (f"{ep.config} seed {ep.seed}, {ep.object_type} case {ep.wrist_case} (test case {ep.case_id}): {text}, "
            f"{trace.outcome['episode_length']} policy steps, return {trace.outcome['return']:.2f}")
   signals = plot_signals(out_dir / f"{ep.name}_signals.png", trace, errors, title)
+  trace.save(out_dir / f"{ep.name}_trace.npz")
   say(f"  {ep.name}: {text}; {trace.num_ticks} ticks simulated in {t1 - t0:.0f} s, {len(frames)} frames "
       f"rendered in {time.time() - t1:.0f} s -> {anim}, {signals.name}")
   return RenderedEpisode(episode=ep, animation=anim, signals=signals, num_frames=len(frames),
