@@ -43,15 +43,14 @@ from typing import Any
 
 import numpy as np
 
-# jax, MuJoCo and the modules built on them are imported inside functions: the GL backend must be chosen before
-# MuJoCo is first imported, and --help and option errors answer without loading them.
+# MuJoCo and the modules built on it are imported inside functions: the GL backend must be chosen before MuJoCo is
+# first imported, and --help and option errors answer without loading it.
 from mjx_grasp import results as results_lib
 from mjx_grasp.results import RunDir
 from mjx_grasp.sweep import UserError
+from mjx_grasp.types import OBJECT_TYPES, PADS, WRIST_CASES
 
-OBJECT_TYPES = ("box", "cylinder", "sphere")
-WRIST_CASES = ("A", "B", "C", "D", "E", "F", "G", "H")
-PADS = ("palm", "f1_prox", "f1_dist", "f2_prox", "f2_dist", "f3_prox", "f3_dist")
+#: The env's reward tick (``mjx_grasp.env.TICK``; that module imports MuJoCo).
 TICK = 1.0 / 60.0
 
 #: Stage names by ``mjx_grasp.types.Stage`` value.
