@@ -1018,7 +1018,7 @@ def render_episodes(info: RunInfo, episodes: Sequence[EpisodeSpec], out_dir: str
   t0 = time.time()
   for n, ep in enumerate(episodes, start=1):
     elapsed = time.time() - t0
-    eta = f", ETA {sweep_hms(elapsed / (n - 1) * (len(episodes) - n + 1))}" if n > 1 else ""
+    eta = f", ETA {_hms(elapsed / (n - 1) * (len(episodes) - n + 1))}" if n > 1 else ""
     say(f"[{n}/{len(episodes)}] {ep.name}{eta}")
     key = (ep.config, ep.seed)
     if key not in models:
@@ -1054,7 +1054,7 @@ def write_manifest(out_dir: Path, rendered: Sequence[RenderedEpisode]) -> Path:
   return path
 
 
-def sweep_hms(seconds: float) -> str:
+def _hms(seconds: float) -> str:
   """Seconds as H:MM:SS."""
   if not math.isfinite(seconds) or seconds < 0:
     return "?"
