@@ -1136,6 +1136,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--compile-cache", default=None, metavar="DIR",
                  help="JAX persistent compilation cache ('off' to disable; default $MJX_GRASP_JAX_CACHE or "
                       "~/.cache/mjx_grasp/jax)")
+  p.add_argument("--no-render", action="store_true",
+                 help="do not render one test success and one failure per object type into report.md")
   p.add_argument("--quiet", action="store_true", help="print only warnings and the final line")
   return p
 
@@ -1196,6 +1198,28 @@ def _init_distributed() -> None:
   jax.distributed.initialize(**kwargs)
 
 
+def jax_process_index() -> int:
+  import jax
+
+  return jax.process_index()
+
+
+def render_examples(run: RunDir, say: Callable[[str], None]) -> None:
+  """One rendered success and one failure per object type into report.md, after the sweep (``mjx_grasp.render``).
+
+  Rendering is a step after the sweep and never fails it: without an OpenGL backend the report keeps no renders and
+  a warning says why.
+  """
+  from mjx_grasp import render  # the render module builds on this one; imported only for this last step
+
+  if not run.is_finished():
+    return
+  try:
+    render.render_report_examples(run.path, say=say)
+  except (render.RenderUnavailable, UserError) as e:
+    say(f"WARNING: report.md has no rendered episodes: {e}")
+
+
 def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = None,
          on_chunk: Callable[[ChunkProgress], None] | None = None) -> int:
   """Command-line entry point; returns the exit code.
@@ -1221,8 +1245,11 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
       raise UserError(f"--cases {args.cases}: no such file")
     _setup_compile_cache(args.compile_cache)
     devices = select_devices(args.devices)
-    run_sweep(spec, out, resume=args.resume, force=args.force, command=["python", "-m", "mjx_grasp.sweep", *argv],
-              say=say, on_chunk=on_chunk, stop_after_chunks=stop_after_chunks, devices=devices)
+    run = run_sweep(spec, out, resume=args.resume, force=args.force,
+                    command=["python", "-m", "mjx_grasp.sweep", *argv], say=say, on_chunk=on_chunk,
+                    stop_after_chunks=stop_after_chunks, devices=devices)
+    if not args.no_render and jax_process_index() == 0:
+      render_examples(run, say)
   except (UserError, RunExistsError, RunMismatchError) as e:
     print(f"{parser.prog}: error: {e}", file=sys.stderr)
     return 2

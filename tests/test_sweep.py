@@ -32,7 +32,7 @@ ARGS = [
     "--envs-per-model", "1", "--test-cases", str(TEST_CASES),
     "--set", "sim.timestep=1/120", "--set", "env.refine_steps=3", "--set", "env.lift_steps=2",
     "--set", "env.hold_steps=2", "--set", f"sac.checkpoint_every_iters={CHUNK}", "--set", "sac.max_iterations=64",
-    "--set", "sac.learning_starts=4", "--set", "sac.batch_size=8",
+    "--set", "sac.learning_starts=4", "--set", "sac.batch_size=8", "--no-render",
 ]
 
 
