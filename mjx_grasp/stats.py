@@ -8,7 +8,8 @@ mapping ``label -> config name`` (e.g. ``{"full": "eps_delta", "normal": "normal
 Conventions:
   * Success rates are fractions in [0, 1]; differences between rates are fractions too (the report prints
     percentage points). :data:`PAPER` holds the paper's numbers in percent, as printed in the paper.
-  * Rows flagged ``nonfinite`` (the physics state blew up) are never scored: they are excluded from success rates
+  * Rows flagged ``nonfinite`` (the physics state blew up) or ``invalid`` (the object was knocked over on every
+    retry) are never scored: they are excluded from success rates
     and t-tests and counted separately.
   * A rate's ``se`` is the standard error across seeds of the per-seed rates (the paper's "+-2 standard errors"
     over 40 models); ``se_grasp`` is the binomial standard error over all grasps, which is what the paper's seaborn
@@ -200,11 +201,16 @@ def select(table: Mapping[str, np.ndarray], mask: np.ndarray) -> Table:
   return {k: np.asarray(v)[mask] for k, v in table.items()}
 
 
-def _nonfinite(table: Mapping[str, np.ndarray]) -> np.ndarray:
-  """Boolean nonfinite flag per row (all false if the column is absent)."""
-  if "nonfinite" in table:
-    return np.asarray(table["nonfinite"]).astype(bool)
+def _flag(table: Mapping[str, np.ndarray], name: str) -> np.ndarray:
+  """Boolean flag column per row (all false if the column is absent)."""
+  if name in table:
+    return np.asarray(table[name]).astype(bool)
   return np.zeros(num_rows(table), dtype=bool)
+
+
+def _nonfinite(table: Mapping[str, np.ndarray]) -> np.ndarray:
+  """Rows that are no policy outcome: a non-finite physics state, or ``invalid`` (knocked over on every retry)."""
+  return _flag(table, "nonfinite") | _flag(table, "invalid")
 
 
 def _ordered(values: np.ndarray, order: Sequence[str] | None = None) -> list[str]:
@@ -225,13 +231,15 @@ def configs_of(table: Mapping[str, np.ndarray]) -> list[str]:
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def _rate_row(seed: np.ndarray, success: np.ndarray, nonfinite: np.ndarray) -> dict[str, Any]:
+def _rate_row(seed: np.ndarray, success: np.ndarray, nonfinite: np.ndarray, invalid: np.ndarray | None = None
+              ) -> dict[str, Any]:
   """Success statistics of one group of grasps.
 
   Args:
     seed: (n,) seed id per grasp.
     success: (n,) 0/1 outcome per grasp.
-    nonfinite: (n,) bool, grasps to exclude.
+    nonfinite: (n,) bool, grasps to exclude (non-finite or invalid).
+    invalid: (n,) bool, the invalid ones among them (counted apart), or None.
 
   Returns:
     Dict with n_grasps, n_valid, n_nonfinite, n_seeds, rate (mean over seeds of per-seed rates), se (standard error
@@ -239,6 +247,7 @@ def _rate_row(seed: np.ndarray, success: np.ndarray, nonfinite: np.ndarray) -> d
     seeds and per_seed (the per-seed rates).
   """
   valid = ~nonfinite
+  n_invalid = int(invalid.sum()) if invalid is not None else 0
   s, y = seed[valid], success[valid].astype(np.float64)
   seeds = np.unique(s)
   # Per-seed rates; a seed with no valid grasp in the group has no rate and is left out of the mean.
@@ -248,7 +257,8 @@ def _rate_row(seed: np.ndarray, success: np.ndarray, nonfinite: np.ndarray) -> d
   return {
       "n_grasps": int(len(seed)),
       "n_valid": n_valid,
-      "n_nonfinite": int(nonfinite.sum()),
+      "n_nonfinite": int(nonfinite.sum()) - n_invalid,
+      "n_invalid": n_invalid,
       "n_seeds": int(len(seeds)),
       "rate": float(per_seed.mean()) if len(per_seed) else math.nan,
       "se": float(per_seed.std(ddof=1) / math.sqrt(len(per_seed))) if len(per_seed) > 1 else math.nan,
@@ -283,6 +293,7 @@ def success_table(results: Mapping[str, np.ndarray], metric: str = "hold_success
   seed = np.asarray(results["seed"])
   success = np.asarray(results[metric])
   nonfinite = _nonfinite(results)
+  invalid = _flag(results, "invalid")
   objects = [ALL] + _ordered(obj)
   cases = [ALL] + _ordered(case)
   rows = []
@@ -295,7 +306,7 @@ def success_table(results: Mapping[str, np.ndarray], metric: str = "hold_success
         if not m.any():
           continue
         rows.append({"config": c, "object_type": o, "wrist_case": w, "metric": metric,
-                     **_rate_row(seed[m], success[m], nonfinite[m])})
+                     **_rate_row(seed[m], success[m], nonfinite[m], invalid[m])})
   return rows
 
 
@@ -317,12 +328,13 @@ def failure_counts(results: Mapping[str, np.ndarray], configs: Sequence[str] | N
     configs: configurations to include; default all present.
 
   Returns:
-    ``{config: {"n_cases", "n_nonfinite", "n_knocked_cases" (cases with >= 1 retry), "knocked_retries" (sum),
-    "nonfinite_by_seed": {seed: count}}}``, plus an ``"all"`` entry summing every included configuration.
+    ``{config: {"n_cases", "n_nonfinite", "n_invalid", "n_knocked_cases" (cases with >= 1 retry),
+    "knocked_retries" (sum), "nonfinite_by_seed": {seed: count}}}``, plus an ``"all"`` entry summing every included configuration.
   """
   cfg = np.asarray(results["config"]).astype(str)
   seed = np.asarray(results["seed"])
-  nonfinite = _nonfinite(results)
+  nonfinite = _flag(results, "nonfinite")
+  invalid = _flag(results, "invalid")
   retries = (np.asarray(results["knocked_retries"]).astype(np.int64) if "knocked_retries" in results
              else np.zeros(len(cfg), dtype=np.int64))
   out: dict[str, dict] = {}
@@ -332,11 +344,12 @@ def failure_counts(results: Mapping[str, np.ndarray], configs: Sequence[str] | N
     out[c] = {
         "n_cases": int(m.sum()),
         "n_nonfinite": int(nonfinite[m].sum()),
+        "n_invalid": int(invalid[m].sum()),
         "n_knocked_cases": int((retries[m] > 0).sum()),
         "knocked_retries": int(retries[m].sum()),
         "nonfinite_by_seed": {int(k): int(nonfinite[m & (seed == k)].sum()) for k in np.unique(seed[m])},
     }
-  out[ALL] = {k: sum(out[c][k] for c in chosen) for k in ("n_cases", "n_nonfinite", "n_knocked_cases",
+  out[ALL] = {k: sum(out[c][k] for c in chosen) for k in ("n_cases", "n_nonfinite", "n_invalid", "n_knocked_cases",
                                                          "knocked_retries")}
   return out
 
@@ -370,7 +383,7 @@ def paired_ttest(results: Mapping[str, np.ndarray], a: str, b: str, metric: str 
   As the original analysis (OI §5.4): ``scipy.stats.ttest_rel(x, y, alternative="greater")`` on the binary
   per-grasp outcome vectors. Unlike the original, which paired rows by their order in concatenated files, pairs
   are matched explicitly by ``(seed, case_id)``; keys present in only one configuration are left out and counted,
-  and pairs where either grasp is nonfinite are dropped.
+  and pairs where either grasp is nonfinite or invalid are dropped.
 
   Args:
     results: test-results table (needs config, seed, case_id, metric; nonfinite optional).
@@ -524,7 +537,7 @@ def training_curve(episodes: Mapping[str, np.ndarray], config: str, metric: str 
                    object_type: str = ALL, window: int = 30, max_episode: int | None = None) -> dict[str, Any]:
   """Smoothed training curve of one configuration: mean +- 2 SE across seeds.
 
-  Per seed, the finished episodes (nonfinite ones left out) are ordered by ``episode``; with ``object_type`` set,
+  Per seed, the finished episodes (nonfinite and invalid ones left out) are ordered by ``episode``; with ``object_type`` set,
   only that type's episodes are kept and re-indexed 0, 1, ... in order, as the original's per-object TensorBoard
   scalars were. The outcome sequence is smoothed with :func:`moving_average`; seeds with fewer than ``window``
   episodes are excluded, and the curves are cut to the length the shortest included seed reaches, so every point

@@ -133,6 +133,25 @@ def test_nonfinite_rows_excluded():
   assert counts[stats.ALL]["n_nonfinite"] == len(bad)
 
 
+def test_invalid_rows_excluded_and_counted_apart():
+  res = make_results(p_nonfinite=0.0, configs=("beta",))
+  res["hold_success"][:] = 0
+  res["invalid"] = np.zeros(len(res["seed"]), dtype=np.int64)
+  # Knocked over on every retry: no policy outcome, even when the row says "success".
+  bad = np.arange(0, len(res["seed"]), 5)
+  res["invalid"][bad] = 1
+  res["hold_success"][bad] = 1
+  nf = np.arange(1, len(res["seed"]), 11)
+  nf = nf[~np.isin(nf, bad)]
+  res["nonfinite"][nf] = 1
+  row = stats.lookup(stats.success_table(res), "beta")
+  assert row["rate"] == 0.0 and row["pooled"] == 0.0
+  assert row["n_invalid"] == len(bad) and row["n_nonfinite"] == len(nf)
+  assert row["n_valid"] == len(res["seed"]) - len(bad) - len(nf)
+  counts = stats.failure_counts(res)
+  assert counts["beta"]["n_invalid"] == len(bad) and counts[stats.ALL]["n_invalid"] == len(bad)
+
+
 def test_failure_counts(results):
   counts = stats.failure_counts(results)
   for cfg in P_HOLD:
