@@ -153,6 +153,24 @@ def grasp_shell_pose(case: GraspCase) -> jax.Array:
   return tcp @ translation(-jnp.asarray(hand.TCP_IN_SHELL))
 
 
+def wrist_targets(pose: jax.Array) -> jax.Array:
+  """The 6 wrist joint targets (x, y, z, yaw, pitch, roll in chain order) that put the shell at ``pose``."""
+  return jnp.concatenate([pose[:3, 3], matrix_rpy(pose[:3, :3])[::-1]])
+
+
+def hand_ctrl(index: model_lib.HandIndex, nu: int, pose: jax.Array, motor: jax.Array) -> jax.Array:
+  """Actuator controls: wrist servos to ``pose``, each finger's 3 servos from its motor command, preshape 0.
+
+  Works on MJX and, through ``np.asarray``, on MuJoCo C data (``mujoco.MjData.ctrl``).
+  """
+  ctrl = jnp.zeros(nu)
+  ctrl = ctrl.at[index.wrist_act].set(wrist_targets(pose))
+  motor = jnp.asarray(motor)
+  per_joint = jnp.stack([motor * hand.MOTOR_TO_PROXIMAL, motor * hand.MOTOR_TO_FLEX, motor * hand.MOTOR_TO_FLEX], 1)
+  ctrl = ctrl.at[np.asarray(index.finger_act).reshape(-1)].set(per_joint.reshape(-1))
+  return ctrl.at[index.preshape_act].set(0.0)
+
+
 # ---------------------------------------------------------------------------------------------------------------
 
 
@@ -199,12 +217,7 @@ class GraspEnv:
 
   # -- physics helpers -------------------------------------------------------------------------------------------
   def _ctrl(self, pose: jax.Array, motor: jax.Array) -> jax.Array:
-    idx = self.scene.index
-    ctrl = jnp.zeros(self.scene.mj_model.nu)
-    ctrl = ctrl.at[idx.wrist_act].set(jnp.concatenate([pose[:3, 3], matrix_rpy(pose[:3, :3])[::-1]]))
-    per_joint = jnp.stack([motor * hand.MOTOR_TO_PROXIMAL, motor * hand.MOTOR_TO_FLEX, motor * hand.MOTOR_TO_FLEX], 1)
-    ctrl = ctrl.at[idx.finger_act.reshape(-1)].set(per_joint.reshape(-1))
-    return ctrl.at[idx.preshape_act].set(0.0)
+    return hand_ctrl(self.scene.index, self.scene.mj_model.nu, pose, motor)
 
   def _initial_data(self, mx: mjx.Model, case: GraspCase, pose: jax.Array) -> mjx.Data:
     idx = self.scene.index

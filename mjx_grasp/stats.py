@@ -329,7 +329,8 @@ def failure_counts(results: Mapping[str, np.ndarray], configs: Sequence[str] | N
 
   Returns:
     ``{config: {"n_cases", "n_nonfinite", "n_invalid", "n_knocked_cases" (cases with >= 1 retry),
-    "knocked_retries" (sum), "nonfinite_by_seed": {seed: count}}}``, plus an ``"all"`` entry summing every included configuration.
+    "knocked_retries" (sum), "nonfinite_by_seed": {seed: count}}}``, plus an ``"all"`` entry summing every included
+    configuration.
   """
   cfg = np.asarray(results["config"]).astype(str)
   seed = np.asarray(results["seed"])
@@ -537,8 +538,8 @@ def training_curve(episodes: Mapping[str, np.ndarray], config: str, metric: str 
                    object_type: str = ALL, window: int = 30, max_episode: int | None = None) -> dict[str, Any]:
   """Smoothed training curve of one configuration: mean +- 2 SE across seeds.
 
-  Per seed, the finished episodes (nonfinite and invalid ones left out) are ordered by ``episode``; with ``object_type`` set,
-  only that type's episodes are kept and re-indexed 0, 1, ... in order, as the original's per-object TensorBoard
+  Per seed, the finished episodes (nonfinite and invalid ones left out) are ordered by ``episode``; with
+  ``object_type`` set, only that type's episodes are kept and re-indexed 0, 1, ... in order, as the original's per-object TensorBoard
   scalars were. The outcome sequence is smoothed with :func:`moving_average`; seeds with fewer than ``window``
   episodes are excluded, and the curves are cut to the length the shortest included seed reaches, so every point
   averages the same seeds.

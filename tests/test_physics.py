@@ -22,18 +22,12 @@ def _initial_qpos(m: mujoco.MjModel, case, backoff: float = 0.0) -> np.ndarray:
   idx = model_lib.hand_index(m)
   pose = np.asarray(env_lib.grasp_shell_pose(case) @ env_lib.translation(jnp.array([0.0, 0.0, -backoff])))
   qpos = m.qpos0.copy()
-  qpos[idx.wrist_qpos] = np.concatenate([pose[:3, 3], np.asarray(env_lib.matrix_rpy(jnp.asarray(pose[:3, :3])))[::-1]])
+  qpos[idx.wrist_qpos] = np.asarray(env_lib.wrist_targets(jnp.asarray(pose)))
   return qpos, pose
 
 
 def _ctrl(m, pose, motor) -> np.ndarray:
-  idx = model_lib.hand_index(m)
-  ctrl = np.zeros(m.nu)
-  ctrl[idx.wrist_act] = np.concatenate([pose[:3, 3], np.asarray(env_lib.matrix_rpy(jnp.asarray(pose[:3, :3])))[::-1]])
-  for f in range(3):
-    ctrl[idx.finger_act[f]] = [motor[f] * hand.MOTOR_TO_PROXIMAL, motor[f] * hand.MOTOR_TO_FLEX,
-                               motor[f] * hand.MOTOR_TO_FLEX]
-  return ctrl
+  return np.asarray(env_lib.hand_ctrl(model_lib.hand_index(m), m.nu, jnp.asarray(pose), jnp.asarray(motor)))
 
 
 def _closed_c_state(object_type, size, mass, motor, steps=600):

@@ -19,21 +19,15 @@ from mjx_grasp.config import SimConfig
 
 
 def _initial_qpos(m, case):
-  idx = model_lib.hand_index(m)
   pose = np.asarray(env_lib.grasp_shell_pose(case))
   qpos = m.qpos0.copy()
-  qpos[idx.wrist_qpos] = np.concatenate([pose[:3, 3], np.asarray(env_lib.matrix_rpy(jnp.asarray(pose[:3, :3])))[::-1]])
+  qpos[model_lib.hand_index(m).wrist_qpos] = np.asarray(env_lib.wrist_targets(jnp.asarray(pose)))
   return qpos, pose
 
 
 def _ctrl(m, pose, motor):
-  idx = model_lib.hand_index(m)
-  ctrl = np.zeros(m.nu)
-  ctrl[idx.wrist_act] = np.concatenate([pose[:3, 3], np.asarray(env_lib.matrix_rpy(jnp.asarray(pose[:3, :3])))[::-1]])
-  for f in range(3):
-    ctrl[idx.finger_act[f]] = [motor[f] * hand.MOTOR_TO_PROXIMAL, motor[f] * hand.MOTOR_TO_FLEX,
-                               motor[f] * hand.MOTOR_TO_FLEX]
-  return ctrl
+  return np.asarray(env_lib.hand_ctrl(model_lib.hand_index(m), m.nu, jnp.asarray(pose), jnp.asarray(motor)))
+
 
 def run(object_type, size, mass, sim=SimConfig(), inc=0.1, tighten=0.0, verbose=False, xml_edit=None, lat=0, vlim=None):
   m = model_lib.load_mj_model(object_type, size, mass, sim=sim)
