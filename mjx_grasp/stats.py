@@ -539,8 +539,8 @@ def training_curve(episodes: Mapping[str, np.ndarray], config: str, metric: str 
   """Smoothed training curve of one configuration: mean +- 2 SE across seeds.
 
   Per seed, the finished episodes (nonfinite and invalid ones left out) are ordered by ``episode``; with
-  ``object_type`` set, only that type's episodes are kept and re-indexed 0, 1, ... in order, as the original's per-object TensorBoard
-  scalars were. The outcome sequence is smoothed with :func:`moving_average`; seeds with fewer than ``window``
+  ``object_type`` set, only that type's episodes are kept and re-indexed 0, 1, ... in order, as the original's
+  per-object TensorBoard scalars were. The outcome sequence is smoothed with :func:`moving_average`; seeds with fewer than ``window``
   episodes are excluded, and the curves are cut to the length the shortest included seed reaches, so every point
   averages the same seeds.
 
