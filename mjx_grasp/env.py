@@ -66,6 +66,7 @@ class EnvState:
     reward: () reward of the last step.
     reward_terms: (7,) mean over the last step's samples of rewards.TERM_NAMES.
     episode_return: () sum of rewards of the episode.
+    episode_terms: (7,) sums of ``reward_terms`` over the episode's policy steps (per-episode logging).
     acting: () bool, the next step consumes the policy's action.
     done: () bool, the episode ended with the last step.
     nonfinite: () bool, the physics state became non-finite (the episode ends, it is not scored).
@@ -93,6 +94,7 @@ class EnvState:
   reward: jax.Array
   reward_terms: jax.Array
   episode_return: jax.Array
+  episode_terms: jax.Array
   acting: jax.Array
   done: jax.Array
   nonfinite: jax.Array
@@ -249,7 +251,8 @@ class GraspEnv:
         case=case, key=key, stage=jnp.int32(Stage.APPROACH), stage_step=jnp.int32(0), phase_tick=jnp.int32(0),
         step_count=jnp.int32(0), lift_z=f(0.0), motor=jnp.zeros(3), touched=jnp.zeros(3, bool),
         obj_start=phys["obj_rest"][:3], obs=jnp.zeros(self.observation_size), reward=f(0.0),
-        reward_terms=jnp.zeros(len(rewards.TERM_NAMES)), episode_return=f(0.0), acting=jnp.bool_(False),
+        reward_terms=jnp.zeros(len(rewards.TERM_NAMES)), episode_return=f(0.0),
+        episode_terms=jnp.zeros(len(rewards.TERM_NAMES)), acting=jnp.bool_(False),
         done=jnp.bool_(False), nonfinite=jnp.bool_(False), invalid=jnp.bool_(False),
         lift_success=jnp.bool_(False), hold_success=jnp.bool_(False), object_type=case.object_type, **phys)
 
@@ -419,6 +422,8 @@ class GraspEnv:
         obj_start=jnp.where(start_refine, obj_pos, state.obj_start),
         obj_rest=jnp.where(retry, re["obj_rest"], state.obj_rest), retries=jnp.where(retry, re["retries"], state.retries),
         obs=obs, reward=reward, reward_terms=jnp.where(policy_stage, terms, 0.0),
-        episode_return=state.episode_return + reward, acting=next_acting, done=episode_over,
+        episode_return=state.episode_return + reward,
+        episode_terms=state.episode_terms + jnp.where(policy_stage & ~nonfinite, terms, 0.0),
+        acting=next_acting, done=episode_over,
         nonfinite=nonfinite, invalid=give_up, lift_success=lift_success & ~nonfinite,
         hold_success=hold_success & ~nonfinite, object_type=case.object_type)

@@ -50,6 +50,8 @@ class EpisodeEnd:
     object_type: (E,) int32.
     episode_return: (E,) float32, the undiscounted return of the ended episode.
     length: (E,) int32, policy steps of the ended episode.
+    episode_terms: (E, K) sums of the env's per-step reward terms over the ended episode (K = 0 for an env
+      without ``episode_terms``).
   """
 
   done: jax.Array
@@ -60,6 +62,7 @@ class EpisodeEnd:
   object_type: jax.Array
   episode_return: jax.Array
   length: jax.Array
+  episode_terms: jax.Array
 
 
 @struct.dataclass
@@ -127,6 +130,12 @@ def reset_envs(env: Any, key: jax.Array, num_envs: int, env_params: PyTree = Non
 def pending_mask(states: PyTree) -> jax.Array:
   """(E,) bool: envs whose episode has ended and which wait for a reset (they are not stepped)."""
   return states.done | states.nonfinite
+
+
+def _episode_terms(states: PyTree, num_envs: int) -> jax.Array:
+  """(E, K) per-episode reward-term sums of batched env states, (E, 0) for an env that keeps none."""
+  terms = getattr(states, "episode_terms", None)
+  return jnp.zeros((num_envs, 0), jnp.float32) if terms is None else terms.reshape(num_envs, -1)
 
 
 def _optional(states: PyTree, name: str, default: bool) -> jax.Array:
@@ -215,6 +224,7 @@ def step_envs(
           object_type=after.object_type.astype(jnp.int32),
           episode_return=jnp.where(ended, after.episode_return, 0.0),
           length=jnp.where(ended, after.step_count, 0).astype(jnp.int32),
+          episode_terms=jnp.where(ended[:, None], _episode_terms(after, ended.shape[0]), 0.0),
       ),
   )
 

@@ -617,10 +617,12 @@ class ChunkProgress:
 # ----------------------------------------------------------------------------------------------------------------
 # Training, evaluation and tables of one group.
 
-#: Columns of train_episodes.csv.
+#: Reward terms whose per-episode means train_episodes.csv holds (``rewards.TERM_NAMES``; a test checks the copy).
+EPISODE_TERMS: tuple[str, ...] = ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task", "eps", "delta", "reward")
+#: Columns of train_episodes.csv: ``mean_<term>`` is the term's mean over the episode's policy steps.
 TRAIN_COLUMNS: tuple[str, ...] = (
     "config", "reward", "sensing", "seed", "episode", "env_step", "object_type", "lift_success", "hold_success",
-    "return", "length", "nonfinite", "invalid")
+    "return", "length", "nonfinite", "invalid") + tuple(f"mean_{t}" for t in EPISODE_TERMS)
 #: Leading columns of test_results.csv; the per-case outcome columns of ``evaluate.records`` follow.
 TEST_KEY_COLUMNS: tuple[str, ...] = ("config", "reward", "sensing", "seed")
 
@@ -655,7 +657,8 @@ def _episode_table(rows: list[dict], group: Group, offsets: np.ndarray) -> list[
     out.append({"config": r["config"], "reward": reward_of[r["config"]], "sensing": group.sensing,
                 "seed": r["seed"], "episode": int(offsets[m]) + r["episode"], "env_step": r["env_step"],
                 "object_type": r["object"], "lift_success": r["lift_success"], "hold_success": r["hold_success"],
-                "return": r["return"], "length": r["length"], "nonfinite": r["nonfinite"], "invalid": r["invalid"]})
+                "return": r["return"], "length": r["length"], "nonfinite": r["nonfinite"], "invalid": r["invalid"],
+                **{f"mean_{t}": r[f"mean_{t}"] for t in EPISODE_TERMS}})
   return out
 
 
@@ -728,7 +731,8 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     dt = time.time() - t0
     chunk += 1
     log = dev.host(log, m)
-    rows = _episode_table(train.episode_rows(log, group.model_seeds, group.model_configs), group, offsets)
+    rows = _episode_table(train.episode_rows(log, group.model_seeds, group.model_configs, EPISODE_TERMS), group,
+                          offsets)
     host_ts = dev.host(ts, m)
     counts = _counters(host_ts)
     done_models = counts["env_steps"] >= model_budget

@@ -114,6 +114,7 @@ class EpisodeLog:
     hold_success: (E,) bool.
     object_type: (E,) int32.
     episode_return: (E,) float32.
+    episode_terms: (E, K) per-episode sums of the env's reward terms (see ``rollout.EpisodeEnd``).
     length: (E,) int32, policy steps of the episode.
     env_step: (E,) int32, the model's policy-step count including this env's step of this iteration.
     stored: (E,) bool, this iteration's transition of the env entered the replay buffer.
@@ -132,6 +133,7 @@ class EpisodeLog:
   hold_success: jax.Array
   object_type: jax.Array
   episode_return: jax.Array
+  episode_terms: jax.Array
   length: jax.Array
   env_step: jax.Array
   stored: jax.Array
@@ -392,6 +394,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     log = EpisodeLog(
         done=done, nonfinite=ep.nonfinite & done, invalid=ep.invalid & done, lift_success=ep.lift_success & done,
         hold_success=ep.hold_success & done, object_type=ep.object_type, episode_return=ep.episode_return,
+        episode_terms=ep.episode_terms,
         length=ep.length, env_step=jnp.where(acting, jnp.minimum(env_step, budget), ts.env_steps).astype(jnp.int32),
         stored=store, policy_step=counted, active=active, critic_loss=c_loss, actor_loss=a_loss, learned=do_learn,
         reward_terms=terms_mean)
@@ -550,7 +553,7 @@ def _concat_logs(log: EpisodeLog | Sequence[EpisodeLog]) -> EpisodeLog:
 
 
 def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int],
-                 config_names: Sequence[str]) -> list[dict]:
+                 config_names: Sequence[str], term_names: Sequence[str] = ()) -> list[dict]:
   """One row per finished episode, in the order the episodes ended.
 
   Args:
@@ -558,6 +561,8 @@ def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int]
       consecutive chunks (joined along T).
     seed_ids: (M,) seed of each model.
     config_names: (M,) configuration name of each model.
+    term_names: names of the env's K reward terms (``log.episode_terms``); each gives a column ``mean_<name>``,
+      the term's mean over the episode's policy steps. Left out when empty.
 
   Returns:
     Rows with keys ``config``, ``seed``, ``episode`` (0-based index among the model's episodes), ``env_step``,
@@ -574,6 +579,8 @@ def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int]
   if len(seed_ids) != num_models or len(config_names) != num_models:
     raise ValueError(f"episode_rows: {num_models} models in the log but {len(seed_ids)} seed_ids and "
                      f"{len(config_names)} config_names")
+  if term_names and log.episode_terms.shape[-1] != len(term_names):
+    raise ValueError(f"episode_rows: {len(term_names)} term_names for {log.episode_terms.shape[-1]} logged terms")
   rows = []
   for m in range(num_models):
     # Row-major (iteration, env) order is the order in which the model's episodes ended.
@@ -594,6 +601,10 @@ def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int]
           "nonfinite": bool(log.nonfinite[m, t, e]),
           "invalid": bool(log.invalid[m, t, e]),
       })
+      if term_names:
+        n = max(int(log.length[m, t, e]), 1)
+        rows[-1].update({f"mean_{name}": float(log.episode_terms[m, t, e, k]) / n
+                         for k, name in enumerate(term_names)})
   return rows
 
 

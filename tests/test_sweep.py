@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -102,6 +103,15 @@ def test_train_episodes(full_run):
   header, rows = _rows(full_run / "train_episodes.csv")
   assert set(stats_lib.TRAIN_REQUIRED_COLUMNS) <= set(header)
   assert set(sweep.TRAIN_COLUMNS) == set(header)
+  from mjx_grasp import rewards
+  assert sweep.EPISODE_TERMS == rewards.TERM_NAMES
+  # Per-episode term means: the reward's mean times the length is the return (beta adds its +1 outside the terms).
+  shaped = [r for r in rows if r["config"] == "eps_delta" and r["nonfinite"] in ("0", "False") and int(r["length"]) > 0]
+  assert shaped
+  for r in shaped:
+    ret = float(r["return"])
+    assert abs(float(r["mean_reward"]) * int(r["length"]) - ret) < 1e-4 * max(1.0, abs(ret)), r
+    assert float(r["mean_epsilon_f"]) >= 0.0 and math.isfinite(float(r["mean_delta"]))
   done = json.loads((full_run / "DONE").read_text())
   # The rows are the logged episodes; the counter is the train state's own count of ended episodes.
   assert len(rows) == done["groups"]["eps_delta+beta"]["episodes"] == done["train_episodes"]
