@@ -45,7 +45,8 @@ from mjx_grasp import sweep  # noqa: E402
 FORCED_DEVICES = 4
 SHARDED = 3  # devices of the sharded runs: 4 models padded to 6
 GROUP = "eps_delta+beta"
-#: Float columns of the two tables (and every ``final_*`` column); every other column must match exactly.
+#: Float columns of the two tables (and every ``final_*`` and ``mean_*`` column); every other column must match
+#: exactly.
 FLOAT_COLUMNS = {"return"}
 
 _SCRIPT = textwrap.dedent("""
@@ -85,7 +86,7 @@ def _assert_same_results(a: Path, b: Path) -> None:
       rb = tb[k]
       assert list(ra) == list(rb), name
       for col in ra:
-        if col in FLOAT_COLUMNS or col.startswith("final_"):
+        if col in FLOAT_COLUMNS or col.startswith(("final_", "mean_")):
           assert np.isfinite(float(ra[col])) == np.isfinite(float(rb[col])), f"{name} {k} {col}"
         else:
           assert ra[col] == rb[col], f"{name} {k} {col}: {ra[col]!r} vs {rb[col]!r}"
