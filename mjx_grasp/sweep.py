@@ -1222,6 +1222,9 @@ def render_examples(run: RunDir, say: Callable[[str], None]) -> None:
     render.render_report_examples(run.path, say=say)
   except (render.RenderUnavailable, UserError) as e:
     say(f"WARNING: report.md has no rendered episodes: {e}")
+  except Exception as e:  # noqa: BLE001 - the sweep's results are written; a rendering fault must not hide them
+    say(f"WARNING: rendering the report's example episodes failed ({type(e).__name__}: {e}); report.md keeps "
+        f"everything else; retry with: python -m mjx_grasp.render --run {run.path} --report-examples")
 
 
 def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = None,
