@@ -10,7 +10,7 @@ import pytest
 from mujoco import mjx
 
 from mjx_grasp import env as env_lib
-from mjx_grasp import hand, sensing
+from mjx_grasp import _mjx_compat, hand, sensing
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import SimConfig
 
@@ -137,6 +137,25 @@ def _c_pad_forces(m, d):
   return out
 
 
+def _mjx_pad_forces(m, mx, dx):
+  """Per pad, as `_c_pad_forces`, from MJX's own data through MJX's decoding of its constraint forces.
+
+  Read on the device data itself: a round trip through ``mjx.get_data`` re-indexes the constraint rows, and
+  ``mj_contactForce`` on the copy can then read past them.
+  """
+  idx = model_lib.hand_index(m)
+  geom, _, _, frame = (np.asarray(a) for a in _mjx_compat.contacts(dx))
+  f6 = np.asarray(_mjx_compat.contact_forces(mx, dx))
+  out = np.zeros((7, 3))
+  for i in range(geom.shape[0]):
+    g1, g2 = int(geom[i, 0]), int(geom[i, 1])
+    for p, g in enumerate(idx.pad_geoms):
+      if g in (g1, g2) and ({g1, g2} & set(idx.object_geoms)):
+        fw = frame[i].T @ f6[i, :3]  # force on geom2 from geom1, world frame
+        out[p] += fw if g1 == g else -fw
+  return out
+
+
 def test_contact_sensing_matches_mj_contact_force(closed_box):
   m, d, _ = closed_box
   idx = model_lib.hand_index(m)
@@ -146,11 +165,12 @@ def test_contact_sensing_matches_mj_contact_force(closed_box):
   c_c = sensing.pad_contacts(jnp.asarray(d.sensordata), idx.pad_sensor_adr, idx.sensor_slots,
                              jnp.asarray(d.xmat[idx.pad_frame_bodies].reshape(7, 3, 3)))
   np.testing.assert_allclose(np.asarray(c_c.force), ref, atol=1e-3 + 1e-3 * np.abs(ref).max())
-  # MJX on the same state: its contacts and solved forces, read back through MuJoCo C's mj_contactForce.
+  # MJX on the same state: its contacts and solved constraint forces, decoded as mj_contactForce does.
   mx = mjx.put_model(m)
   dx = jax.jit(mjx.forward)(mx, mjx.put_data(m, d))
   c_x = sensing.pad_contacts(dx.sensordata, idx.pad_sensor_adr, idx.sensor_slots, dx.xmat[idx.pad_frame_bodies])
-  ref_x = _c_pad_forces(m, mjx.get_data(m, dx))
+  ref_x = _mjx_pad_forces(m, mx, dx)
+  assert np.isfinite(ref_x).all()
   assert (np.linalg.norm(ref_x, axis=1) > 0.05).sum() >= 3
   np.testing.assert_allclose(np.asarray(c_x.force), ref_x, atol=1e-3 + 1e-3 * np.abs(ref_x).max())
   loaded_x = np.linalg.norm(ref_x, axis=1) > 1e-6
