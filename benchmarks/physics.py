@@ -128,9 +128,10 @@ def main(argv=None) -> int:
       peers.append(pr)
       print(f"{name:8s} MuJoCo C rollout, {pr['threads']} threads: {pr['physics_steps_per_s']:,.0f} steps/s",
             flush=True)
-  payload = {"info": info, "timestep": cfg.sim.timestep, "iterations": cfg.sim.iterations, "mjx": rows,
-             "mujoco_c": peers}
-  write_json(args.out, "physics.json", payload)
+    # Written after every object type, so a run cut short keeps what it measured.
+    payload = {"info": info, "timestep": cfg.sim.timestep, "iterations": cfg.sim.iterations, "mjx": rows,
+               "mujoco_c": peers}
+    write_json(args.out, "physics.json", payload)
   return 0
 
 
