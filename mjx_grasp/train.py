@@ -102,20 +102,13 @@ class TrainState:
 class EpisodeLog:
   """Per-iteration log of one model; ``lax.scan`` stacks it to (T, ...), ``make_batched`` adds (M, ...) in front.
 
-  Per-env fields are (E,) per iteration and meaningful where ``done`` is set; there is one finished episode per set
-  ``done`` flag (``episode_rows`` turns them into table rows). Episodes that end after the model's budget is spent
-  are not logged.
+  Per-env fields are (E,) per iteration. ``episode`` holds the episodes that ended in this iteration, one per set
+  ``episode.done`` flag (``episode_rows`` turns them into table rows); its outcome flags are cleared wherever
+  ``done`` is not set. Episodes that end after the model's budget is spent are not logged.
 
   Attributes:
-    done: (E,) bool, an episode ended at this iteration (true terminal, non-finite or invalid).
-    nonfinite: (E,) bool, the episode ended on a non-finite physics state; it is no policy outcome.
-    invalid: (E,) bool, the env declared the episode invalid; it is no policy outcome.
-    lift_success: (E,) bool.
-    hold_success: (E,) bool.
-    object_type: (E,) int32.
-    episode_return: (E,) float32.
-    episode_terms: (E, K) per-episode sums of the env's reward terms (see ``rollout.EpisodeEnd``).
-    length: (E,) int32, policy steps of the episode.
+    episode: ``rollout.EpisodeEnd`` of this iteration's batched step (done, nonfinite, invalid, lift_success,
+      hold_success, object_type, episode_return, length, episode_terms), restricted to the model's budget.
     env_step: (E,) int32, the model's policy-step count including this env's step of this iteration.
     stored: (E,) bool, this iteration's transition of the env entered the replay buffer.
     policy_step: (E,) bool, the env's step was a policy step counted in the budget.
@@ -126,15 +119,7 @@ class EpisodeLog:
     reward_terms: pytree of per-step reward terms averaged over this iteration's stored transitions.
   """
 
-  done: jax.Array
-  nonfinite: jax.Array
-  invalid: jax.Array
-  lift_success: jax.Array
-  hold_success: jax.Array
-  object_type: jax.Array
-  episode_return: jax.Array
-  episode_terms: jax.Array
-  length: jax.Array
+  episode: rollout.EpisodeEnd
   env_step: jax.Array
   stored: jax.Array
   policy_step: jax.Array
@@ -391,11 +376,10 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
         tr.reward_terms)
     ep = tr.episode
     done = ep.done & in_budget
+    ep = ep.replace(done=done, nonfinite=ep.nonfinite & done, invalid=ep.invalid & done,
+                    lift_success=ep.lift_success & done, hold_success=ep.hold_success & done)
     log = EpisodeLog(
-        done=done, nonfinite=ep.nonfinite & done, invalid=ep.invalid & done, lift_success=ep.lift_success & done,
-        hold_success=ep.hold_success & done, object_type=ep.object_type, episode_return=ep.episode_return,
-        episode_terms=ep.episode_terms,
-        length=ep.length, env_step=jnp.where(acting, jnp.minimum(env_step, budget), ts.env_steps).astype(jnp.int32),
+        episode=ep, env_step=jnp.where(acting, jnp.minimum(env_step, budget), ts.env_steps).astype(jnp.int32),
         stored=store, policy_step=counted, active=active, critic_loss=c_loss, actor_loss=a_loss, learned=do_learn,
         reward_terms=terms_mean)
     ts = TrainState(
@@ -561,7 +545,7 @@ def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int]
       consecutive chunks (joined along T).
     seed_ids: (M,) seed of each model.
     config_names: (M,) configuration name of each model.
-    term_names: names of the env's K reward terms (``log.episode_terms``); each gives a column ``mean_<name>``,
+    term_names: names of the env's K reward terms (``log.episode.episode_terms``); each gives a column ``mean_<name>``,
       the term's mean over the episode's policy steps. Left out when empty.
 
   Returns:
@@ -572,21 +556,22 @@ def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int]
     rows with ``row['nonfinite'] or row['invalid']`` before computing success rates.
   """
   log = _concat_logs(log)
-  done = log.done
+  ep = log.episode
+  done = ep.done
   if done.ndim != 3:
     raise ValueError(f"episode_rows expects a log with axes (models, iterations, envs), got done.shape={done.shape}")
   num_models = done.shape[0]
   if len(seed_ids) != num_models or len(config_names) != num_models:
     raise ValueError(f"episode_rows: {num_models} models in the log but {len(seed_ids)} seed_ids and "
                      f"{len(config_names)} config_names")
-  if term_names and log.episode_terms.shape[-1] != len(term_names):
-    raise ValueError(f"episode_rows: {len(term_names)} term_names for {log.episode_terms.shape[-1]} logged terms")
+  if term_names and ep.episode_terms.shape[-1] != len(term_names):
+    raise ValueError(f"episode_rows: {len(term_names)} term_names for {ep.episode_terms.shape[-1]} logged terms")
   rows = []
   for m in range(num_models):
     # Row-major (iteration, env) order is the order in which the model's episodes ended.
     t_idx, e_idx = np.nonzero(done[m])
     for i, (t, e) in enumerate(zip(t_idx, e_idx)):
-      obj = int(log.object_type[m, t, e])
+      obj = int(ep.object_type[m, t, e])
       rows.append({
           "config": str(config_names[m]),
           "seed": int(seed_ids[m]),
@@ -594,16 +579,16 @@ def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int]
           "env_step": int(log.env_step[m, t, e]),
           "object_type": obj,
           "object": OBJECT_TYPES[obj] if 0 <= obj < len(OBJECT_TYPES) else str(obj),
-          "lift_success": bool(log.lift_success[m, t, e]),
-          "hold_success": bool(log.hold_success[m, t, e]),
-          "return": float(log.episode_return[m, t, e]),
-          "length": int(log.length[m, t, e]),
-          "nonfinite": bool(log.nonfinite[m, t, e]),
-          "invalid": bool(log.invalid[m, t, e]),
+          "lift_success": bool(ep.lift_success[m, t, e]),
+          "hold_success": bool(ep.hold_success[m, t, e]),
+          "return": float(ep.episode_return[m, t, e]),
+          "length": int(ep.length[m, t, e]),
+          "nonfinite": bool(ep.nonfinite[m, t, e]),
+          "invalid": bool(ep.invalid[m, t, e]),
       })
       if term_names:
-        n = max(int(log.length[m, t, e]), 1)
-        rows[-1].update({f"mean_{name}": float(log.episode_terms[m, t, e, k]) / n
+        n = max(int(ep.length[m, t, e]), 1)
+        rows[-1].update({f"mean_{name}": float(ep.episode_terms[m, t, e, k]) / n
                          for k, name in enumerate(term_names)})
   return rows
 

@@ -129,8 +129,8 @@ def test_seed_alone_equals_seed_in_batch(setup, run):
     jax.tree_util.tree_map(
         lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5),
         getattr(alone, name), getattr(batched, name))
-  done_batched = np.concatenate([np.asarray(l.done[k]) for l in run["logs"]])
-  np.testing.assert_array_equal(np.asarray(log_alone.done), done_batched)
+  done_batched = np.concatenate([np.asarray(l.episode.done[k]) for l in run["logs"]])
+  np.testing.assert_array_equal(np.asarray(log_alone.episode.done), done_batched)
   assert int(alone.buffer_state.insert_position) == int(batched.buffer_state.insert_position)
 
 
@@ -151,7 +151,7 @@ def test_resume_from_checkpoint_equals_uninterrupted(setup, run):
 def test_nonfinite_transitions_never_enter_buffer(run):
   final, logs = run["final"], run["logs"]
   stored = sum(np.asarray(l.stored).sum(axis=(1, 2)) for l in logs)
-  nonfinite = sum(np.asarray(l.nonfinite).sum(axis=(1, 2)) for l in logs)
+  nonfinite = sum(np.asarray(l.episode.nonfinite).sum(axis=(1, 2)) for l in logs)
   assert nonfinite.sum() > 0, "the toy env should have produced non-finite episodes"
   insert = np.asarray(final.buffer_state.insert_position)
   np.testing.assert_array_equal(insert, stored)
@@ -172,7 +172,7 @@ def test_episode_rows_match_done_flags(run):
   logs = run["logs"]
   names = ["eps_delta", "beta", "eps_delta"]
   rows = T.episode_rows(logs, seed_ids=[0, 1, 2], config_names=names)
-  num_done = sum(int(np.asarray(l.done).sum()) for l in logs)
+  num_done = sum(int(np.asarray(l.episode.done).sum()) for l in logs)
   assert len(rows) == num_done > 0
   for m in range(NUM_SEEDS):
     mine = [r for r in rows if r["seed"] == m]
@@ -274,7 +274,7 @@ def test_env_without_params_traces():
   keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(2))
   state = jax.eval_shape(batched.init, keys)
   out, log = jax.eval_shape(batched.run_chunk, state, 3)
-  assert log.done.shape == (2, 3, CFG.num_envs)
+  assert log.episode.done.shape == (2, 3, CFG.num_envs)
   assert out.buffer_state.data.shape[:2] == (2, CFG.replay_size)
 
 
