@@ -266,37 +266,30 @@ def open_run(run_dir: str | os.PathLike) -> RunInfo:
   return RunInfo(run=run, record=record, spec=spec, cases=cases, results=results)
 
 
-def _parse_letters(text: str) -> list[str]:
+def _parse_choices(option: str, text: str, allowed: Sequence[str], what: str, *, upper: bool) -> list[str]:
+  """Comma-separated choices of ``option`` in the order given, duplicates dropped; each must be in ``allowed``."""
   out = []
   for part in text.split(","):
-    p = part.strip().upper()
+    p = part.strip().upper() if upper else part.strip().lower()
     if not p:
       continue
-    if p not in WRIST_CASES:
-      raise UserError(f"--cases: {part.strip()!r} is not a wrist-error case; choose letters from "
-                      f"{','.join(WRIST_CASES)} (A-H)")
+    if p not in allowed:
+      raise UserError(f"{option}: {part.strip()!r} is not {what}; choose from {','.join(allowed)}")
     if p not in out:
       out.append(p)
   if not out:
-    raise UserError(f"--cases needs at least one letter from {','.join(WRIST_CASES)}")
+    raise UserError(f"{option} needs at least one of {','.join(allowed)}")
   return out
+
+
+def _parse_letters(text: str) -> list[str]:
+  return _parse_choices("--cases", text, WRIST_CASES, "a wrist-error case letter (A-H)", upper=True)
 
 
 def _parse_objects(text: str | None) -> list[str]:
   if text is None:
     return list(OBJECT_TYPES)
-  out = []
-  for part in text.split(","):
-    p = part.strip().lower()
-    if not p:
-      continue
-    if p not in OBJECT_TYPES:
-      raise UserError(f"--objects: unknown object type {part.strip()!r}; choose from {','.join(OBJECT_TYPES)}")
-    if p not in out:
-      out.append(p)
-  if not out:
-    raise UserError(f"--objects needs at least one of {','.join(OBJECT_TYPES)}")
-  return out
+  return _parse_choices("--objects", text, OBJECT_TYPES, "an object type", upper=False)
 
 
 def resolve_model(info: RunInfo, config: str, seed: int) -> tuple[str, int]:

@@ -824,14 +824,8 @@ def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: 
 # Statistics, figures, report.
 
 
-def _scored(table: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
-  """Rows that are policy outcomes: the stats module excludes nonfinite rows itself but knows no ``invalid``."""
-  from mjx_grasp import stats
-
-  if "invalid" not in table:
-    return table, 0
-  bad = np.asarray(table["invalid"]).astype(bool)
-  return stats.select(table, ~bad), int(bad.sum())
+def _count_flag(table: dict[str, np.ndarray], name: str) -> int:
+  return int(np.asarray(table[name]).astype(bool).sum()) if name in table else 0
 
 
 def experiments_of(spec: SweepSpec) -> dict[str, dict[str, str]]:
@@ -855,9 +849,10 @@ def write_analysis(run: RunDir, spec: SweepSpec, config_info: dict[str, Any], sa
   """stats.json, figures and report.md from the run's CSV tables."""
   from mjx_grasp import plots, report, stats
 
-  results, n_invalid = _scored(stats.load_test_results(run.test_results_path))
-  episodes, n_invalid_train = _scored(stats.load_train_episodes(run.train_episodes_path))
+  # stats leaves out the rows that are no policy outcome (nonfinite, invalid) itself; here they are only counted.
   all_results = stats.load_test_results(run.test_results_path)
+  episodes = stats.load_train_episodes(run.train_episodes_path)
+  n_invalid, n_invalid_train = _count_flag(all_results, "invalid"), _count_flag(episodes, "invalid")
   n = max(len(all_results["config"]), 1)
   retries = np.asarray(all_results.get("knocked_retries", np.zeros(n)))
   evaluation = {
@@ -870,7 +865,7 @@ def write_analysis(run: RunDir, spec: SweepSpec, config_info: dict[str, Any], sa
       "n_invalid_excluded": n_invalid,
       "n_invalid_training_episodes_excluded": n_invalid_train,
   }
-  summary = stats.summarize(results, episodes, experiments=experiments_of(spec))
+  summary = stats.summarize(all_results, episodes, experiments=experiments_of(spec))
   summary["evaluation"] = evaluation
   summary["run"] = config_info
   stats.write_stats_json(summary, run.stats_path)

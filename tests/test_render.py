@@ -169,7 +169,8 @@ def test_report_renders_argument(tmp_path):
     (["--config", "beta", "--seed", "0", "--cases", "A"], "--config: unknown configuration 'beta'"),
     (["--config", CONFIG, "--seed", "5", "--cases", "A"], "--seed: unknown seed 5"),
     (["--config", CONFIG, "--seed", "0", "--cases", "A,Z"], "--cases: 'Z' is not a wrist-error case"),
-    (["--config", CONFIG, "--seed", "0", "--cases", "A", "--objects", "cube"], "--objects: unknown object type"),
+    (["--config", CONFIG, "--seed", "0", "--cases", "A", "--objects", "cube"],
+     "--objects: 'cube' is not an object type; choose from box,cylinder,sphere"),
     (["--config", CONFIG, "--seed", "0", "--cases", "B"], "no test case of this run"),
     (["--config", CONFIG, "--seed", "0"], "--cases required"),
 ])
