@@ -1,7 +1,8 @@
 """Throughput of the exact hull metrics (epsilon_f + epsilon_tau) versus batch size, and the scipy/qhull peer.
 
     python -m benchmarks.metrics --out DIR [--batch 1024 8192 65536] [--repeats 5] [--qhull-grasps 2000]
-                                 [--select gather matmul] [--x64]
+                                 [--select gather matmul] [--search all chunked] [--chunk 64 256]
+                                 [--reduce one_pass two_pass] [--x64]
 
 For 7 contacts x 4 cone edges (28 primitives, 3276 candidate facets per hull) it measures, on JAX's default device:
 compile time (apart), then the median and best wall time of ``--repeats`` calls of jit(vmap(eps_f + eps_tau)) and of
@@ -10,6 +11,11 @@ scipy.spatial.ConvexHull (qhull, float64, single-threaded; the process is pinned
 hulls of the same grasps, one grasp at a time. It also reports the largest difference from qhull on those grasps,
 the compiled memory per grasp (XLA's memory analysis where the backend gives one, else an estimate from the array
 sizes), the device, versions and date. Writes DIR/metrics.json and prints a table.
+
+Every combination of ``--select`` (how candidate facets are formed) and search formulation is timed in the same run:
+``all`` (every triple at once) and ``chunked`` (a scan over blocks of triples) once for each ``--chunk`` and
+``--reduce``; see mjx_grasp.metrics._TRIPLE_SELECT, _TRIPLE_SEARCH, _SEARCH_CHUNK and _SEARCH_REDUCE. Each row records
+its formulation and the largest difference of its own epsilons from qhull on the grasps the two share.
 """
 
 from __future__ import annotations
@@ -72,25 +78,48 @@ def _memory(compiled, batch: int) -> dict:
           "output_bytes_per_grasp": ma.output_size_in_bytes / batch}
 
 
-def _estimated_bytes_per_grasp(itemsize: int, matmul: bool) -> float:
-  """Arrays alive per hull: triple differences (2 x 3 x T, only when formed by matmul), u (3 x T), max/min/cand."""
+def _estimated_bytes_per_grasp(itemsize: int, matmul: bool, chunk: int = 0) -> float:
+  """Arrays alive per hull: triple differences (2 x 3 x K, only when formed by matmul), u (3 x K), max/min/cand.
+
+  K is the number of triples searched at once: all T of them, or ``chunk`` for the chunked search.
+  """
   t = M.hull_primitive_count(NUM_CONTACTS, NUM_EDGES)["triples"]
+  t = min(chunk, t) if chunk else t
   per_hull = (6 * t if matmul else 0) + 3 * t + 3 * t
   return 2 * per_hull * itemsize
+
+
+def _search_variants(searches: list[str], chunks: list[int | None], reduces: list[str]) -> list[dict]:
+  """The module options of each requested search formulation, with its label; duplicates dropped."""
+  out, seen = [], set()
+  for search in searches:
+    for chunk in chunks if search != "all" else [None]:
+      for reduce in reduces if search != "all" else ["auto"]:
+        M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._SEARCH_REDUCE = search, chunk, reduce
+        cfg = M._hull_search()
+        key = (cfg.chunk, cfg.two_pass)
+        if key in seen:
+          continue
+        seen.add(key)
+        label = (f"chunked/{cfg.chunk}/{'two_pass' if cfg.two_pass else 'one_pass'}" if cfg.chunk else "all")
+        out.append({"options": (search, chunk, reduce), "search": "chunked" if cfg.chunk else "all",
+                    "chunk": cfg.chunk or None, "reduce": ("two_pass" if cfg.two_pass else "one_pass") if cfg.chunk
+                    else None, "formulation": label})
+  return out
 
 
 def time_fn(fn, args, repeats: int) -> dict:
   t0 = time.perf_counter()
   compiled = jax.jit(fn).lower(*args).compile()
   compile_s = time.perf_counter() - t0
-  jax.block_until_ready(compiled(*args))  # first run: allocation, transfers
+  out = jax.block_until_ready(compiled(*args))  # first run: allocation, transfers
   times = []
   for _ in range(repeats):
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(*args))
     times.append(time.perf_counter() - t0)
   return {"compile_s": compile_s, "median_s": statistics.median(times), "best_s": min(times), "times_s": times,
-          "compiled": compiled}
+          "compiled": compiled, "out": out}
 
 
 def qhull_peer(g: dict, n: int) -> dict:
@@ -149,6 +178,12 @@ def main(argv: list[str] | None = None) -> dict:
   parser.add_argument("--qhull-grasps", type=int, default=2000, help="grasps for the qhull peer")
   parser.add_argument("--select", nargs="+", default=["gather", "matmul"], choices=["auto", "gather", "matmul"],
                       help="how candidate facets are formed (see mjx_grasp.metrics._TRIPLE_SELECT)")
+  parser.add_argument("--search", nargs="+", default=["all", "chunked"], choices=["auto", "all", "chunked"],
+                      help="search formulations (see mjx_grasp.metrics._TRIPLE_SEARCH); each one is timed")
+  parser.add_argument("--chunk", type=int, nargs="+", default=[None],
+                      help="triples per step of the chunked search (default: the module's, per backend)")
+  parser.add_argument("--reduce", nargs="+", default=["auto"], choices=["auto", "one_pass", "two_pass"],
+                      help="how the chunked search reduces a block (see mjx_grasp.metrics._SEARCH_REDUCE)")
   parser.add_argument("--no-quality", action="store_true", help="skip the full grasp_quality timing")
   parser.add_argument("--x64", action="store_true", help="run JAX in float64")
   args = parser.parse_args(argv)
@@ -179,50 +214,63 @@ def main(argv: list[str] | None = None) -> dict:
         f"epsilon_tau {accuracy['max_abs_diff_epsilon_tau']:.2e}", flush=True)
 
   results = []
-  saved = M._TRIPLE_SELECT
+  saved = (M._TRIPLE_SELECT, M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._SEARCH_REDUCE)
   try:
-    M._TRIPLE_SELECT = "auto"
-    auto_matmul = M._use_matmul_select()
-    for select in args.select:
+    auto_search = M._hull_search()._asdict()
+    auto_matmul = auto_search["matmul"]
+    variants = _search_variants(args.search, args.chunk, args.reduce)
+    for select, v in ((s, v) for s in args.select for v in variants):
       M._TRIPLE_SELECT = select
+      M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._SEARCH_REDUCE = v["options"]
       matmul = M._use_matmul_select()
+      form = {"select": select, "uses_matmul": matmul, "search": v["search"], "chunk": v["chunk"],
+              "reduce": v["reduce"], "formulation": v["formulation"]}
+      name = f"{select:6s} {v['formulation']:20s}"
       for batch in batches:
         d = _device_arrays({k: v[:batch] for k, v in g.items()}, dtype)
         eps_args = (d["positions"], d["normals"], d["mask"], d["center"])
         try:
           r = time_fn(jax.vmap(_epsilons), eps_args, args.repeats)
         except Exception as err:  # noqa: BLE001 - e.g. out of device memory: record it and go on
-          results.append({"select": select, "batch": batch, "metric": "epsilon_f+epsilon_tau", "error": repr(err)})
-          print(f"  {select:6s} batch {batch:7d}: failed: {err!r}"[:300], flush=True)
+          results.append({**form, "batch": batch, "metric": "epsilon_f+epsilon_tau", "error": repr(err)})
+          print(f"  {name} batch {batch:7d}: failed: {err!r}"[:300], flush=True)
           continue
-        row = {"select": select, "uses_matmul": matmul, "batch": batch, "metric": "epsilon_f+epsilon_tau",
+        shared = min(batch, n)
+        own_diff = {f"max_abs_diff_vs_qhull_{k}": float(np.max(np.abs(np.asarray(x[:shared], np.float64)
+                                                                     - peer["epsilons"][:shared, q])))
+                    for q, (k, x) in enumerate(zip(("epsilon_f", "epsilon_tau"), r["out"]))}
+        row = {**form, "batch": batch, "metric": "epsilon_f+epsilon_tau",
                "compile_s": r["compile_s"], "median_s": r["median_s"], "best_s": r["best_s"],
                "grasps_per_s": batch / r["median_s"], "speedup_vs_qhull_1core": batch / r["median_s"]
                / peer["grasps_per_s"], **_memory(r["compiled"], batch),
-               "estimated_bytes_per_grasp": _estimated_bytes_per_grasp(np.dtype(dtype).itemsize, matmul)}
+               "estimated_bytes_per_grasp": _estimated_bytes_per_grasp(np.dtype(dtype).itemsize, matmul,
+                                                                       v["chunk"] or 0),
+               "qhull_grasps_compared": shared, **own_diff}
         results.append(row)
-        print(f"  {select:6s} batch {batch:7d}: {row['grasps_per_s']:12.0f} grasps/s  "
+        print(f"  {name} batch {batch:7d}: {row['grasps_per_s']:12.0f} grasps/s  "
               f"x{row['speedup_vs_qhull_1core']:8.1f} vs qhull  compile {r['compile_s']:.1f} s  "
-              f"temp {row.get('temp_bytes_per_grasp', float('nan')) / 1e3:.0f} kB/grasp", flush=True)
+              f"temp {row.get('temp_bytes_per_grasp', float('nan')) / 1e3:.1f} kB/grasp  "
+              f"|d qhull| {max(own_diff.values()):.1e}", flush=True)
         if not args.no_quality:
           q_args = (d["positions"], d["normals"], d["forces"], d["mask"], d["center"], d["wrenches"])
           try:
             rq = time_fn(jax.vmap(_quality), q_args, args.repeats)
           except Exception as err:  # noqa: BLE001
-            results.append({"select": select, "batch": batch, "metric": "grasp_quality", "error": repr(err)})
-            print(f"  {select:6s} batch {batch:7d}: grasp_quality failed: {err!r}"[:300], flush=True)
+            results.append({**form, "batch": batch, "metric": "grasp_quality", "error": repr(err)})
+            print(f"  {name} batch {batch:7d}: grasp_quality failed: {err!r}"[:300], flush=True)
             continue
-          results.append({"select": select, "uses_matmul": matmul, "batch": batch, "metric": "grasp_quality",
+          results.append({**form, "batch": batch, "metric": "grasp_quality",
                           "compile_s": rq["compile_s"], "median_s": rq["median_s"], "best_s": rq["best_s"],
                           "grasps_per_s": batch / rq["median_s"], **_memory(rq["compiled"], batch)})
-          print(f"  {select:6s} batch {batch:7d}: {batch / rq['median_s']:12.0f} grasps/s  (full grasp_quality)",
+          print(f"  {name} batch {batch:7d}: {batch / rq['median_s']:12.0f} grasps/s  (full grasp_quality)",
                 flush=True)
   finally:
-    M._TRIPLE_SELECT = saved
+    M._TRIPLE_SELECT, M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._SEARCH_REDUCE = saved
 
   payload = {"benchmark": "metrics", "device_info": device_info(), "dtype": np.dtype(dtype).name,
              "contacts": NUM_CONTACTS, "edges": NUM_EDGES, **M.hull_primitive_count(NUM_CONTACTS, NUM_EDGES),
-             "repeats": args.repeats, "auto_select_uses_matmul": auto_matmul, "accuracy": accuracy,
+             "repeats": args.repeats, "auto_select_uses_matmul": auto_matmul,
+             "default_search": auto_search, "accuracy": accuracy,
              "qhull_peer": {k: v for k, v in peer.items() if k != "epsilons"}, "results": results}
   path = write_json(args.out, "metrics.json", payload)
   print(f"wrote {path}")

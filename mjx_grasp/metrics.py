@@ -29,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -314,6 +314,41 @@ def hull_primitive_count(num_contacts: int, num_edges: int = 4) -> dict[str, int
 #: time. Both give the same differences (the products are by 0 and +-1), so results agree to rounding.
 _TRIPLE_SELECT = "auto"
 
+#: How the search over the triples is laid out: "all" (every triple of the hull at once as (3, T) arrays, then one
+#: argmin; under vmap XLA keeps several (batch, T) intermediates alive, 220 to 300 kB per grasp for both hulls at
+#: T = 3276 in float32, so the kernel is memory-bound and large batches run out of memory), "chunked" (a lax.scan over
+#: blocks of _SEARCH_CHUNK triples: each step computes its block's candidates completely and folds them into a running
+#: best value and triple per hull, so only O(_SEARCH_CHUNK) is live per grasp: 4 to 12 kB for both hulls) or "auto"
+#: (chunked on every backend: on GPUs for the memory traffic; on CPU, with the options below at their defaults, it was
+#: also up to 1.3 times faster than "all" at batches of 1024 to 16384). Both take the first minimum of the same
+#: candidate values, so they pick the same triple and agree bit for bit, up to the compiler fusing (and so rounding)
+#: differently. Read at trace time.
+_TRIPLE_SEARCH = "auto"
+
+#: Triples per step of the chunked search: a positive int, or None for 64 on CPU (the fastest of 32 to 256 there) and
+#: 256 elsewhere (fewer, larger steps for a GPU). Read at trace time. The last block is padded with triples whose
+#: difference vectors are exactly 0: they are degenerate and never win.
+_SEARCH_CHUNK = None
+
+#: How a block's first minimum is found in the chunked search: "one_pass" (one variadic reduction over (value, key)
+#: pairs, so a GPU can fuse the candidates into it and never store them), "two_pass" (min of the values, then min of
+#: the keys where a value equals it: plain reductions, which XLA:CPU vectorizes, unlike variadic ones; 3 times faster
+#: there) or "auto" (two_pass on CPU, one_pass elsewhere). Same results. Read at trace time.
+_SEARCH_REDUCE = "auto"
+
+
+class _HullSearch(NamedTuple):
+  """The static choices of the hull search (part of the compile key).
+
+  matmul: the triples are formed by selection matrices (see _TRIPLE_SELECT); chunk: triples per step of the chunked
+  search, 0 for the all-at-once search (see _TRIPLE_SEARCH); two_pass: how the chunked search reduces a block (see
+  _SEARCH_REDUCE).
+  """
+
+  matmul: bool
+  chunk: int
+  two_pass: bool
+
 
 @functools.lru_cache(maxsize=None)
 def _triples(num_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -330,6 +365,30 @@ def _triple_selectors(num_points: int, dtype_name: str) -> np.ndarray:
   return np.stack([sj - si, sk - si, si + sj + sk]).transpose(0, 2, 1).copy()
 
 
+def _num_chunks(num_points: int, chunk: int) -> int:
+  return -(-len(_triples(num_points)[0]) // chunk)
+
+
+@functools.lru_cache(maxsize=None)
+def _triple_index_chunks(num_points: int, chunk: int) -> np.ndarray:
+  """(C, 3, chunk) int32 triple indices (i, j, k) in blocks; the padding of the last block is (0, 0, 0)."""
+  idx = np.stack(_triples(num_points))  # (3, T)
+  n_chunks = _num_chunks(num_points, chunk)
+  out = np.zeros((3, n_chunks * chunk), np.int32)
+  out[:, :idx.shape[1]] = idx
+  return out.reshape(3, n_chunks, chunk).transpose(1, 0, 2).copy()
+
+
+@functools.lru_cache(maxsize=None)
+def _triple_selector_chunks(num_points: int, chunk: int, dtype_name: str) -> np.ndarray:
+  """(C, 3, N, chunk): the columns of _triple_selectors in blocks; the padding columns are 0."""
+  sel = _triple_selectors(num_points, dtype_name)  # (3, N, T)
+  n_chunks = _num_chunks(num_points, chunk)
+  out = np.zeros(sel.shape[:2] + (n_chunks * chunk,), dtype_name)
+  out[:, :, :sel.shape[2]] = sel
+  return out.reshape(3, num_points, n_chunks, chunk).transpose(2, 0, 1, 3).copy()
+
+
 def _use_matmul_select() -> bool:
   if _TRIPLE_SELECT not in ("auto", "gather", "matmul"):
     raise ValueError(f"_TRIPLE_SELECT must be 'auto', 'gather' or 'matmul', got {_TRIPLE_SELECT!r}")
@@ -338,7 +397,34 @@ def _use_matmul_select() -> bool:
   return _TRIPLE_SELECT == "matmul"
 
 
-def _hull_margin(points: jax.Array, valid: jax.Array, matmul: bool) -> tuple[jax.Array, jax.Array]:
+def _use_chunked_search() -> bool:
+  if _TRIPLE_SEARCH not in ("auto", "all", "chunked"):
+    raise ValueError(f"_TRIPLE_SEARCH must be 'auto', 'all' or 'chunked', got {_TRIPLE_SEARCH!r}")
+  return _TRIPLE_SEARCH != "all"
+
+
+def _use_two_pass_reduce() -> bool:
+  if _SEARCH_REDUCE not in ("auto", "one_pass", "two_pass"):
+    raise ValueError(f"_SEARCH_REDUCE must be 'auto', 'one_pass' or 'two_pass', got {_SEARCH_REDUCE!r}")
+  if _SEARCH_REDUCE == "auto":
+    return jax.default_backend() == "cpu"
+  return _SEARCH_REDUCE == "two_pass"
+
+
+def _hull_search() -> _HullSearch:
+  """The module's search options, resolved for the default backend (the wrappers pass it as a static argument)."""
+  matmul = _use_matmul_select()
+  if not _use_chunked_search():
+    return _HullSearch(matmul, 0, False)
+  chunk = _SEARCH_CHUNK
+  if chunk is None:
+    chunk = 64 if jax.default_backend() == "cpu" else 256
+  if not isinstance(chunk, (int, np.integer)) or isinstance(chunk, bool) or chunk < 1:
+    raise ValueError(f"_SEARCH_CHUNK must be a positive int or None, got {chunk!r}")
+  return _HullSearch(matmul, int(chunk), _use_two_pass_reduce())
+
+
+def _hull_margin(points: jax.Array, valid: jax.Array, search: _HullSearch) -> tuple[jax.Array, jax.Array]:
   """Signed inradius about the origin of conv(points[valid]).
 
   Write a full-dimensional polytope as P = {x : u_k . x <= b_k} (|u_k| = 1, one row per facet) with support
@@ -354,7 +440,7 @@ def _hull_margin(points: jax.Array, valid: jax.Array, matmul: bool) -> tuple[jax
   Args:
     points: (N, 3) finite points, rows not valid are ignored.
     valid: (N,) bool.
-    matmul: how candidate triples are formed (static, see _TRIPLE_SELECT).
+    search: how the candidate triples are formed and searched (static, see _TRIPLE_SELECT and _TRIPLE_SEARCH).
 
   Returns:
     (margin, inside): margin = min over candidate facets of the origin's distance to them (negative when the origin is
@@ -376,41 +462,65 @@ def _hull_margin(points: jax.Array, valid: jax.Array, matmul: bool) -> tuple[jax
   # The search over all triples runs without gradient; the minimum is then recomputed from the 3 + 1 points that
   # attain it. That is the exact gradient almost everywhere (a min/max of smooth pieces is differentiated through
   # its active piece) for the cost of one candidate instead of C(N, 3), and the backward pass stores nothing.
-  cand, use_hi = _facet_candidates(jax.lax.stop_gradient(points), valid, scale, matmul)
-  t = jnp.argmin(cand)
-  has = jnp.isfinite(cand[t])
+  fixed = jax.lax.stop_gradient(points)
+  if search.chunk:
+    best, t, use_hi = _search_chunked(fixed, valid, scale, search.matmul, search.chunk, search.two_pass)
+  else:
+    cand, use_hi_all = _facet_candidates(fixed, valid, scale, search.matmul)
+    t = jnp.argmin(cand)
+    best, use_hi = cand[t], use_hi_all[t]
+  has = jnp.isfinite(best)
   i, j, k = (jnp.asarray(x) for x in _triples(num))
   a, b, c = points[i[t]], points[j[t]], points[k[t]]
   cr = jnp.cross(b - a, c - a)
   u = cr * jax.lax.rsqrt(jnp.where(has, jnp.sum(cr * cr), 1))
   d = jnp.sum(points * u, axis=-1)
-  margin = jnp.where(has, jnp.where(use_hi[t], jnp.max(d), -jnp.min(d)), 0)
+  margin = jnp.where(has, jnp.where(use_hi, jnp.max(d), -jnp.min(d)), 0)
   inside = has & (margin > _INSIDE_ULPS * eps * scale)
   return unit * margin, inside
+
+
+def _form_triples(pt: jax.Array, valid: jax.Array, matmul: bool,
+                  block: ArrayLike) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """(b - a, c - a, all three valid) of a block of triples, (3, K), (3, K), (K,).
+
+  ``block`` is (3, N, K) selection matrices (matmul) or (3, K) point indices (gather), constant or a scan slice.
+  """
+  if matmul:
+    # HIGHEST: the products are by 0 and +-1 and must stay exact; TF32 or bf16 passes would round the points.
+    ab, ac = (jnp.matmul(pt, block[q], precision=_HIGHEST) for q in range(2))
+    in_use = jnp.matmul(valid.astype(pt.dtype), block[2], precision=_HIGHEST) > 2.5
+  else:
+    i, j, k = block[0], block[1], block[2]
+    pa = pt[:, i]
+    ab, ac = pt[:, j] - pa, pt[:, k] - pa
+    in_use = valid[i] & valid[j] & valid[k]
+  return ab, ac, in_use
 
 
 def _facet_candidates(points: jax.Array, valid: jax.Array, scale: jax.Array,
                       matmul: bool) -> tuple[jax.Array, jax.Array]:
   """Per point triple t with unit normal u_t: (min(h(u_t), h(-u_t)), or +inf if degenerate; h(u_t) <= h(-u_t)).
 
-  ``matmul`` selects how the triples are formed (see _TRIPLE_SELECT). Everything is laid out component-first,
-  (3, T) rather than (T, 3): XLA:CPU runs loops over a trailing axis of length 3 an order of magnitude slower than
-  flat (T,) loops.
+  ``matmul`` selects how the triples are formed (see _TRIPLE_SELECT). All T triples at once (the "all" search).
   """
   num = points.shape[0]
-  dtype = points.dtype
-  eps = jnp.finfo(dtype).eps
   pt = points.T  # (3, N)
-  if matmul:
-    sel = jnp.asarray(_triple_selectors(num, jnp.dtype(dtype).name))
-    # HIGHEST: the products are by 0 and +-1 and must stay exact; TF32 or bf16 passes would round the points.
-    ab, ac = (jnp.matmul(pt, sel[q], precision=_HIGHEST) for q in range(2))
-    in_use = jnp.matmul(valid.astype(dtype), sel[2], precision=_HIGHEST) > 2.5
-  else:
-    i, j, k = _triples(num)
-    pa = pt[:, i]
-    ab, ac = pt[:, j] - pa, pt[:, k] - pa
-    in_use = valid[i] & valid[j] & valid[k]
+  block = _triple_selectors(num, jnp.dtype(points.dtype).name) if matmul else np.stack(_triples(num))
+  ab, ac, in_use = _form_triples(pt, valid, matmul, jnp.asarray(block) if matmul else block)
+  return _candidates(pt, ab, ac, in_use, scale)
+
+
+def _candidates(pt: jax.Array, ab: jax.Array, ac: jax.Array, in_use: jax.Array,
+                scale: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """The candidates of _facet_candidates for triples given by their differences b - a, c - a (3, K) and flags (K,).
+
+  Everything is laid out component-first, (3, K) rather than (K, 3): XLA:CPU runs loops over a trailing axis of
+  length 3 an order of magnitude slower than flat (K,) loops.
+  """
+  num = pt.shape[1]
+  dtype = pt.dtype
+  eps = jnp.finfo(dtype).eps
   # Only a threshold uses the third side, so (c - a) - (b - a) serves for c - b.
   bc = ac - ab
   cx = ab[1] * ac[2] - ab[2] * ac[1]
@@ -427,9 +537,9 @@ def _facet_candidates(points: jax.Array, valid: jax.Array, scale: jax.Array,
   r = jax.lax.rsqrt(jnp.where(ok, cr_sq, 1))
   ux, uy, uz = cx * r, cy * r, cz * r
 
-  # Running max/min over the points instead of a (T, N) matrix of dot products, and explicit products instead of
+  # Running max/min over the points instead of a (K, N) matrix of dot products, and explicit products instead of
   # `u @ p` (under vmap a dot becomes a batched matmul that XLA does not fuse): each step is one elementwise pass over
-  # the triples, and memory stays O(T) per grasp.
+  # the triples, and memory stays O(K) per grasp.
   def step(n, hl):
     dn = ux * pt[0, n] + uy * pt[1, n] + uz * pt[2, n]
     return jnp.maximum(hl[0], dn), jnp.minimum(hl[1], dn)
@@ -442,6 +552,65 @@ def _facet_candidates(points: jax.Array, valid: jax.Array, scale: jax.Array,
     hi, lo = jax.lax.fori_loop(1, num, step, (hi, lo), unroll=8)
   cand = jnp.where(ok, jnp.minimum(hi, -lo), jnp.inf)
   return cand, hi <= -lo
+
+
+def _first_min_two_pass(values: jax.Array, keys: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """_first_min_one_pass as two plain reductions: the min of the values, then the min key where a value equals it."""
+  m = jnp.min(values, axis=-1)
+  hit = (values == m[..., None]) | (jnp.isnan(values) & jnp.isnan(m)[..., None])
+  return m, jnp.min(jnp.where(hit, keys, np.iinfo(np.int32).max), axis=-1)
+
+
+def _first_min_one_pass(values: jax.Array, keys: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """(min, its key) over the last axis by jnp.argmin's rules: NaN counts as the smallest, ties go to the lower key.
+
+  One variadic reduction over (value, key) pairs, so the values need not be stored to be indexed afterwards.
+  """
+
+  def pick(x, y):
+    (xv, xk), (yv, yk) = x, y
+    x_nan, y_nan = jnp.isnan(xv), jnp.isnan(yv)
+    same = (xv == yv) | (x_nan & y_nan)
+    take_x = (xv < yv) | (x_nan & ~y_nan) | (same & (xk < yk))
+    return jnp.where(take_x, xv, yv), jnp.where(take_x, xk, yk)
+
+  init = (jnp.array(jnp.inf, values.dtype), jnp.array(np.iinfo(np.int32).max, jnp.int32))
+  return jax.lax.reduce((values, keys), init, pick, (values.ndim - 1,))
+
+
+def _search_chunked(points: jax.Array, valid: jax.Array, scale: jax.Array, matmul: bool,
+                    chunk: int, two_pass: bool) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """(best, t, use_hi) of the first minimum of _facet_candidates's values, in blocks of ``chunk`` triples.
+
+  Equal to ``t = argmin(cand); (cand[t], t, use_hi[t])`` (NaN first, ties to the first triple; t = 0 if every triple
+  is degenerate), but a lax.scan whose carry is two scalars, the best value and the key 2 t + use_hi of its triple:
+  each step forms its block of triples, computes their candidates completely, finds the block's first minimum
+  (``two_pass`` picks how, see _SEARCH_REDUCE) and folds it in with a strict comparison, so earlier blocks win ties.
+  """
+  num = points.shape[0]
+  dtype = points.dtype
+  chunk = min(chunk, len(_triples(num)[0]))
+  pt = points.T  # (3, N)
+  if matmul:
+    blocks = jnp.asarray(_triple_selector_chunks(num, chunk, jnp.dtype(dtype).name))
+  else:
+    blocks = jnp.asarray(_triple_index_chunks(num, chunk))
+  starts = jnp.arange(blocks.shape[0], dtype=jnp.int32) * chunk
+  lane = jnp.arange(chunk, dtype=jnp.int32)
+
+  def body(carry, x):
+    best, key = carry
+    block, start = x
+    ab, ac, in_use = _form_triples(pt, valid, matmul, block)
+    cand, use_hi = _candidates(pt, ab, ac, in_use, scale)
+    v, k = (_first_min_two_pass if two_pass else _first_min_one_pass)(
+        cand, 2 * (start + lane) + use_hi.astype(jnp.int32))
+    better = (v < best) | (jnp.isnan(v) & ~jnp.isnan(best))
+    return (jnp.where(better, v, best), jnp.where(better, k, key)), None
+
+  init = (jnp.array(jnp.inf, dtype), jnp.zeros((), jnp.int32))
+  (best, key), _ = jax.lax.scan(body, init, (blocks, starts))
+  return best, key // 2, key % 2 == 1
 
 
 def _torque_points(edges: jax.Array, positions: jax.Array, center: jax.Array) -> jax.Array:
@@ -517,7 +686,7 @@ def _mu(mu: ArrayLike, dtype: Any) -> jax.Array:
   return jnp.where(jnp.isfinite(mu), mu, 0)
 
 
-def _epsilons(prep: _Prepared, mu: jax.Array, num_edges: int, *, force: bool, torque: bool, matmul: bool):
+def _epsilons(prep: _Prepared, mu: jax.Array, num_edges: int, *, force: bool, torque: bool, search: _HullSearch):
   """(eps_f, eps_tau, inside_f, inside_tau, enough), computing only the hulls asked for."""
   edges = _cone_edges(prep.unit_normals, mu, num_edges)
   valid = jnp.repeat(prep.active, num_edges)
@@ -526,12 +695,12 @@ def _epsilons(prep: _Prepared, mu: jax.Array, num_edges: int, *, force: bool, to
   zero = jnp.zeros((), prep.dtype)
   out_f = out_t = (zero, jnp.zeros((), bool))
   if force:
-    m, inside = _hull_margin(edges.reshape(-1, 3), valid, matmul)
+    m, inside = _hull_margin(edges.reshape(-1, 3), valid, search)
     inside &= prep.finite
     out_f = (jnp.where(ok & inside, m, 0), inside)
   if torque:
     tau = _torque_points(edges, prep.positions, prep.center)
-    m, inside = _hull_margin(tau.reshape(-1, 3), valid, matmul)
+    m, inside = _hull_margin(tau.reshape(-1, 3), valid, search)
     inside &= prep.finite
     out_t = (jnp.where(ok & inside, m, 0), inside)
   return out_f[0], out_t[0], out_f[1], out_t[1], enough
@@ -567,13 +736,13 @@ def epsilon_f(normals: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0, num_e
     0.5
   """
   _check_num_edges(num_edges)
-  return _epsilon_f(normals, mask, mu, num_edges, _use_matmul_select())
+  return _epsilon_f(normals, mask, mu, num_edges, _hull_search())
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4))
-def _epsilon_f(normals, mask, mu, num_edges, matmul):
+def _epsilon_f(normals, mask, mu, num_edges, search):
   prep = _prepare(normals, mask, extra=(mu,))
-  return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=True, torque=False, matmul=matmul)[0]
+  return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=True, torque=False, search=search)[0]
 
 
 def epsilon_tau(positions: ArrayLike, normals: ArrayLike, mask: ArrayLike, center: ArrayLike, *,
@@ -606,13 +775,13 @@ def epsilon_tau(positions: ArrayLike, normals: ArrayLike, mask: ArrayLike, cente
     True
   """
   _check_num_edges(num_edges)
-  return _epsilon_tau(positions, normals, mask, center, mu, num_edges, _use_matmul_select())
+  return _epsilon_tau(positions, normals, mask, center, mu, num_edges, _hull_search())
 
 
 @functools.partial(jax.jit, static_argnums=(5, 6))
-def _epsilon_tau(positions, normals, mask, center, mu, num_edges, matmul):
+def _epsilon_tau(positions, normals, mask, center, mu, num_edges, search):
   prep = _prepare(normals, mask, positions=positions, center=center, extra=(mu,))
-  return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=False, torque=True, matmul=matmul)[1]
+  return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=False, torque=True, search=search)[1]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -843,17 +1012,17 @@ def grasp_quality(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, m
   """
   _check_num_edges(num_edges)
   return _grasp_quality(positions, normals, forces, mask, center, task_wrenches, mu, num_edges,
-                        _use_matmul_select())
+                        _hull_search())
 
 
 @functools.partial(jax.jit, static_argnums=(7, 8))
-def _grasp_quality(positions, normals, forces, mask, center, task_wrenches, mu, num_edges, matmul):
+def _grasp_quality(positions, normals, forces, mask, center, task_wrenches, mu, num_edges, search):
   prep = _prepare(normals, mask, positions=positions, forces=forces, center=center,
                   extra=(mu, task_wrenches))
   mu = _mu(mu, prep.dtype)
   w = _as_task_wrenches(task_wrenches, prep.dtype)
   w = jnp.where(jnp.isfinite(w), w, 0)
-  eps_f, eps_t, in_f, in_t, enough = _epsilons(prep, mu, num_edges, force=True, torque=True, matmul=matmul)
+  eps_f, eps_t, in_f, in_t, enough = _epsilons(prep, mu, num_edges, force=True, torque=True, search=search)
   d_cur = jnp.where(prep.finite, _delta(prep.unit_normals, prep.forces, prep.active, mu), 0)
   d_task = jnp.where(prep.finite, _delta_task(prep, w, mu), 0)
   return GraspQuality(

@@ -732,6 +732,136 @@ def test_gather_and_matmul_triple_selection_agree(monkeypatch):
     M.epsilon_f(args[1][0], args[3][0])
 
 
+def _padded(g: dict) -> dict:
+  """One grasp of fewer slots as a batch of one with SLOTS slots (the extra ones masked out and NaN)."""
+  extra = SLOTS - len(g["mask"])
+  pad = lambda x: np.concatenate([np.asarray(x, float), np.full((extra, 3), np.nan)])
+  return dict(positions=pad(g["positions"]), normals=pad(g["normals"]), mask=np.r_[g["mask"], np.zeros(extra, bool)],
+              center=np.asarray(g["center"], float))
+
+
+def _search_test_grasps() -> dict:
+  """Random grasps (masked garbage slots included) plus degenerate and symmetric ones (exact ties between triples)."""
+  g = random_grasps(44, 40)
+  g = {k: g[k] for k in ("positions", "normals", "mask", "center")}
+  ang = np.array([0.0, 2.0944, 4.1888])
+  ring = 0.05 * np.stack([np.cos(ang), np.sin(ang), np.zeros(3)], 1)
+  cases = [
+      _grasp([[-0.05, 0, 0], [0.05, 0, 0]], [[1.0, 0, 0], [-1.0, 0, 0]]),  # antipodal: flat torque hull, ties
+      _grasp(ring, -ring),  # symmetric three-finger grasp
+      _grasp(np.r_[ring, ring], np.r_[-ring, -ring]),  # every contact twice: duplicate points, exact ties
+      _grasp([[-0.05, 0, 0], [0.05, 0, 0], [0, 0.05, 0]], [[1.0, 0, 0], [-1.0, 0, 0], [-1.0, 0, 0]]),
+      _grasp(np.zeros((4, 3)), np.tile([[0.0, 0, 1]], (4, 1))),  # one repeated point, zero torques
+      _grasp([[0.05, 0, 0]], [[-1.0, 0, 0]]),  # too few contacts
+      _grasp(np.full((3, 3), 1e30), np.full((3, 3), 1e-30)),  # extremes
+      _grasp(np.full((3, 3), np.nan), np.ones((3, 3))),  # non-finite active slots
+  ]
+  cases = [_padded(c) for c in cases]
+  return {k: np.concatenate([g[k], np.stack([c[k] for c in cases])]) for k in g}
+
+
+def test_chunked_search_picks_argmins_triple():
+  # The search helpers themselves: the chunked scan must return exactly the value, triple and side of
+  # argmin(cand), ties (duplicate points) and all-degenerate hulls (inf, t = 0) included, for block sizes that do
+  # and do not divide T = 3276 (7 and 100 leave a padded last block; 4096 > T is one block).
+  rng = np.random.default_rng(45)
+  b, n = 24, 28
+  pts = rng.normal(size=(b, n, 3)).astype(np.float32)
+  pts[:8, 14:] = pts[:8, :14]  # duplicates
+  pts[8:12] = np.round(pts[8:12])  # coarse lattice: many equal candidates
+  pts[12:14, :, 2] = 0.0  # planar
+  pts[14:16] = pts[14:16, :1] * np.linspace(-1, 1, n)[None, :, None]  # collinear: every triple degenerate
+  valid = rng.random((b, n)) < 0.7
+  valid[16] = False
+  valid[16, :2] = True  # two points: no triple at all
+  pts, valid = jnp.asarray(pts), jnp.asarray(valid)
+  scale = jnp.max(jnp.linalg.norm(pts, axis=-1), axis=-1)
+  for matmul in (False, True):
+    cand, use_hi = jax.jit(jax.vmap(lambda p, v, s: M._facet_candidates(p, v, s, matmul)))(pts, valid, scale)
+    t = np.argmin(np.asarray(cand), axis=1)
+    want = (np.take_along_axis(np.asarray(cand), t[:, None], 1)[:, 0], t,
+            np.take_along_axis(np.asarray(use_hi), t[:, None], 1)[:, 0])
+    assert np.any(np.isinf(want[0])) and np.all(t[np.isinf(want[0])] == 0)
+    for chunk, two_pass in ((1, True), (7, False), (100, True), (100, False), (4096, False)):
+      fn = jax.jit(jax.vmap(lambda p, v, s: M._search_chunked(p, v, s, matmul, chunk, two_pass)))
+      got = [np.asarray(x) for x in fn(pts, valid, scale)]
+      has = np.isfinite(want[0])  # without a candidate the side is never read
+      for w, x in zip(want[:2] + (want[2][has],), got[:2] + [got[2][has]]):
+        np.testing.assert_array_equal(x, w, err_msg=f"matmul={matmul} chunk={chunk} two_pass={two_pass}")
+
+
+def test_first_min_reductions_follow_argmin():
+  rng = np.random.default_rng(46)
+  v = rng.integers(0, 4, (64, 37)).astype(np.float32)  # many ties
+  v[:8] = np.inf
+  v[8:16, 5] = np.nan
+  v[12:16, 30] = np.nan  # two NaNs: the first one wins
+  v[16:24, -1] = -np.inf
+  keys = 2 * np.arange(37, dtype=np.int32)[None] + rng.integers(0, 2, (64, 37), dtype=np.int32)
+  t = np.argmin(v, axis=1)  # numpy and jnp agree: first NaN, else first minimum
+  assert np.array_equal(t, np.asarray(jnp.argmin(jnp.asarray(v), axis=1)))
+  for fn in (M._first_min_one_pass, M._first_min_two_pass):
+    m, k = (np.asarray(x) for x in jax.jit(fn)(jnp.asarray(v), jnp.asarray(keys)))
+    np.testing.assert_array_equal(m, np.take_along_axis(v, t[:, None], 1)[:, 0])
+    np.testing.assert_array_equal(k, np.take_along_axis(keys, t[:, None], 1)[:, 0])
+
+
+def _epsilon_value_and_grad():
+  def f(pos, nrm, mask, center, mu):
+    return M.epsilon_f(nrm, mask, mu=mu) + 10 * M.epsilon_tau(pos, nrm, mask, center, mu=mu)
+
+  def both(pos, nrm, mask, center, mu):
+    vals = (M.epsilon_f(nrm, mask, mu=mu), M.epsilon_tau(pos, nrm, mask, center, mu=mu))
+    return vals, jax.grad(f, argnums=(0, 1, 3, 4))(pos, nrm, mask, center, mu)
+
+  return jax.jit(jax.vmap(both, in_axes=(0, 0, 0, 0, None)))
+
+
+def test_chunked_and_all_at_once_search_agree(monkeypatch):
+  g = _search_test_grasps()
+  args = [jnp.asarray(np.asarray(g[k], np.float32)) if k != "mask" else jnp.asarray(g[k])
+          for k in ("positions", "normals", "mask", "center")]
+  configs = {  # (_TRIPLE_SELECT, _TRIPLE_SEARCH, _SEARCH_CHUNK, _SEARCH_REDUCE)
+      "all": ("matmul", "all", None, "auto"),
+      "all-gather": ("gather", "all", None, "auto"),
+      "default": ("auto", "auto", None, "auto"),
+      "matmul-100-two": ("matmul", "chunked", 100, "two_pass"),  # 100 does not divide T = 3276
+      "gather-100-one": ("gather", "chunked", 100, "one_pass"),
+      "gather-5000-two": ("gather", "chunked", 5000, "two_pass"),  # more than T: one block
+  }
+  names = ("_TRIPLE_SELECT", "_TRIPLE_SEARCH", "_SEARCH_CHUNK", "_SEARCH_REDUCE")
+  out = {}
+  for mu in (1.0, 0.0):  # mu = 0: the force primitives are the normals, flat and degenerate hulls
+    for label, values in configs.items():
+      for name, value in zip(names, values):
+        monkeypatch.setattr(M, name, value)
+      (ef, et), grads = _epsilon_value_and_grad()(*args, jnp.float32(mu))
+      out[label, mu] = [np.asarray(x) for x in (ef, et, *grads)]
+    ref = out["all", mu]
+    assert np.mean(ref[0] > 0) > 0.3 and np.mean(ref[1] > 0) > 0.3 if mu else np.any(ref[0] == 0)
+    for label in configs:
+      got = out[label, mu]
+      for q, (x, r) in enumerate(zip(got, ref)):
+        assert np.all(np.isfinite(x)), (label, mu, q)
+        tol = dict(rtol=1e-6, atol=1e-7) if q < 2 else dict(rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(x, r, **tol, err_msg=f"{label} mu={mu} output {q}")
+      np.testing.assert_array_equal(got[0] > 0, ref[0] > 0)
+      np.testing.assert_array_equal(got[1] > 0, ref[1] > 0)
+
+
+def test_search_options_are_checked(monkeypatch):
+  n, m = jnp.ones((3, 3)), jnp.ones(3, bool)
+  for name, value in (("_TRIPLE_SEARCH", "bogus"), ("_SEARCH_REDUCE", "bogus"), ("_SEARCH_CHUNK", 0),
+                      ("_SEARCH_CHUNK", 2.5)):
+    with monkeypatch.context() as mp:
+      mp.setattr(M, name, value)
+      with pytest.raises(ValueError, match=name):
+        M.epsilon_f(n, m)
+  monkeypatch.setattr(M, "_TRIPLE_SEARCH", "all")
+  monkeypatch.setattr(M, "_SEARCH_CHUNK", 0)  # only the chunked search reads it
+  assert M._hull_search().chunk == 0
+
+
 def test_grasp_quality_is_a_typed_pytree():
   g, _ = _standardize(random_grasps(43, 3))
   q = _quality_fn()(*as_jax(g, np.float32), 1.0)
