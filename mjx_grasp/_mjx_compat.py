@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from mujoco import mjx
 
@@ -43,3 +44,15 @@ def contact_forces(mx: mjx.Model, d: mjx.Data) -> jax.Array:
 
 def num_contacts(d: mjx.Data) -> int:
   return int(np.asarray(d._impl.ncon))
+
+
+def contacts_per_pair(m: mujoco.MjModel) -> dict[frozenset, int]:
+  """Contacts MJX-JAX reserves for each colliding geom pair of ``m`` (each collider returns a fixed count)."""
+  from mujoco.mjx._src import collision_driver
+
+  out = {}
+  for g1, g2, _ in collision_driver.geom_pairs(m):
+    types = (mjx.GeomType(int(m.geom_type[g1])), mjx.GeomType(int(m.geom_type[g2])))
+    func = collision_driver._COLLISION_FUNC.get(types)
+    out[frozenset((int(g1), int(g2)))] = int(getattr(func, "ncon", 1)) if func is not None else 0
+  return out

@@ -240,7 +240,26 @@ def build(sim: SimConfig | None = None) -> Scene:
     # MJX collides the convex hull it built, whose vertex order need not match mesh_vert: scale that copy.
     unit, mask = _unit_cylinder(np.asarray(_mjx_compat.mesh_vertices(mx, idx.cylinder_mesh), np.float64))
     idx = dataclasses.replace(idx, cyl_unit_vert=unit, cyl_axis_mask=mask)
+    check_sensor_slots(m, idx, _mjx_compat.contacts_per_pair(m))
   return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim)
+
+
+def check_sensor_slots(m: mujoco.MjModel, idx: HandIndex, per_pair: dict[frozenset, int]) -> None:
+  """Every pad-object pair must fit its contact sensor: a pair with more contacts than slots would lose some.
+
+  Args:
+    per_pair: contacts the engine can report per geom pair (``_mjx_compat.contacts_per_pair``).
+
+  Raises:
+    ValueError: naming the pair, its contact count and the sensor's slots.
+  """
+  for p in idx.pad_geoms:
+    for o in idx.object_geoms:
+      n = per_pair.get(frozenset((int(p), int(o))), 0)
+      if n > idx.sensor_slots:
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g)) for g in (p, o)]
+        raise ValueError(f"contact sensor {names[0]}-{names[1]}: the collider reports up to {n} contacts but the "
+                         f"sensor has {idx.sensor_slots} slots (num); raise num in the MJCF to at least {n}")
 
 
 def apply_case(scene: Scene, case: GraspCase) -> mjx.Model:

@@ -2,7 +2,8 @@
 
 Contacts come from the MJCF contact sensors (pad vs each object shape, ``mindist`` slots with found, force, pos,
 normal and tangent), which MJX-JAX and MuJoCo Warp both fill. Only contacts with the object count (the original
-counted any body; docs/fidelity.md).
+counted any body; docs/fidelity.md). MJX-JAX's colliders report at most 4 contacts per pad-object pair (box-box and
+box-mesh 4, box-sphere 1) and every sensor has 4 slots, so none is dropped; ``model.build`` checks this.
 """
 
 from __future__ import annotations

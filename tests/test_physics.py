@@ -221,3 +221,18 @@ def test_new_case_batch_does_not_recompile():
   assert fn._cache_size() == 1
   # The data really changed between the batches: the box half-size was written.
   assert np.isfinite(np.asarray(out)).all()
+
+
+def test_contact_sensors_have_a_slot_for_every_contact_mjx_reports():
+  import dataclasses
+
+  m = model_lib.load_mj_model("box", sim=SIM)
+  idx = model_lib.hand_index(m)
+  per_pair = _mjx_compat.contacts_per_pair(m)
+  counts = {(int(p), int(o)): per_pair[frozenset((int(p), int(o)))] for p in idx.pad_geoms for o in idx.object_geoms}
+  # MJX's box-box and box-mesh colliders give 4 contacts, box-sphere 1: the 4 slots of each sensor hold them all.
+  assert max(counts.values()) == idx.sensor_slots == 4
+  assert min(counts.values()) == 1
+  model_lib.check_sensor_slots(m, idx, per_pair)
+  with pytest.raises(ValueError, match=r"contact sensor palm_pad-object_box: .* up to 4 contacts .* 3 slots"):
+    model_lib.check_sensor_slots(m, dataclasses.replace(idx, sensor_slots=3), per_pair)
