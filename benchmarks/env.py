@@ -61,9 +61,10 @@ def main(argv=None) -> int:
            "env_fraction_of_physics": phys_wall / env_wall, "overhead": 1 - phys_wall / env_wall,
            "acting_fraction": float(jnp.mean(state.acting)), "warmup_s": warm}
     rows.append(row)
-    print(f"batch {b:6d}: env {row['env_periods_per_s']:,.0f} periods/s, physics floor "
-          f"{row['physics_periods_per_s']:,.0f} periods/s, overhead {100 * row['overhead']:.1f}%", flush=True)
-  write_json(args.out, "env.json", {"info": info, "timestep": cfg.sim.timestep, "rows": rows})
+    print(f"batch {b:6d}: env {row['env_periods_per_s']:,.2f} periods/s, physics floor "
+          f"{row['physics_periods_per_s']:,.2f} periods/s, overhead {100 * row['overhead']:.1f}%", flush=True)
+    # Written after every batch size, so a run cut short keeps what it measured.
+    write_json(args.out, "env.json", {"info": info, "timestep": cfg.sim.timestep, "rows": rows})
   return 0
 
 
