@@ -389,26 +389,26 @@ def _triple_selector_chunks(num_points: int, chunk: int, dtype_name: str) -> np.
   return out.reshape(3, num_points, n_chunks, chunk).transpose(2, 0, 1, 3).copy()
 
 
+def _resolve_option(name: str, value: str, choices: tuple[str, str], on_cpu: str, elsewhere: str) -> str:
+  """A static module option: one of ``choices``, or "auto" for ``on_cpu`` / ``elsewhere`` by the default backend."""
+  if value not in ("auto",) + choices:
+    raise ValueError(f"{name} must be one of {('auto',) + choices}, got {value!r}")
+  if value == "auto":
+    return on_cpu if jax.default_backend() == "cpu" else elsewhere
+  return value
+
+
 def _use_matmul_select() -> bool:
-  if _TRIPLE_SELECT not in ("auto", "gather", "matmul"):
-    raise ValueError(f"_TRIPLE_SELECT must be 'auto', 'gather' or 'matmul', got {_TRIPLE_SELECT!r}")
-  if _TRIPLE_SELECT == "auto":
-    return jax.default_backend() == "cpu"
-  return _TRIPLE_SELECT == "matmul"
+  return _resolve_option("_TRIPLE_SELECT", _TRIPLE_SELECT, ("gather", "matmul"), "matmul", "gather") == "matmul"
 
 
 def _use_chunked_search() -> bool:
-  if _TRIPLE_SEARCH not in ("auto", "all", "chunked"):
-    raise ValueError(f"_TRIPLE_SEARCH must be 'auto', 'all' or 'chunked', got {_TRIPLE_SEARCH!r}")
-  return _TRIPLE_SEARCH != "all"
+  return _resolve_option("_TRIPLE_SEARCH", _TRIPLE_SEARCH, ("all", "chunked"), "chunked", "chunked") == "chunked"
 
 
 def _use_two_pass_reduce() -> bool:
-  if _SEARCH_REDUCE not in ("auto", "one_pass", "two_pass"):
-    raise ValueError(f"_SEARCH_REDUCE must be 'auto', 'one_pass' or 'two_pass', got {_SEARCH_REDUCE!r}")
-  if _SEARCH_REDUCE == "auto":
-    return jax.default_backend() == "cpu"
-  return _SEARCH_REDUCE == "two_pass"
+  return _resolve_option("_SEARCH_REDUCE", _SEARCH_REDUCE, ("one_pass", "two_pass"), "two_pass",
+                         "one_pass") == "two_pass"
 
 
 def _hull_search() -> _HullSearch:
