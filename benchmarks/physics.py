@@ -26,16 +26,25 @@ from mjx_grasp.env import GraspEnv
 from mjx_grasp.types import OBJECT_TYPES
 
 
-def closed_grasps(env: GraspEnv, object_type: int, batch: int, key, periods: int = 6):
-  """A batch of env states of one object type after reset, closing and settling (zero actions)."""
+def closed_grasps(env: GraspEnv, object_type: int, batch: int, key, periods: int = 6, chunk: int = 4096):
+  """A batch of env states of one object type after reset, closing and settling (zero actions).
+
+  Built in blocks of ``chunk`` envs, so every batch size and object type reuses one compiled reset and step.
+  """
   pool = jax.vmap(cases_lib.sample_training_case)(jax.random.split(key, 4 * batch + 64))
   pick = np.flatnonzero(np.asarray(pool.object_type) == object_type)[:batch]
   cases = jax.tree_util.tree_map(lambda x: x[pick], pool)
   keys = jax.random.split(jax.random.fold_in(key, 1), batch)
   reset, step = _jitted(env)
-  state = reset(keys, cases)
-  for _ in range(periods):
-    state = step(state)
+  block = min(chunk, batch)
+  parts = []
+  for lo in range(0, batch, block):
+    idx = np.arange(lo, lo + block) % batch  # the last block wraps around; its extra rows are dropped below
+    state = reset(keys[idx], jax.tree_util.tree_map(lambda x: x[idx], cases))
+    for _ in range(periods):
+      state = step(state)
+    parts.append(state)
+  state = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:batch], *parts)
   return state
 
 
@@ -103,6 +112,7 @@ def main(argv=None) -> int:
   info = device_info()
   print(info, flush=True)
   rows, peers = [], []
+  fn = physics_fn(env, args.steps)  # one compile per batch size, shared by the object types
   for name in args.objects.split(","):
     t = OBJECT_TYPES.index(name)
     t0 = time.time()
@@ -110,7 +120,6 @@ def main(argv=None) -> int:
     jax.block_until_ready(big.obs)
     print(f"{name}: closed grasps for batch {max(batches)} in {time.time() - t0:.1f} s (env compile included)",
           flush=True)
-    fn = physics_fn(env, args.steps)
     for b in batches:
       sub = jax.tree_util.tree_map(lambda x: x[:b], big)
       first, best, out = timed(fn, sub.data, sub.case)

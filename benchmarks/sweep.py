@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.common import device_info, write_json
+from mjx_grasp.types import OBJECT_TYPES
 
 #: The paper's protocol: 7 configurations x 40 seeds, 25,000 policy steps each, 240 test episodes per model.
 PAPER_MODELS = 7 * 40
@@ -183,13 +184,11 @@ def main(argv=None) -> int:
   groups = sweep_lib.make_groups(cfgs, spec.seeds)
   batch = max(g.num_models for g in groups) * cfg.sac.num_envs
   result: dict = {"info": info}
-  if not args.skip_sweep:
-    sw = run_sweep_timed(out, sweep_args)
-    sw["peak_device_memory_gb"] = peak_memory_gb()
-    result["sweep"] = sw
+  # Floor and peers first, each written at once, so a sweep cut short still leaves them.
   fe = floor_and_env(cfg, batch)
   env, state = fe.pop("env"), fe.pop("state")
   result["floor"] = fe
+  write_json(out, "sweep_benchmark.json", result)
   print(f"floor at batch {batch}: {fe['floor_physics_steps_per_s']:,.0f} physics steps/s; env step alone "
         f"{fe['env_steps_per_s']:,.0f} env steps/s (physics alone {fe['floor_env_steps_per_s']:,.0f})", flush=True)
   import os
@@ -197,7 +196,12 @@ def main(argv=None) -> int:
   from benchmarks.physics import mujoco_c_peer
 
   threads = args.peer_threads or os.cpu_count()
-  peer_c = mujoco_c_peer(env, state, "box", min(args.peer_batch, batch), fe["physics_steps_per_env_step"], threads)
+  # The peer's model is built for one case: take the envs holding env 0's object type.
+  types = np.asarray(state.case.object_type)
+  same = np.flatnonzero(types == types[0])
+  peer_c = mujoco_c_peer(env, jax.tree_util.tree_map(lambda x: x[same], state), OBJECT_TYPES[int(types[0])],
+                         min(args.peer_batch, len(same)), fe["physics_steps_per_env_step"], threads)
+  peer_c["object"] = OBJECT_TYPES[int(types[0])]
   result["peer_mujoco_c"] = peer_c
   print(f"MuJoCo C rollout ({threads} threads): {peer_c['physics_steps_per_s']:,.0f} physics steps/s", flush=True)
   from mjx_grasp.config import SACConfig
@@ -206,8 +210,15 @@ def main(argv=None) -> int:
   sb3 = (sb3_grad_rate(env.observation_size, env.action_size, tuple(paper_sac.hidden_layers), paper_sac.batch_size)
          if args.sb3 else None)
   result["peer_sb3"] = sb3
+  write_json(out, "sweep_benchmark.json", result)
   if sb3:
     print(f"stable-baselines3 SAC ({sb3['device']}): {sb3['grad_steps_per_s']:,.0f} gradient steps/s", flush=True)
+  del env, state
+  if not args.skip_sweep:
+    sw = run_sweep_timed(out, sweep_args)
+    sw["peak_device_memory_gb"] = peak_memory_gb()
+    result["sweep"] = sw
+    write_json(out, "sweep_benchmark.json", result)
 
   # Projections for the paper's protocol (labelled: computed from rates measured above).
   per = fe["physics_steps_per_env_step"]
