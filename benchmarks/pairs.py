@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import time
-import xml.etree.ElementTree as ET
 
 import jax
 import jax.numpy as jnp
@@ -26,14 +25,10 @@ from mujoco import mjx
 from benchmarks.common import device_info, write_json
 from mjx_grasp import config as config_lib
 from mjx_grasp import env as env_lib
-from mjx_grasp import hand
 from mjx_grasp import model as model_lib
 
 SIZES = {"box": (0.05, 0.05, 0.1), "cylinder": (0.03, 0.12, 0.0), "sphere": (0.045, 0.0, 0.0)}
 MASS = 0.3
-INACTIVE = {"box": {"object_cylinder", "object_sphere", *hand.MOUNT_GEOMS},
-            "cylinder": {"object_box", "object_sphere", *hand.MOUNT_GEOMS},
-            "sphere": {"object_box", "object_cylinder"}}
 
 
 def closed_grasp(m: mujoco.MjModel, object_type: str, motor=(2.6, 2.6, 2.6), steps: int = 600) -> mujoco.MjData:
@@ -48,25 +43,6 @@ def closed_grasp(m: mujoco.MjModel, object_type: str, motor=(2.6, 2.6, 2.6), ste
   for _ in range(steps):
     mujoco.mj_step(m, d)
   return d
-
-
-def active_pairs_model(object_type: str, sim) -> mujoco.MjModel:
-  """The scene of ``object_type`` with the ``<pair>`` elements of the inactive shapes (and mount) removed."""
-  full_xml = model_lib.scene_xml
-
-  def pruned() -> str:
-    root = ET.fromstring(full_xml())
-    for contact in root.iter("contact"):
-      for p in list(contact):
-        if p.tag == "pair" and {p.get("geom1"), p.get("geom2")} & INACTIVE[object_type]:
-          contact.remove(p)
-    return ET.tostring(root, encoding="unicode")
-
-  model_lib.scene_xml = pruned  # load_mj_model reads the scene through this function
-  try:
-    return model_lib.load_mj_model(object_type, np.array(SIZES[object_type]), MASS, sim=sim)
-  finally:
-    model_lib.scene_xml = full_xml
 
 
 def rate(m: mujoco.MjModel, d: mujoco.MjData, batch: int, steps: int) -> tuple[float, float, np.ndarray]:
@@ -102,12 +78,12 @@ def main(argv=None) -> int:
   print(info, flush=True)
   rows = []
   for name in args.objects.split(","):
-    if name not in INACTIVE:
-      raise SystemExit(f"--objects: unknown object type {name!r}; choose from {','.join(INACTIVE)}")
+    if name not in SIZES:
+      raise SystemExit(f"--objects: unknown object type {name!r}; choose from {','.join(SIZES)}")
     full = model_lib.load_mj_model(name, np.array(SIZES[name]), MASS, sim=sim)
     d = closed_grasp(full, name)
     r_all, c_all, q_all = rate(full, d, args.batch, args.steps)
-    pruned = active_pairs_model(name, sim)
+    pruned = model_lib.load_mj_model(name, np.array(SIZES[name]), MASS, sim=sim, pairs="object")
     r_act, c_act, q_act = rate(pruned, d, args.batch, args.steps)
     row = {"object": name, "batch": args.batch, "steps": args.steps, "pairs_all": int(full.npair),
            "pairs_active": int(pruned.npair), "steps_per_s_all": r_all, "steps_per_s_active": r_act,

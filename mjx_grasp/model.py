@@ -91,8 +91,22 @@ def object_rest_height(object_type: jax.Array, size: jax.Array) -> jax.Array:
   return jnp.where(object_type == 2, sphere_z, object_half_height(object_type, size))
 
 
-def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: SimConfig | None = None
-                  ) -> mujoco.MjModel:
+#: ``pairs`` choices of load_mj_model.
+PAIR_SETS = ("all", "object")
+
+
+def inactive_geoms(object_type: str) -> frozenset[str]:
+  """Geoms that can never touch anything when ``object_type`` is the object: the other two shapes, shrunk inside
+  it, and the sphere mount unless the object is a sphere (it is parked below the ground)."""
+  shapes = dict(zip(OBJECT_TYPES, hand.OBJECT_GEOMS))
+  out = {g for t, g in shapes.items() if t != object_type}
+  if object_type != "sphere":
+    out |= set(hand.MOUNT_GEOMS)
+  return frozenset(out)
+
+
+def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: SimConfig | None = None,
+                  pairs: str = "all") -> mujoco.MjModel:
   """The MuJoCo C model of the scene for one object (its shape active, the other two shrunk, mount placed).
 
   Args:
@@ -101,8 +115,13 @@ def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: 
       default when None.
     mass: kg.
     sim: timestep, solver and friction settings.
+    pairs: "all" keeps every ``<pair>`` of the scene (the model the batched MJX scene is built from); "object" keeps
+      only the pairs that can touch for this object type (no pair with a geom of ``inactive_geoms``), which gives
+      the same motion with fewer colliders.
   """
   sim = sim or SimConfig()
+  if pairs not in PAIR_SETS:
+    raise ValueError(f"pairs must be one of {PAIR_SETS}, got {pairs!r}")
   if size is None:
     size = {"box": (0.07, 0.07, 0.18), "cylinder": (0.04, 0.18, 0.0), "sphere": (0.0725, 0.0, 0.0)}.get(
         object_type, (0.07, 0.07, 0.18))
@@ -110,6 +129,11 @@ def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: 
   t = object_type_index(object_type)
   root = ET.fromstring(scene_xml())
   _apply_sim_options(root, sim)
+  if pairs == "object":
+    idle = inactive_geoms(object_type)
+    for contact in root.iter("contact"):
+      for p in [p for p in contact if p.tag == "pair" and {p.get("geom1"), p.get("geom2")} & idle]:
+        contact.remove(p)
   geoms = {g.get("name"): g for g in root.iter("geom")}
   tiny = INACTIVE_SIZE
   geoms["object_box"].set("size", " ".join(map(repr, (size / 2 if t == 0 else np.full(3, tiny)).tolist())))

@@ -56,6 +56,34 @@ def test_bad_object_type_and_size_raise():
     model_lib.case_from_object("sphere", (0.07, 0, 0), -1.0)
 
 
+@pytest.mark.parametrize("object_type,size,npair", [("box", (0.07, 0.065, 0.18), 15),
+                                                     ("cylinder", (0.04, 0.18, 0.0), 15),
+                                                     ("sphere", (0.07, 0.0, 0.0), 23)])
+def test_object_pairs_only_drops_pairs_that_never_touch(object_type, size, npair):
+  """MuJoCo C: the scene with only the object's pairs closes on the object exactly as the full scene does."""
+  m_all = model_lib.load_mj_model(object_type, size, 0.3, sim=SIM)
+  m_obj = model_lib.load_mj_model(object_type, size, 0.3, sim=SIM, pairs="object")
+  assert (m_all.npair, m_obj.npair) == (39, npair)
+  idle = {mujoco.mj_name2id(m_obj, mujoco.mjtObj.mjOBJ_GEOM, g) for g in model_lib.inactive_geoms(object_type)}
+  assert not idle & set(m_obj.pair_geom1) | idle & set(m_obj.pair_geom2)
+  case = model_lib.case_from_object(object_type, size, 0.3)
+  out = []
+  for m in (m_all, m_obj):
+    d = mujoco.MjData(m)
+    d.qpos[:], pose = _initial_qpos(m, case)
+    d.ctrl[:] = _ctrl(m, pose, np.array([2.6, 2.6, 2.6]))
+    for _ in range(300):
+      mujoco.mj_step(m, d)
+    out.append((d.qpos.copy(), d.ncon))
+  assert out[1][1] > 0  # the fingers touch the object
+  np.testing.assert_allclose(out[1][0], out[0][0], atol=1e-6)
+
+
+def test_pairs_option_is_checked():
+  with pytest.raises(ValueError, match=r"pairs must be one of \('all', 'object'\), got 'some'"):
+    model_lib.load_mj_model("box", pairs="some")
+
+
 def test_scene_geometry_matches_original_kinematics():
   m = model_lib.load_mj_model("box")
   d = mujoco.MjData(m)
