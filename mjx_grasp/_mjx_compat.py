@@ -13,9 +13,11 @@ import numpy as np
 from mujoco import mjx
 
 
-def mesh_vertices(mx: mjx.Model, mesh_id: int) -> jax.Array:
-  """Convex-hull vertices (nvert, 3) of mesh ``mesh_id`` in its geom frame, as MJX collides them."""
-  return mx._impl.mesh_convex[mesh_id].vert
+def mesh_vertices(mx: mjx.Model, mesh_id: int) -> jax.Array | None:
+  """Convex-hull vertices (nvert, 3) of mesh ``mesh_id`` in its geom frame, as MJX collides them (None when no
+  collision pair uses the mesh: MJX then builds no convex hull for it)."""
+  convex = mx._impl.mesh_convex[mesh_id]
+  return None if convex is None else convex.vert
 
 
 def with_mesh_vertices(mx: mjx.Model, mesh_id: int, vert: jax.Array) -> mjx.Model:

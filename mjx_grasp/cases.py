@@ -241,7 +241,8 @@ def clearance_ok(height, wrist_y, ranges: CaseRanges = DEFAULT_RANGES, tol: floa
 
 
 def sample_training_case(
-    key: jax.Array, ranges: CaseRanges = DEFAULT_RANGES, num_candidates: int = TRAIN_CANDIDATES
+    key: jax.Array, ranges: CaseRanges = DEFAULT_RANGES, num_candidates: int = TRAIN_CANDIDATES,
+    object_type: int | None = None,
 ) -> GraspCase:
   """Draw one training case (OI §3.3).
 
@@ -256,12 +257,20 @@ def sample_training_case(
     key: PRNG key.
     ranges: case ranges (static: a hashable dataclass of Python floats).
     num_candidates: static number of candidates.
+    object_type: None draws the type uniformly; an index into OBJECT_TYPES (static) draws a case of that type, with
+      the same conditional distribution of everything else.
 
   Returns:
     GraspCase with scalar/() and (3,)/(6,) fields, float32/int32; wrist_case = case_id = -1.
   """
   k_type, k_size, k_mass, k_err = jax.random.split(key, 4)
-  object_type = jax.random.randint(k_type, (), 0, len(OBJECT_TYPES), dtype=jnp.int32)
+  if object_type is None:
+    object_type = jax.random.randint(k_type, (), 0, len(OBJECT_TYPES), dtype=jnp.int32)
+  else:
+    if not (isinstance(object_type, (int, np.integer)) and 0 <= object_type < len(OBJECT_TYPES)):
+      raise ValueError(f"object_type must be None or an index in [0, {len(OBJECT_TYPES)}) of {OBJECT_TYPES}, "
+                       f"got {object_type!r}")
+    object_type = jnp.int32(object_type)
   lo, hi = ranges.size_bounds()
   lo = jnp.asarray(lo, jnp.float32)[object_type]
   hi = jnp.asarray(hi, jnp.float32)[object_type]

@@ -25,7 +25,7 @@ from mjx_grasp import cases as cases_lib
 from mjx_grasp import hand, metrics, rewards, sensing, stages
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import Config
-from mjx_grasp.types import Contacts, GraspCase, Stage
+from mjx_grasp.types import OBJECT_TYPES, Contacts, GraspCase, Stage
 
 TICK = 1.0 / 60.0
 TICKS_PER_STEP = 20
@@ -190,12 +190,27 @@ class GraspEnv:
   uses_params: bool = True
 
   @classmethod
-  def create(cls, cfg: Config) -> "GraspEnv":
+  def create(cls, cfg: Config, object_type: str | None = None) -> "GraspEnv":
+    """The env of ``cfg``.
+
+    Args:
+      cfg: the configuration.
+      object_type: None for an env of every object type (the training sampler draws the type per episode). An
+        object type gives an env of that type alone: its scene has no colliders for the other shapes
+        (``model.build``), so each physics step costs less, and ``reset_training`` draws cases of that type only.
+        ``reset`` must then be given cases of that type (the motion of any other would be wrong: its shape would
+        pass through the hand).
+    """
     substeps = TICK / cfg.sim.timestep
     if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
       allowed = ", ".join(f"1/{60 * n}" for n in (2, 4, 5, 6, 8, 10))
       raise ValueError(f"sim.timestep must divide the 1/60 s reward tick, e.g. {allowed}; got {cfg.sim.timestep}")
-    return cls(cfg=cfg, scene=model_lib.build(cfg.sim))
+    return cls(cfg=cfg, scene=model_lib.build(cfg.sim, object_type=object_type))
+
+  @property
+  def object_type(self) -> str | None:
+    """The one object type this env simulates, or None for all of them."""
+    return self.scene.object_type
 
   # -- sizes -----------------------------------------------------------------------------------------------------
   @property
@@ -259,7 +274,8 @@ class GraspEnv:
   def reset_training(self, key: jax.Array, params: EnvParams | None = None) -> EnvState:
     """Reset with a fresh training case drawn from ``key``."""
     k1, k2 = jax.random.split(key)
-    return self.reset(k2, cases_lib.sample_training_case(k1), params)
+    t = None if self.object_type is None else OBJECT_TYPES.index(self.object_type)
+    return self.reset(k2, cases_lib.sample_training_case(k1, object_type=t), params)
 
   # -- sensing ----------------------------------------------------------------------------------------------------
   def contacts(self, d: mjx.Data) -> Contacts:

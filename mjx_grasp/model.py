@@ -119,9 +119,14 @@ def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: 
       only the pairs that can touch for this object type (no pair with a geom of ``inactive_geoms``), which gives
       the same motion with fewer colliders.
   """
-  sim = sim or SimConfig()
   if pairs not in PAIR_SETS:
     raise ValueError(f"pairs must be one of {PAIR_SETS}, got {pairs!r}")
+  return _load(object_type, size, mass, sim, pairs_of=object_type if pairs == "object" else None)
+
+
+def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: str | None) -> mujoco.MjModel:
+  """load_mj_model, keeping only the pairs that can touch for object type ``pairs_of`` (None: every pair)."""
+  sim = sim or SimConfig()
   if size is None:
     size = {"box": (0.07, 0.07, 0.18), "cylinder": (0.04, 0.18, 0.0), "sphere": (0.0725, 0.0, 0.0)}.get(
         object_type, (0.07, 0.07, 0.18))
@@ -129,11 +134,8 @@ def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: 
   t = object_type_index(object_type)
   root = ET.fromstring(scene_xml())
   _apply_sim_options(root, sim)
-  if pairs == "object":
-    idle = inactive_geoms(object_type)
-    for contact in root.iter("contact"):
-      for p in [p for p in contact if p.tag == "pair" and {p.get("geom1"), p.get("geom2")} & idle]:
-        contact.remove(p)
+  if pairs_of is not None:
+    _keep_pairs_of(root, pairs_of)
   geoms = {g.get("name"): g for g in root.iter("geom")}
   tiny = INACTIVE_SIZE
   geoms["object_box"].set("size", " ".join(map(repr, (size / 2 if t == 0 else np.full(3, tiny)).tolist())))
@@ -153,6 +155,14 @@ def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: 
   z = float(object_rest_height(t, jnp.asarray(size)))
   body.set("pos", f"{hand.OBJECT_XY[0]} {hand.OBJECT_XY[1]} {z}")
   return mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+
+
+def _keep_pairs_of(root: ET.Element, object_type: str) -> None:
+  """Remove every ``<pair>`` with a geom that cannot touch anything when ``object_type`` is the object."""
+  idle = inactive_geoms(object_type)
+  for contact in root.iter("contact"):
+    for p in [p for p in contact if p.tag == "pair" and {p.get("geom1"), p.get("geom2")} & idle]:
+      contact.remove(p)
 
 
 def _mount_positions() -> np.ndarray:
@@ -250,22 +260,35 @@ class Scene:
   mjx_model: mjx.Model
   index: HandIndex
   sim: SimConfig
+  #: None: every object type's colliders; else the scene of that type alone (see ``build``).
+  object_type: str | None = None
 
 
-def build(sim: SimConfig | None = None) -> Scene:
-  """Build the scene for the MJX implementation named in ``sim.impl`` ("jax" here; "warp" needs a CUDA GPU)."""
+def build(sim: SimConfig | None = None, object_type: str | None = None) -> Scene:
+  """Build the scene for the MJX implementation named in ``sim.impl`` ("jax" here; "warp" needs a CUDA GPU).
+
+  Args:
+    sim: timestep, solver and friction settings.
+    object_type: None for the scene of every object type (each case chooses its shape). An object type gives the
+      scene of that type alone: the same bodies, geoms and sensors, without the colliders of the shapes that cannot
+      touch (``inactive_geoms``); fewer colliders per physics step, so only cases of that type may be applied.
+  """
   sim = sim or SimConfig()
+  if object_type is not None and object_type not in OBJECT_TYPES:
+    raise ValueError(f"object_type must be None or one of {OBJECT_TYPES}, got {object_type!r}")
   # The sphere model carries the mount at its true place; apply_case lowers it for the other shapes.
-  m = load_mj_model("sphere", sim=sim)
+  m = _load("sphere", None, 0.25, sim, pairs_of=object_type)
   impl = "jax" if sim.impl == "auto" else sim.impl
   mx = mjx.put_model(m, impl=impl)
   idx = hand_index(m)
   if impl == "jax":
     # MJX collides the convex hull it built, whose vertex order need not match mesh_vert: scale that copy.
-    unit, mask = _unit_cylinder(np.asarray(_mjx_compat.mesh_vertices(mx, idx.cylinder_mesh), np.float64))
-    idx = dataclasses.replace(idx, cyl_unit_vert=unit, cyl_axis_mask=mask)
+    vert = _mjx_compat.mesh_vertices(mx, idx.cylinder_mesh)
+    if vert is not None:  # None in the scene of a box or sphere alone: the cylinder never collides there
+      unit, mask = _unit_cylinder(np.asarray(vert, np.float64))
+      idx = dataclasses.replace(idx, cyl_unit_vert=unit, cyl_axis_mask=mask)
     check_sensor_slots(m, idx, _mjx_compat.contacts_per_pair(m))
-  return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim)
+  return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim, object_type=object_type)
 
 
 def check_sensor_slots(m: mujoco.MjModel, idx: HandIndex, per_pair: dict[frozenset, int]) -> None:
@@ -314,6 +337,8 @@ def apply_case(scene: Scene, case: GraspCase) -> mjx.Model:
       body_mass=mx.body_mass.at[idx.object_body].set(case.mass),
       body_inertia=mx.body_inertia.at[idx.object_body].set(inertia),
   )
+  if scene.object_type not in (None, "cylinder"):
+    return mx  # the cylinder mesh takes part in no collision of this scene
   return _mjx_compat.with_mesh_vertices(mx, idx.cylinder_mesh, vert)
 
 

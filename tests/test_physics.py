@@ -264,3 +264,37 @@ def test_contact_sensors_have_a_slot_for_every_contact_mjx_reports():
   model_lib.check_sensor_slots(m, idx, per_pair)
   with pytest.raises(ValueError, match=r"contact sensor palm_pad-object_box: .* up to 4 contacts .* 3 slots"):
     model_lib.check_sensor_slots(m, dataclasses.replace(idx, sensor_slots=3), per_pair)
+
+
+@pytest.mark.parametrize("object_type,size", [("box", (0.07, 0.065, 0.18)), ("cylinder", (0.04, 0.18, 0.0)),
+                                              ("sphere", (0.07, 0.0, 0.0))])
+def test_scene_of_one_object_type_moves_like_the_scene_of_all(object_type, size):
+  """MJX: from a closed grasp, the scene built for one object type (fewer colliders) gives the same joint positions
+  and pad contacts as the scene of every type, for a case of that type."""
+  full, alone = model_lib.build(SIM), model_lib.build(SIM, object_type=object_type)
+  assert alone.object_type == object_type and alone.mj_model.npair < full.mj_model.npair
+  m, d_c, case = _closed_c_state(object_type, size, 0.3, motor=np.array([2.6, 2.6, 2.6]), steps=400)
+  out = []
+  for scene in (full, alone):
+    mx = model_lib.apply_case(scene, case)
+    d = mjx.make_data(mx).replace(qpos=jnp.asarray(d_c.qpos), qvel=jnp.asarray(d_c.qvel), ctrl=jnp.asarray(d_c.ctrl))
+
+    def run(d, mx=mx):
+      d, _ = jax.lax.scan(lambda x, _: (mjx.step(mx, x), None), d, None, length=20)
+      return d.qpos, d.sensordata
+
+    out.append(jax.jit(run)(d))
+  idx = full.index
+  contacts = [sensing.pad_contacts(sd, idx.pad_sensor_adr, idx.sensor_slots, jnp.tile(jnp.eye(3), (7, 1, 1)))
+              for _, sd in out]
+  assert bool(jnp.any(contacts[0].active))  # the hand holds the object: the comparison is not of empty contacts
+  np.testing.assert_array_equal(np.asarray(contacts[1].active), np.asarray(contacts[0].active))
+  # Float32 rounding only: in this grasp, moving one qpos entry by 1e-6 moves qpos by up to 4e-4 after 20 steps. A
+  # lost pad-object pair would let a finger pass into the object (centimetres) and clear its contact.
+  np.testing.assert_allclose(np.asarray(out[1][0]), np.asarray(out[0][0]), atol=1e-3)
+  np.testing.assert_allclose(np.asarray(contacts[1].force), np.asarray(contacts[0].force), atol=0.1, rtol=0.05)
+
+
+def test_scene_of_one_object_type_is_checked():
+  with pytest.raises(ValueError, match=r"object_type must be None or one of \('box', 'cylinder', 'sphere'\)"):
+    model_lib.build(SIM, object_type="cone")
