@@ -14,6 +14,7 @@ from typing import Any
 from mjx_grasp.types import REWARD_FRAMEWORKS, SENSING_FRAMEWORKS
 
 SIM_IMPLS = ("jax", "warp", "auto")
+OBJECT_SAMPLINGS = ("episode", "slot")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +79,10 @@ class EnvConfig:
   # Motor increment (rad) added to every finger once closing stops: the original's tighten_incr, 0 in the paper.
   close_tighten: float = 0.0
   settle_time: float = 0.5
+  # How training draws the object type: "episode" uniformly per episode (the paper); "slot" gives each env slot of a
+  # model one type for the whole run (num_envs split in three near-equal groups), so each group is stepped on the
+  # scene of its type alone, without the other shapes' colliders. Test episodes are unaffected.
+  object_sampling: str = "episode"
   max_wrist_translation: float = 0.005
   max_wrist_rotation_deg: float = 0.5
   max_finger_increment_deg: float = 8.0
@@ -136,6 +141,7 @@ _CHOICES = {
     "sim.cone": ("pyramidal", "elliptic"),
     "env.sensing.framework": SENSING_FRAMEWORKS,
     "env.reward.framework": REWARD_FRAMEWORKS,
+    "env.object_sampling": OBJECT_SAMPLINGS,
 }
 
 

@@ -36,6 +36,81 @@ from flax import struct
 PyTree = Any
 
 
+class EnvGroups:
+  """E envs as consecutive groups, each stepped by its own env (e.g. one object type per group, each on a scene with
+  fewer colliders). Every env of the batch belongs to one group for its whole life; its resets draw from that
+  group's env.
+
+  The group envs must agree on observation_size, action_size and uses_params, and produce states whose fields
+  (obs, reward, done, ...) have the same per-env shapes. Their physics states may differ in shape, so the batched
+  state is a tuple with one batched state per group; ``observations``, ``pending_mask`` and ``acting_mask`` and the
+  transitions of ``step_envs`` are concatenated over the groups in order.
+
+  Args:
+    envs: one env per group.
+    sizes: envs in each group (the batch size E is their sum).
+  """
+
+  def __init__(self, envs, sizes):
+    envs, sizes = tuple(envs), tuple(int(n) for n in sizes)
+    if not envs or len(envs) != len(sizes) or min(sizes) < 1:
+      raise ValueError(f"EnvGroups: need one size >= 1 per env, got {len(envs)} envs and sizes {sizes}")
+    for name in ("observation_size", "action_size"):
+      values = {getattr(e, name) for e in envs}
+      if len(values) != 1:
+        raise ValueError(f"EnvGroups: the envs disagree on {name}: {sorted(values)}")
+    if len({uses_params(e) for e in envs}) != 1:
+      raise ValueError("EnvGroups: the envs disagree on uses_params")
+    self.envs, self.sizes = envs, sizes
+
+  @property
+  def num_envs(self) -> int:
+    return sum(self.sizes)
+
+  @property
+  def observation_size(self) -> int:
+    return self.envs[0].observation_size
+
+  @property
+  def action_size(self) -> int:
+    return self.envs[0].action_size
+
+  @property
+  def uses_params(self) -> bool:
+    return uses_params(self.envs[0])
+
+  def bounds(self) -> list[tuple[int, int]]:
+    """[start, stop) of each group in the batch."""
+    out, lo = [], 0
+    for n in self.sizes:
+      out.append((lo, lo + n))
+      lo += n
+    return out
+
+
+def split_sizes(num_envs: int, num_groups: int) -> tuple[int, ...]:
+  """``num_envs`` in ``num_groups`` near-equal consecutive groups, the larger first (32, 3 -> (11, 11, 10))."""
+  if num_envs < num_groups:
+    raise ValueError(f"num_envs ({num_envs}) must be at least the number of groups ({num_groups})")
+  base, extra = divmod(num_envs, num_groups)
+  return tuple(base + (k < extra) for k in range(num_groups))
+
+
+def _is_grouped(states: PyTree) -> bool:
+  return isinstance(states, tuple)
+
+
+def _concat(trees) -> PyTree:
+  return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *trees)
+
+
+def observations(states: PyTree) -> jax.Array:
+  """(E, O) observations of batched env states (grouped or not)."""
+  if _is_grouped(states):
+    return jnp.concatenate([s.obs for s in states], axis=0)
+  return states.obs
+
+
 @struct.dataclass
 class EpisodeEnd:
   """Records of the episodes that ended in one batched step (shapes for E envs).
@@ -123,12 +198,20 @@ def reset_envs(env: Any, key: jax.Array, num_envs: int, env_params: PyTree = Non
   Returns:
     Batched env state with a leading (E,) axis.
   """
+  if isinstance(env, EnvGroups):
+    if num_envs != env.num_envs:
+      raise ValueError(f"reset_envs: num_envs ({num_envs}) must equal the groups' total {env.num_envs}")
+    keys = jax.random.split(key, num_envs)
+    return tuple(jax.vmap(lambda k, e=e: env_reset(e, k, env_params))(keys[lo:hi])
+                 for e, (lo, hi) in zip(env.envs, env.bounds()))
   keys = jax.random.split(key, num_envs)
   return jax.vmap(lambda k: env_reset(env, k, env_params))(keys)
 
 
 def pending_mask(states: PyTree) -> jax.Array:
   """(E,) bool: envs whose episode has ended and which wait for a reset (they are not stepped)."""
+  if _is_grouped(states):
+    return jnp.concatenate([pending_mask(s) for s in states])
   return states.done | states.nonfinite
 
 
@@ -145,6 +228,8 @@ def _optional(states: PyTree, name: str, default: bool) -> jax.Array:
 
 def acting_mask(states: PyTree) -> jax.Array:
   """(E,) bool: envs whose next step is a policy step (not waiting for a reset and, if the env says so, acting)."""
+  if _is_grouped(states):
+    return jnp.concatenate([acting_mask(s) for s in states])
   return ~pending_mask(states) & _optional(states, "acting", True)
 
 
@@ -193,7 +278,15 @@ def step_envs(
   Returns:
     ``(next_states, transitions)``: the batched states to act from next (reset where an episode ended and a slot was
     free), and the Transitions of this step.
+
+  With ``EnvGroups`` (states: one batched state per group) each group is stepped by its env on its rows of
+  ``actions``, from its own fold of ``key``, with ``max_resets`` applied per group; the transitions are
+  concatenated in group order.
   """
+  if isinstance(env, EnvGroups):
+    outs = [step_envs(e, st, actions[lo:hi], jax.random.fold_in(key, g), env_params, max_resets)
+            for g, (e, st, (lo, hi)) in enumerate(zip(env.envs, states, env.bounds()))]
+    return tuple(o[0] for o in outs), _concat([o[1] for o in outs])
   num_envs = actions.shape[0]
   active = ~pending_mask(states)
   policy_step = acting_mask(states)

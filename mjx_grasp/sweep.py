@@ -401,6 +401,19 @@ class TrainingEnv:
     return self.env.step(state, action, params)
 
 
+def training_env(cfg: Config, env: Any) -> Any:
+  """What a model's training steps: ``env`` itself (``env.object_sampling = "episode"``), or one env per object
+  type on a third of the slots each, each on the scene of its type alone (``"slot"``)."""
+  if cfg.env.object_sampling == "episode":
+    return TrainingEnv(env)
+  from mjx_grasp import rollout
+  from mjx_grasp.env import GraspEnv
+  from mjx_grasp.types import OBJECT_TYPES
+
+  envs = [TrainingEnv(GraspEnv.create(cfg, object_type=t)) for t in OBJECT_TYPES]
+  return rollout.EnvGroups(envs, rollout.split_sizes(cfg.sac.num_envs, len(envs)))
+
+
 @dataclasses.dataclass
 class Programs:
   """The env and jitted functions of one group's static settings.
@@ -432,7 +445,7 @@ def programs(cfg: Config, mesh: Any = None) -> Programs:
     from mjx_grasp.env import GraspEnv
 
     env = GraspEnv.create(cfg)
-    fns = train.make_train(TrainingEnv(env), cfg.sac)
+    fns = train.make_train(training_env(cfg, env), cfg.sac)
 
     def policy(policy_params, obs):
       return fns.policy_fn(policy_params, obs)

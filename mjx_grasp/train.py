@@ -344,7 +344,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     active = ~rollout.pending_mask(ts.env_states)
     acting = rollout.acting_mask(ts.env_states)
     # A waiting env may hold a non-finite terminal observation; its action is discarded, but keep NaN out anyway.
-    obs = jnp.where(active[:, None], ts.env_states.obs, 0.0)
+    obs = jnp.where(active[:, None], rollout.observations(ts.env_states), 0.0)
     policy_actions, _ = make_policy((None, ts.policy_params), deterministic=False)(obs, k_policy)
     random_actions = jax.random.uniform(k_random, (num_envs, act_size), jnp.float32, -1.0, 1.0)
     # 1-based index of each env's policy step in this model's sequence (envs in index order within an iteration).

@@ -306,6 +306,20 @@ def training_batch():
   return keys, jax.tree.map(np.asarray, batch)
 
 
+def test_training_sampler_of_one_type(training_batch):
+  """A fixed object type gives cases of that type with the same size ranges as the mixed sampler's."""
+  keys, mixed = training_batch
+  for t in range(3):
+    one = jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda k, t=t: cases.sample_training_case(k, object_type=t)))(
+        keys[:1024]))
+    assert (one.object_type == t).all()
+    ref = mixed.size[mixed.object_type == t]
+    np.testing.assert_allclose(one.size.min(0), ref.min(0), atol=0.01)
+    np.testing.assert_allclose(one.size.max(0), ref.max(0), atol=0.01)
+  with pytest.raises(ValueError, match=r"object_type must be None or an index in \[0, 3\)"):
+    cases.sample_training_case(keys[0], object_type=3)
+
+
 def test_training_sampler_types_uniform(training_batch):
   _, batch = training_batch
   counts = np.bincount(batch.object_type, minlength=3)

@@ -188,3 +188,30 @@ def test_run_dir_compatibility(tmp_path):
   run.prune_checkpoints("g")
   assert [c for c, _ in run.checkpoints("g")] == [2, 3]
   assert run.latest_checkpoint("g")[0] == 3
+
+
+def test_slot_sampling_trains_one_env_per_object_type():
+  """env.object_sampling=slot: a model's envs are three groups, each stepped on the scene of its object type alone
+  (traced only: compiling three grasp envs costs minutes on CPU; tests/test_train.py runs grouped training)."""
+  import functools
+
+  import jax
+
+  from mjx_grasp import config as config_lib
+  from mjx_grasp import rollout, train
+  from mjx_grasp.env import GraspEnv
+
+  cfg = config_lib.apply_overrides(config_lib.default_config(), ["env.object_sampling=slot", "sac.num_envs=4",
+                                                                   "sac.replay_size=64"])
+  groups = sweep.training_env(cfg, GraspEnv.create(cfg))
+  assert isinstance(groups, rollout.EnvGroups) and groups.sizes == (2, 1, 1)
+  assert [g.env.object_type for g in groups.envs] == ["box", "cylinder", "sphere"]
+  assert [g.env.scene.mj_model.npair for g in groups.envs] == [15, 15, 23]
+  fns = train.make_train(groups, cfg.sac)
+  params = groups.envs[0].env.default_params()
+  state = jax.eval_shape(fns.init, jax.random.PRNGKey(0), params)
+  assert [s.obs.shape for s in state.env_states] == [(2, 70), (1, 70), (1, 70)]
+  _, log = jax.eval_shape(functools.partial(fns.run_chunk, num_iters=2), state, env_params=params)
+  assert log.episode.done.shape == (2, 4)
+  with pytest.raises(ValueError, match="env.object_sampling must be one of"):
+    config_lib.apply_overrides(config_lib.default_config(), ["env.object_sampling=batch"])

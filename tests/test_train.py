@@ -281,3 +281,53 @@ def test_env_without_params_traces():
 def test_invalid_config_names_field():
   with pytest.raises(ValueError, match="sac.replay_size"):
     T.make_train(ToyEnv(), dataclasses.replace(CFG, replay_size=2))
+
+
+def test_env_groups_step_each_group_with_its_own_env():
+  """EnvGroups: each group's rows are stepped and reset by its own env, exactly as that env alone would."""
+  short, long = ToyEnv(uses_params=True, max_steps=3), ToyEnv(uses_params=True, max_steps=10, speed=0.1)
+  groups = rollout.EnvGroups([short, long], rollout.split_sizes(5, 2))
+  assert groups.sizes == (3, 2) and groups.num_envs == 5
+  params = ToyEnv.default_params()
+  key = jax.random.PRNGKey(3)
+  states = rollout.reset_envs(groups, key, 5, params)
+  assert isinstance(states, tuple) and rollout.observations(states).shape == (5, 4)
+  # Each group's envs start from its own keys of the one split, as in an ungrouped batch of 5.
+  alone = rollout.reset_envs(short, key, 5, params)
+  np.testing.assert_array_equal(np.asarray(states[0].target), np.asarray(alone.target)[:3])
+  actions = jax.random.uniform(jax.random.PRNGKey(4), (5, 2), minval=-1.0, maxval=1.0)
+  for t in range(8):
+    k = jax.random.PRNGKey(100 + t)
+    nxt, tr = rollout.step_envs(groups, states, actions, k, params)
+    for g, (env, (lo, hi)) in enumerate(zip(groups.envs, groups.bounds())):
+      ref_states, ref_tr = rollout.step_envs(env, states[g], actions[lo:hi], jax.random.fold_in(k, g), params)
+      jax.tree_util.tree_map(np.testing.assert_array_equal, nxt[g], ref_states)
+      jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a)[lo:hi], b), tr, ref_tr)
+    np.testing.assert_array_equal(np.asarray(rollout.acting_mask(nxt)),
+                                  np.concatenate([np.asarray(rollout.acting_mask(s)) for s in nxt]))
+    states = nxt
+  # The two groups really are different envs: only the short one ends episodes at 3 steps.
+  assert int(jnp.max(states[0].step_count)) <= 3
+
+
+def test_training_on_env_groups():
+  groups = rollout.EnvGroups([_toy_env(max_steps=4), _toy_env()], rollout.split_sizes(CFG.num_envs, 2))
+  fns = T.make_train(groups, dataclasses.replace(CFG, max_iterations=24))
+  state = fns.init(jax.random.PRNGKey(0), ToyEnv.default_params())
+  state, log = jax.jit(fns.run_chunk, static_argnums=1)(state, 24, ToyEnv.default_params())
+  assert isinstance(state.env_states, tuple) and len(state.env_states) == 2
+  assert int(state.env_steps) > 0 and int(state.grad_steps) > 0
+  assert log.episode.done.shape == (24, CFG.num_envs) and bool(jnp.any(log.episode.done))
+
+
+def test_env_groups_are_checked():
+  with pytest.raises(ValueError, match="disagree on observation_size"):
+    other = ToyEnv()
+    other.observation_size = 5
+    rollout.EnvGroups([ToyEnv(), other], (2, 2))
+  with pytest.raises(ValueError, match="one size >= 1 per env"):
+    rollout.EnvGroups([ToyEnv()], (0,))
+  with pytest.raises(ValueError, match=r"num_envs \(2\) must be at least the number of groups \(3\)"):
+    rollout.split_sizes(2, 3)
+  with pytest.raises(ValueError, match=r"num_envs \(5\) must equal the groups' total 4"):
+    rollout.reset_envs(rollout.EnvGroups([ToyEnv(), ToyEnv()], (2, 2)), jax.random.PRNGKey(0), 5)
