@@ -401,16 +401,23 @@ class TrainingEnv:
     return self.env.step(state, action, params)
 
 
-def training_env(cfg: Config, env: Any) -> Any:
-  """What a model's training steps: ``env`` itself (``env.object_sampling = "episode"``), or one env per object
-  type on a third of the slots each, each on the scene of its type alone (``"slot"``)."""
-  if cfg.env.object_sampling == "episode":
-    return TrainingEnv(env)
-  from mjx_grasp import rollout
+def typed_envs(cfg: Config) -> tuple[Any, ...]:
+  """One GraspEnv per object type (OBJECT_TYPES order), each on the scene of its type alone."""
   from mjx_grasp.env import GraspEnv
   from mjx_grasp.types import OBJECT_TYPES
 
-  envs = [TrainingEnv(GraspEnv.create(cfg, object_type=t)) for t in OBJECT_TYPES]
+  return tuple(GraspEnv.create(cfg, object_type=t) for t in OBJECT_TYPES)
+
+
+def training_env(cfg: Config, env: Any, typed: Sequence[Any] | None = None) -> Any:
+  """What a model's training steps: ``env`` itself (``env.object_sampling = "episode"``), or one env per object
+  type on a third of the slots each, each on the scene of its type alone (``"slot"``; ``typed`` from
+  :func:`typed_envs`, built here when None)."""
+  if cfg.env.object_sampling == "episode":
+    return TrainingEnv(env)
+  from mjx_grasp import rollout
+
+  envs = [TrainingEnv(e) for e in (typed if typed is not None else typed_envs(cfg))]
   return rollout.EnvGroups(envs, rollout.split_sizes(cfg.sac.num_envs, len(envs)))
 
 
@@ -423,12 +430,15 @@ class Programs:
     fns: one model's TrainFns.
     batched: model-batched jitted TrainFns.
     eval_fns: ``evaluate.make_batched(env, policy, over_models=True)``.
+    typed: with ``env.object_sampling = "slot"``, ``(env, eval_fns)`` of each object type's own scene (the test
+      cases of a type run there); None otherwise.
   """
 
   env: Any
   fns: Any
   batched: Any
   eval_fns: Any
+  typed: tuple[tuple[Any, Any], ...] | None = None
 
 
 _PROGRAMS: dict[tuple[Config, Any], Programs] = {}
@@ -445,14 +455,16 @@ def programs(cfg: Config, mesh: Any = None) -> Programs:
     from mjx_grasp.env import GraspEnv
 
     env = GraspEnv.create(cfg)
-    fns = train.make_train(training_env(cfg, env), cfg.sac)
+    typed = typed_envs(cfg) if cfg.env.object_sampling == "slot" else None
+    fns = train.make_train(training_env(cfg, env, typed), cfg.sac)
 
     def policy(policy_params, obs):
       return fns.policy_fn(policy_params, obs)
 
+    batched_eval = lambda e: evaluate.make_batched(e, policy, over_models=True, mesh=mesh)
     _PROGRAMS[(cfg, mesh)] = Programs(
-        env=env, fns=fns, batched=train.make_batched(fns, mesh),
-        eval_fns=evaluate.make_batched(env, policy, over_models=True, mesh=mesh))
+        env=env, fns=fns, batched=train.make_batched(fns, mesh), eval_fns=batched_eval(env),
+        typed=None if typed is None else tuple((e, batched_eval(e)) for e in typed))
   return _PROGRAMS[(cfg, mesh)]
 
 
@@ -820,10 +832,25 @@ def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: 
   # A model's test keys derive from its own key, so its results do not depend on the other models in the batch.
   eval_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, _EVAL_STREAM), n_cases))(keys)
   t0 = time.time()
-  state = evaluate.run_keyed(progs.env, dev.replicate(cases), dev.put(eval_keys, m),
-                             policy_params=ts.policy_params, env_params=dev.put(params, m), fns=progs.eval_fns,
-                             progress=say)
-  rec = evaluate.records(dev.host(evaluate.outcomes(state), m))  # padding dropped
+  if progs.typed is None:
+    state = evaluate.run_keyed(progs.env, dev.replicate(cases), dev.put(eval_keys, m),
+                               policy_params=ts.policy_params, env_params=dev.put(params, m), fns=progs.eval_fns,
+                               progress=say)
+    out = dev.host(evaluate.outcomes(state), m)  # padding dropped
+  else:
+    # Each object type's cases on its own scene, with the keys they have in the batch of all cases.
+    types = np.asarray(cases.object_type)
+    parts = []
+    for t, (env_t, fns_t) in enumerate(progs.typed):
+      rows = np.flatnonzero(types == t)
+      if rows.size == 0:
+        continue
+      state = evaluate.run_keyed(env_t, dev.replicate(jax.tree_util.tree_map(lambda x: x[rows], cases)),
+                                 dev.put(eval_keys[:, rows], m), policy_params=ts.policy_params,
+                                 env_params=dev.put(params, m), fns=fns_t, progress=say)
+      parts.append((rows, dev.host(evaluate.outcomes(state), m)))
+    out = _merge_case_columns(parts, n_cases)
+  rec = evaluate.records(out)
   say(f"  tested {m} models x {n_cases} cases in {time.time() - t0:.0f} s")
   reward_of = dict(zip(group.configs, group.rewards))
   rep = lambda values: np.repeat(np.asarray(values), n_cases)
@@ -831,6 +858,20 @@ def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: 
           "sensing": np.full(m * n_cases, group.sensing), "seed": rep(group.model_seeds)}
   cols.update(rec)
   return cols
+
+
+def _merge_case_columns(parts: Sequence[tuple[np.ndarray, Any]], n_cases: int) -> Any:
+  """One (M, n_cases, ...) tree from trees of (M, len(rows), ...) holding the cases ``rows`` (which partition all)."""
+  import jax
+
+  def merge(*xs):
+    first = np.asarray(xs[0])
+    full = np.zeros(first.shape[:1] + (n_cases,) + first.shape[2:], first.dtype)
+    for (rows, _), x in zip(parts, xs):
+      full[:, rows] = np.asarray(x)
+    return full
+
+  return jax.tree_util.tree_map(merge, *[tree for _, tree in parts])
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -215,3 +215,14 @@ def test_slot_sampling_trains_one_env_per_object_type():
   assert log.episode.done.shape == (2, 4)
   with pytest.raises(ValueError, match="env.object_sampling must be one of"):
     config_lib.apply_overrides(config_lib.default_config(), ["env.object_sampling=batch"])
+
+
+def test_merge_case_columns_puts_each_type_back_in_case_order():
+  import numpy as np
+
+  rows_a, rows_b = np.array([0, 3]), np.array([1, 2, 4])
+  a = {"x": np.array([[10, 13], [20, 23]]), "t": np.zeros((2, 2, 2))}
+  b = {"x": np.array([[11, 12, 14], [21, 22, 24]]), "t": np.ones((2, 3, 2))}
+  out = sweep._merge_case_columns([(rows_a, a), (rows_b, b)], 5)
+  np.testing.assert_array_equal(out["x"], [[10, 11, 12, 13, 14], [20, 21, 22, 23, 24]])
+  np.testing.assert_array_equal(out["t"][:, :, 0], [[0, 1, 1, 0, 1]] * 2)
