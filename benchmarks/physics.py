@@ -3,7 +3,7 @@
     python -m benchmarks.physics --out DIR [--batches 256,1024,4096,16384] [--steps 200] [--peer-threads 16]
 
 Each env holds a closed grasp (reset, approach, close until contact and settle run first), so the contact load is
-the one training sees. Physics steps/s = batch x substeps / wall time, compile time apart. The peer is MuJoCo C
+the one training sees (at most 4,096 distinct grasps, repeated for larger batches). Physics steps/s = batch x substeps / wall time, compile time apart. The peer is MuJoCo C
 through ``mujoco.rollout`` on all CPU cores, from the same grasp states.
 """
 
@@ -26,26 +26,23 @@ from mjx_grasp.env import GraspEnv
 from mjx_grasp.types import OBJECT_TYPES
 
 
-def closed_grasps(env: GraspEnv, object_type: int, batch: int, key, periods: int = 6, chunk: int = 4096):
+def closed_grasps(env: GraspEnv, object_type: int, batch: int, key, periods: int = 6, pool: int = 4096):
   """A batch of env states of one object type after reset, closing and settling (zero actions).
 
-  Built in blocks of ``chunk`` envs, so every batch size and object type reuses one compiled reset and step.
+  At most ``pool`` distinct grasps are simulated (one compiled reset and step for every batch size and object type);
+  a larger batch repeats them. Setting up 16,384 distinct grasps took 181 s of a GPU call (H200), more than timing
+  the physics itself; repeated grasps carry the same contact load.
   """
-  pool = jax.vmap(cases_lib.sample_training_case)(jax.random.split(key, 4 * batch + 64))
-  pick = np.flatnonzero(np.asarray(pool.object_type) == object_type)[:batch]
-  cases = jax.tree_util.tree_map(lambda x: x[pick], pool)
-  keys = jax.random.split(jax.random.fold_in(key, 1), batch)
+  n = min(pool, batch)
+  cand = jax.vmap(cases_lib.sample_training_case)(jax.random.split(key, 4 * n + 64))
+  pick = np.flatnonzero(np.asarray(cand.object_type) == object_type)[:n]
+  cases = jax.tree_util.tree_map(lambda x: x[pick], cand)
   reset, step = _jitted(env)
-  block = min(chunk, batch)
-  parts = []
-  for lo in range(0, batch, block):
-    idx = np.arange(lo, lo + block) % batch  # the last block wraps around; its extra rows are dropped below
-    state = reset(keys[idx], jax.tree_util.tree_map(lambda x: x[idx], cases))
-    for _ in range(periods):
-      state = step(state)
-    parts.append(state)
-  state = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:batch], *parts)
-  return state
+  state = reset(jax.random.split(jax.random.fold_in(key, 1), n), cases)
+  for _ in range(periods):
+    state = step(state)
+  rows = np.arange(batch) % n
+  return jax.tree_util.tree_map(lambda x: x[rows], state)
 
 
 _JITTED = {}
