@@ -39,22 +39,15 @@ def main(argv=None) -> int:
   info = device_info()
   print(info, flush=True)
   params = env.default_params()
-  reset = jax.jit(jax.vmap(env.reset_training, in_axes=(0, None)))
-  step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, None)))
+  reset, step = batched_env_fns(env)
   per_period = env.substeps * 20
   phys = physics_fn(env, per_period)
   typed = {t: GraspEnv.create(cfg, object_type=t) for t in OBJECT_TYPES} if args.per_type else {}
-  typed_fns = {t: (jax.jit(jax.vmap(e.reset_training, in_axes=(0, None))),
-                   jax.jit(jax.vmap(e.step, in_axes=(0, 0, None)))) for t, e in typed.items()}
+  typed_fns = {t: batched_env_fns(e) for t, e in typed.items()}
   rows = []
   for b in [int(x) for x in args.batches.split(",")]:
-    state, warm, env_wall = _time_env(reset, step, b, params, args.periods, jax.random.PRNGKey(b))
-    jax.block_until_ready(phys(state.data, state.case))
-    t0 = time.perf_counter()
-    for _ in range(args.periods):
-      d = phys(state.data, state.case)
-    jax.block_until_ready(d.qpos)
-    phys_wall = (time.perf_counter() - t0) / args.periods
+    state, warm, env_wall = time_env(reset, step, b, params, args.periods, jax.random.PRNGKey(b))
+    phys_wall = time_physics(phys, state, args.periods)
     row = {"batch": b, "env_periods_per_s": b / env_wall, "physics_periods_per_s": b / phys_wall,
            "env_fraction_of_physics": phys_wall / env_wall, "overhead": 1 - phys_wall / env_wall,
            "acting_fraction": float(jnp.mean(state.acting)), "warmup_s": warm}
@@ -64,7 +57,7 @@ def main(argv=None) -> int:
       part = -(-b // len(typed))
       walls = {}
       for t, (r_t, s_t) in typed_fns.items():
-        _, w_t, walls[t] = _time_env(r_t, s_t, part, params, args.periods, jax.random.PRNGKey(b + 1))
+        _, w_t, walls[t] = time_env(r_t, s_t, part, params, args.periods, jax.random.PRNGKey(b + 1))
         row[f"warmup_s_{t}"] = w_t
       total = sum(walls.values())
       row.update({"per_type_batch": part, "per_type_wall_s": walls,
@@ -78,8 +71,24 @@ def main(argv=None) -> int:
   return 0
 
 
-def _time_env(reset, step, batch: int, params, periods: int, key):
-  """(state after the timed steps, warm-up seconds incl. compile, seconds per env step)."""
+def batched_env_fns(env: GraspEnv):
+  """Jitted training reset ``(keys, params)`` and step ``(states, actions, params)`` of ``env`` over a batch."""
+  return (jax.jit(jax.vmap(env.reset_training, in_axes=(0, None))),
+          jax.jit(jax.vmap(env.step, in_axes=(0, 0, None))))
+
+
+def time_physics(phys, state, periods: int) -> float:
+  """Seconds per call of ``phys(state.data, state.case)`` (``physics_fn``), after one call that compiles."""
+  jax.block_until_ready(phys(state.data, state.case))
+  t0 = time.perf_counter()
+  for _ in range(periods):
+    d = phys(state.data, state.case)
+  jax.block_until_ready(d.qpos)
+  return (time.perf_counter() - t0) / periods
+
+
+def time_env(reset, step, batch: int, params, periods: int, key):
+  """(state after the timed steps, warm-up seconds incl. compile, seconds per env step), from ``batched_env_fns``."""
   state = reset(jax.random.split(key, batch), params)
   act = jnp.zeros((batch, 9))
   t0 = time.perf_counter()

@@ -3,8 +3,9 @@
     python -m benchmarks.physics --out DIR [--batches 256,1024,4096,16384] [--steps 200] [--peer-threads 16]
 
 Each env holds a closed grasp (reset, approach, close until contact and settle run first), so the contact load is
-the one training sees (at most 4,096 distinct grasps, repeated for larger batches). Physics steps/s = batch x substeps / wall time, compile time apart. The peer is MuJoCo C
-through ``mujoco.rollout`` on all CPU cores, from the same grasp states.
+the one training sees (at most 4,096 distinct grasps, repeated for larger batches). Physics steps/s = batch x
+substeps / wall time, compile time apart. The peer is MuJoCo C through ``mujoco.rollout`` on all CPU cores, from the
+same grasp states.
 """
 
 from __future__ import annotations

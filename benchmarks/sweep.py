@@ -28,7 +28,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.common import device_info, write_json
@@ -92,31 +91,16 @@ def run_sweep_timed(out: Path, sweep_args: list[str]) -> dict:
 
 def floor_and_env(cfg, batch: int, repeats: int = 3) -> dict:
   """Raw physics and the env step alone at ``batch`` envs (grasp states, all object types)."""
+  from benchmarks.env import batched_env_fns, time_env, time_physics
   from benchmarks.physics import physics_fn
   from mjx_grasp.env import GraspEnv
 
   env = GraspEnv.create(cfg)
   params = env.default_params()
-  reset = jax.jit(jax.vmap(env.reset_training, in_axes=(0, None)))
-  step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, None)))
-  state = reset(jax.random.split(jax.random.PRNGKey(7), batch), params)
-  act = jnp.zeros((batch, env.action_size))
-  for _ in range(8):  # through the reset phases, compile included
-    state = step(state, act, params)
-  jax.block_until_ready(state.obs)
-  t0 = time.perf_counter()
-  for _ in range(repeats):
-    state = step(state, act, params)
-  jax.block_until_ready(state.obs)
-  env_s = (time.perf_counter() - t0) / repeats
+  reset, step = batched_env_fns(env)
+  state, _, env_s = time_env(reset, step, batch, params, repeats, jax.random.PRNGKey(7))
   per_step = env.substeps * 20
-  phys = physics_fn(env, per_step)
-  jax.block_until_ready(phys(state.data, state.case))
-  t0 = time.perf_counter()
-  for _ in range(repeats):
-    d = phys(state.data, state.case)
-  jax.block_until_ready(d.qpos)
-  phys_s = (time.perf_counter() - t0) / repeats
+  phys_s = time_physics(physics_fn(env, per_step), state, repeats)
   return {"batch": batch, "physics_steps_per_env_step": per_step, "env_steps_per_s": batch / env_s,
           "floor_physics_steps_per_s": batch * per_step / phys_s, "floor_env_steps_per_s": batch / phys_s,
           "env": env, "state": state}
