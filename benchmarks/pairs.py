@@ -31,10 +31,12 @@ SIZES = {"box": (0.05, 0.05, 0.1), "cylinder": (0.03, 0.12, 0.0), "sphere": (0.0
 MASS = 0.3
 
 
-def closed_grasp(m: mujoco.MjModel, object_type: str, motor=(2.6, 2.6, 2.6), steps: int = 600) -> mujoco.MjData:
-  """MuJoCo C: the hand at case A's grasp pose, fingers servoed to ``motor`` for ``steps`` steps."""
+def closed_grasp(m: mujoco.MjModel, object_type: str, motor=(2.6, 2.6, 2.6), steps: int = 600, size=None,
+                 mass: float = MASS) -> mujoco.MjData:
+  """MuJoCo C: the hand at case A's grasp pose, fingers servoed to ``motor`` for ``steps`` steps (``size``: the
+  object dimensions ``m`` was built with, default SIZES)."""
   idx = model_lib.hand_index(m)
-  case = model_lib.case_from_object(object_type, np.array(SIZES[object_type]), MASS)
+  case = model_lib.case_from_object(object_type, np.array(SIZES[object_type] if size is None else size), mass)
   pose = env_lib.grasp_shell_pose(case)
   d = mujoco.MjData(m)
   d.qpos[:] = m.qpos0

@@ -289,8 +289,9 @@ def test_scene_of_one_object_type_moves_like_the_scene_of_all(object_type, size)
               for _, sd in out]
   assert bool(jnp.any(contacts[0].active))  # the hand holds the object: the comparison is not of empty contacts
   np.testing.assert_array_equal(np.asarray(contacts[1].active), np.asarray(contacts[0].active))
-  # Float32 rounding only: in this grasp, moving one qpos entry by 1e-6 moves qpos by up to 4e-4 after 20 steps. A
-  # lost pad-object pair would let a finger pass into the object (centimetres) and clear its contact.
+  # Float32 rounding only: in this grasp, moving one qpos entry by 1e-6 moves qpos by up to 4e-4 after 20 steps
+  # (python -m tools.qpos_sensitivity). A lost pad-object pair would let a finger pass into the object (centimetres)
+  # and clear its contact.
   np.testing.assert_allclose(np.asarray(out[1][0]), np.asarray(out[0][0]), atol=1e-3)
   np.testing.assert_allclose(np.asarray(contacts[1].force), np.asarray(contacts[0].force), atol=0.1, rtol=0.05)
 
