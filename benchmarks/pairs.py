@@ -31,22 +31,6 @@ SIZES = {"box": (0.05, 0.05, 0.1), "cylinder": (0.03, 0.12, 0.0), "sphere": (0.0
 MASS = 0.3
 
 
-def closed_grasp(m: mujoco.MjModel, object_type: str, motor=(2.6, 2.6, 2.6), steps: int = 600, size=None,
-                 mass: float = MASS) -> mujoco.MjData:
-  """MuJoCo C: the hand at case A's grasp pose, fingers servoed to ``motor`` for ``steps`` steps (``size``: the
-  object dimensions ``m`` was built with, default SIZES)."""
-  idx = model_lib.hand_index(m)
-  case = model_lib.case_from_object(object_type, np.array(SIZES[object_type] if size is None else size), mass)
-  pose = env_lib.grasp_shell_pose(case)
-  d = mujoco.MjData(m)
-  d.qpos[:] = m.qpos0
-  d.qpos[idx.wrist_qpos] = np.asarray(env_lib.wrist_targets(pose))
-  d.ctrl[:] = np.asarray(env_lib.hand_ctrl(idx, m.nu, pose, jnp.asarray(motor)))
-  for _ in range(steps):
-    mujoco.mj_step(m, d)
-  return d
-
-
 def rate(m: mujoco.MjModel, d: mujoco.MjData, batch: int, steps: int) -> tuple[float, float, np.ndarray]:
   mx = mjx.put_model(m)
   d0 = mjx.make_data(m).replace(qpos=jnp.asarray(d.qpos), qvel=jnp.asarray(d.qvel), ctrl=jnp.asarray(d.ctrl))
@@ -83,7 +67,8 @@ def main(argv=None) -> int:
     if name not in SIZES:
       raise SystemExit(f"--objects: unknown object type {name!r}; choose from {','.join(SIZES)}")
     full = model_lib.load_mj_model(name, np.array(SIZES[name]), MASS, sim=sim)
-    d = closed_grasp(full, name)
+    case = model_lib.case_from_object(name, np.array(SIZES[name]), MASS)
+    d = env_lib.mujoco_c_grasp(full, case, (2.6, 2.6, 2.6), steps=600)
     r_all, c_all, q_all = rate(full, d, args.batch, args.steps)
     pruned = model_lib.load_mj_model(name, np.array(SIZES[name]), MASS, sim=sim, pairs="object")
     r_act, c_act, q_act = rate(pruned, d, args.batch, args.steps)

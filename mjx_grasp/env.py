@@ -173,6 +173,26 @@ def hand_ctrl(index: model_lib.HandIndex, nu: int, pose: jax.Array, motor: jax.A
   return ctrl.at[index.preshape_act].set(0.0)
 
 
+def mujoco_c_grasp(m, case: GraspCase, motor, steps: int = 0):
+  """MuJoCo C data of the hand at ``case``'s shell pose (its wrist error included), servoed to that pose and to the
+  finger motor commands ``motor`` (3,) for ``steps`` physics steps.
+
+  The wrist joints start at their targets and the fingers open. This is the C-side twin of the env's grasp pose, for comparing MJX with MuJoCo C and for
+  closed-grasp benchmarks; ``m`` is a model of ``case``'s object (``model.load_mj_model``).
+  """
+  import mujoco
+
+  idx = model_lib.hand_index(m)
+  pose = grasp_shell_pose(case)
+  d = mujoco.MjData(m)
+  d.qpos[:] = m.qpos0
+  d.qpos[idx.wrist_qpos] = np.asarray(wrist_targets(pose))
+  d.ctrl[:] = np.asarray(hand_ctrl(idx, m.nu, pose, jnp.asarray(motor)))
+  for _ in range(steps):
+    mujoco.mj_step(m, d)
+  return d
+
+
 # ---------------------------------------------------------------------------------------------------------------
 
 

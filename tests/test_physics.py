@@ -18,28 +18,11 @@ SIM = SimConfig()
 BOX = ("box", (0.07, 0.065, 0.18), 0.3)
 
 
-def _initial_qpos(m: mujoco.MjModel, case, backoff: float = 0.0) -> np.ndarray:
-  idx = model_lib.hand_index(m)
-  pose = np.asarray(env_lib.grasp_shell_pose(case) @ env_lib.translation(jnp.array([0.0, 0.0, -backoff])))
-  qpos = m.qpos0.copy()
-  qpos[idx.wrist_qpos] = np.asarray(env_lib.wrist_targets(jnp.asarray(pose)))
-  return qpos, pose
-
-
-def _ctrl(m, pose, motor) -> np.ndarray:
-  return np.asarray(env_lib.hand_ctrl(model_lib.hand_index(m), m.nu, jnp.asarray(pose), jnp.asarray(motor)))
-
-
 def _closed_c_state(object_type, size, mass, motor, steps=600):
   """MuJoCo C: the hand at the grasp pose of case A, fingers servoed to ``motor``; returns (m, d)."""
   m = model_lib.load_mj_model(object_type, size, mass, sim=SIM)
   case = model_lib.case_from_object(object_type, size, mass)
-  d = mujoco.MjData(m)
-  d.qpos[:], pose = _initial_qpos(m, case)
-  d.ctrl[:] = _ctrl(m, pose, motor)
-  for _ in range(steps):
-    mujoco.mj_step(m, d)
-  return m, d, case
+  return m, env_lib.mujoco_c_grasp(m, case, motor, steps), case
 
 
 @pytest.fixture(scope="module")
@@ -69,11 +52,7 @@ def test_object_pairs_only_drops_pairs_that_never_touch(object_type, size, npair
   case = model_lib.case_from_object(object_type, size, 0.3)
   out = []
   for m in (m_all, m_obj):
-    d = mujoco.MjData(m)
-    d.qpos[:], pose = _initial_qpos(m, case)
-    d.ctrl[:] = _ctrl(m, pose, np.array([2.6, 2.6, 2.6]))
-    for _ in range(300):
-      mujoco.mj_step(m, d)
+    d = env_lib.mujoco_c_grasp(m, case, np.array([2.6, 2.6, 2.6]), steps=300)
     out.append((d.qpos.copy(), d.ncon))
   assert out[1][1] > 0  # the fingers touch the object
   np.testing.assert_allclose(out[1][0], out[0][0], atol=1e-6)
@@ -101,9 +80,7 @@ def test_mjx_matches_mujoco_c_closing_trajectory():
   object_type, size, mass = BOX
   m = model_lib.load_mj_model(object_type, size, mass, sim=SIM)
   case = model_lib.case_from_object(object_type, size, mass)
-  d = mujoco.MjData(m)
-  d.qpos[:], pose = _initial_qpos(m, case)
-  d.ctrl[:] = _ctrl(m, pose, np.array([2.0, 2.0, 2.0]))
+  d = env_lib.mujoco_c_grasp(m, case, np.array([2.0, 2.0, 2.0]))
   mujoco.mj_forward(m, d)
   mx = mjx.put_model(m)
   dx = mjx.put_data(m, d)

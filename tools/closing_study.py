@@ -18,13 +18,6 @@ from mjx_grasp import model as model_lib
 from mjx_grasp.config import SimConfig
 
 
-def _initial_qpos(m, case):
-  pose = np.asarray(env_lib.grasp_shell_pose(case))
-  qpos = m.qpos0.copy()
-  qpos[model_lib.hand_index(m).wrist_qpos] = np.asarray(env_lib.wrist_targets(jnp.asarray(pose)))
-  return qpos, pose
-
-
 def _ctrl(m, pose, motor):
   return np.asarray(env_lib.hand_ctrl(model_lib.hand_index(m), m.nu, jnp.asarray(pose), jnp.asarray(motor)))
 
@@ -33,8 +26,8 @@ def run(object_type, size, mass, sim=SimConfig(), inc=0.1, tighten=0.0, verbose=
   m = model_lib.load_mj_model(object_type, size, mass, sim=sim)
   if xml_edit: xml_edit(m)
   case = model_lib.case_from_object(object_type, size, mass)
-  d = mujoco.MjData(m)
-  d.qpos[:], pose = _initial_qpos(m, case)
+  d = env_lib.mujoco_c_grasp(m, case, np.zeros(3))
+  pose = np.asarray(env_lib.grasp_shell_pose(case))
   obj = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
   pads = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in hand.PAD_GEOMS]
   ogeoms = set(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in hand.OBJECT_GEOMS)

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from benchmarks.pairs import closed_grasp
+from mjx_grasp import env as env_lib
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import SimConfig
 
@@ -28,8 +28,9 @@ def main() -> None:
   sim = SimConfig()
   name, size, mass = BOX
   m = model_lib.load_mj_model(name, size, mass, sim=sim)
-  d_c = closed_grasp(m, name, steps=400, size=size, mass=mass)
-  mx = model_lib.apply_case(model_lib.build(sim), model_lib.case_from_object(name, size, mass))
+  case = model_lib.case_from_object(name, size, mass)
+  d_c = env_lib.mujoco_c_grasp(m, case, (2.6, 2.6, 2.6), steps=400)
+  mx = model_lib.apply_case(model_lib.build(sim), case)
 
   @jax.jit
   def run(q):
