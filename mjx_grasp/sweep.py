@@ -409,16 +409,16 @@ def typed_envs(cfg: Config) -> tuple[Any, ...]:
   return tuple(GraspEnv.create(cfg, object_type=t) for t in OBJECT_TYPES)
 
 
-def training_env(cfg: Config, env: Any, typed: Sequence[Any] | None = None) -> Any:
-  """What a model's training steps: ``env`` itself (``env.object_sampling = "episode"``), or one env per object
-  type on a third of the slots each, each on the scene of its type alone (``"slot"``; ``typed`` from
-  :func:`typed_envs`, built here when None)."""
-  if cfg.env.object_sampling == "episode":
+def training_env(env: Any, typed: Sequence[Any] | None = None) -> Any:
+  """What a model's training steps: ``env`` itself when ``typed`` is None (``env.object_sampling = "episode"``), else
+  the envs of ``typed`` (:func:`typed_envs`: one per object type, each on its type's scene) on consecutive slot
+  groups of ``env.cfg.sac.num_envs`` (``"slot"``)."""
+  if typed is None:
     return TrainingEnv(env)
   from mjx_grasp import rollout
 
-  envs = [TrainingEnv(e) for e in (typed if typed is not None else typed_envs(cfg))]
-  return rollout.EnvGroups(envs, rollout.split_sizes(cfg.sac.num_envs, len(envs)))
+  envs = [TrainingEnv(e) for e in typed]
+  return rollout.EnvGroups(envs, rollout.split_sizes(env.cfg.sac.num_envs, len(envs)))
 
 
 @dataclasses.dataclass
@@ -456,7 +456,7 @@ def programs(cfg: Config, mesh: Any = None) -> Programs:
 
     env = GraspEnv.create(cfg)
     typed = typed_envs(cfg) if cfg.env.object_sampling == "slot" else None
-    fns = train.make_train(training_env(cfg, env, typed), cfg.sac)
+    fns = train.make_train(training_env(env, typed), cfg.sac)
 
     def policy(policy_params, obs):
       return fns.policy_fn(policy_params, obs)

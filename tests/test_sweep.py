@@ -203,7 +203,7 @@ def test_slot_sampling_trains_one_env_per_object_type():
 
   cfg = config_lib.apply_overrides(config_lib.default_config(), ["env.object_sampling=slot", "sac.num_envs=4",
                                                                    "sac.replay_size=64"])
-  groups = sweep.training_env(cfg, GraspEnv.create(cfg))
+  groups = sweep.training_env(GraspEnv.create(cfg), sweep.typed_envs(cfg))
   assert isinstance(groups, rollout.EnvGroups) and groups.sizes == (2, 1, 1)
   assert [g.env.object_type for g in groups.envs] == ["box", "cylinder", "sphere"]
   assert [g.env.scene.mj_model.npair for g in groups.envs] == [15, 15, 23]
