@@ -52,7 +52,11 @@ def main(argv=None) -> int:
            "env_fraction_of_physics": phys_wall / env_wall, "overhead": 1 - phys_wall / env_wall,
            "acting_fraction": float(jnp.mean(state.acting)), "warmup_s": warm}
     print(f"batch {b:6d}: env {row['env_periods_per_s']:,.2f} periods/s, physics floor "
-          f"{row['physics_periods_per_s']:,.2f} periods/s, overhead {100 * row['overhead']:.1f}%", flush=True)
+          f"{row['physics_periods_per_s']:,.2f} periods/s, overhead {100 * row['overhead']:.1f}% "
+          f"(acting fraction {row['acting_fraction']:.2f})", flush=True)
+    rows.append(row)
+    # Written after every measurement, so a run cut short keeps what it measured.
+    write_json(args.out, "env.json", {"info": info, "timestep": cfg.sim.timestep, "rows": rows})
     if typed:
       part = -(-b // len(typed))
       walls = {}
@@ -65,9 +69,7 @@ def main(argv=None) -> int:
                   "per_type_speedup": (part * len(typed) / total) / row["env_periods_per_s"]})
       print(f"batch {b:6d}: one env per object type ({part} each): {row['per_type_periods_per_s']:,.2f} periods/s, "
             f"{row['per_type_speedup']:.2f}x the env of every type", flush=True)
-    rows.append(row)
-    # Written after every batch size, so a run cut short keeps what it measured.
-    write_json(args.out, "env.json", {"info": info, "timestep": cfg.sim.timestep, "rows": rows})
+      write_json(args.out, "env.json", {"info": info, "timestep": cfg.sim.timestep, "rows": rows})
   return 0
 
 
