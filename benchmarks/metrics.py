@@ -1,10 +1,11 @@
 """Throughput of the exact hull metrics (epsilon_f + epsilon_tau) versus batch size, and the scipy/qhull peer.
 
     python -m benchmarks.metrics --out DIR [--batch 1024 8192 65536] [--repeats 5] [--qhull-grasps 2000]
-                                 [--select gather matmul] [--search all chunked] [--chunk 64 256]
-                                 [--reduce one_pass two_pass] [--x64]
+                                 [--select gather matmul] [--search all chunked wrap] [--chunk 64 256]
+                                 [--wrap-chunk 0 126] [--reduce one_pass two_pass] [--x64]
 
-For 7 contacts x 4 cone edges (28 primitives, 3276 candidate facets per hull) it measures, on JAX's default device:
+For 7 contacts x 4 cone edges (28 primitives: 3276 candidate facets per hull for the triple searches, 378 point pairs
+for the wrap search) it measures, on JAX's default device:
 compile time (apart), then the median and best wall time of ``--repeats`` calls of jit(vmap(eps_f + eps_tau)) and of
 the full ``grasp_quality``, each ended by block_until_ready; grasps/s = batch / time. The peer is
 scipy.spatial.ConvexHull (qhull, float64, single-threaded; the process is pinned to one core while it runs) on both
@@ -14,8 +15,10 @@ sizes), the device, versions and date. Writes DIR/metrics.json and prints a tabl
 
 Every combination of ``--select`` (how candidate facets are formed) and search formulation is timed in the same run:
 ``all`` (every triple at once) and ``chunked`` (a scan over blocks of triples) once for each ``--chunk`` and
-``--reduce``; see mjx_grasp.metrics._TRIPLE_SELECT, _TRIPLE_SEARCH, _SEARCH_CHUNK and _SEARCH_REDUCE. Each row records
-its formulation and the largest difference of its own epsilons from qhull on the grasps the two share.
+``--reduce``, ``wrap`` (one pair of candidate planes per point pair) once for each ``--wrap-chunk`` and ``--reduce``
+(it forms no triples, so ``--select`` does not apply and it runs once); see mjx_grasp.metrics._TRIPLE_SELECT,
+_TRIPLE_SEARCH, _SEARCH_CHUNK, _WRAP_CHUNK and _SEARCH_REDUCE. Each row records its formulation and the largest
+difference of its own epsilons from qhull on the grasps the two share.
 """
 
 from __future__ import annotations
@@ -78,33 +81,49 @@ def _memory(compiled, batch: int) -> dict:
           "output_bytes_per_grasp": ma.output_size_in_bytes / batch}
 
 
-def _estimated_bytes_per_grasp(itemsize: int, matmul: bool, chunk: int = 0) -> float:
+def _estimated_bytes_per_grasp(itemsize: int, matmul: bool, chunk: int = 0, wrap: bool = False) -> float:
   """Arrays alive per hull: triple differences (2 x 3 x K, only when formed by matmul), u (3 x K), max/min/cand.
 
-  K is the number of triples searched at once: all T of them, or ``chunk`` for the chunked search.
+  K is the number of triples searched at once: all T of them, or ``chunk`` for the chunked search. For the wrap
+  search: the pair points (2 x 3 x P, all pairs) and per block of K pairs the frames and offsets (9 x K) and the
+  candidates.
   """
+  if wrap:
+    p = M.hull_primitive_count(NUM_CONTACTS, NUM_EDGES)["pairs"]
+    k = min(chunk, p) if chunk else p
+    return 2 * (6 * p + 10 * k) * itemsize
   t = M.hull_primitive_count(NUM_CONTACTS, NUM_EDGES)["triples"]
   t = min(chunk, t) if chunk else t
   per_hull = (6 * t if matmul else 0) + 3 * t + 3 * t
   return 2 * per_hull * itemsize
 
 
-def _search_variants(searches: list[str], chunks: list[int | None], reduces: list[str]) -> list[dict]:
-  """The module options of each requested search formulation, with its label; duplicates dropped."""
+def _search_variants(searches: list[str], chunks: list[int | None], wrap_chunks: list[int | None],
+                     reduces: list[str]) -> list[dict]:
+  """The module options of each requested search formulation, with its label; duplicates dropped.
+
+  ``options`` is (_TRIPLE_SEARCH, _SEARCH_CHUNK, _WRAP_CHUNK, _SEARCH_REDUCE).
+  """
   out, seen = [], set()
   for search in searches:
     for chunk in chunks if search != "all" else [None]:
-      for reduce in reduces if search != "all" else ["auto"]:
-        M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._SEARCH_REDUCE = search, chunk, reduce
-        cfg = M._hull_search()
-        key = (cfg.chunk, cfg.two_pass)
-        if key in seen:
-          continue
-        seen.add(key)
-        label = (f"chunked/{cfg.chunk}/{'two_pass' if cfg.two_pass else 'one_pass'}" if cfg.chunk else "all")
-        out.append({"options": (search, chunk, reduce), "search": "chunked" if cfg.chunk else "all",
-                    "chunk": cfg.chunk or None, "reduce": ("two_pass" if cfg.two_pass else "one_pass") if cfg.chunk
-                    else None, "formulation": label})
+      for wrap_chunk in wrap_chunks:
+        for reduce in reduces if search != "all" else ["auto"]:
+          M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._WRAP_CHUNK, M._SEARCH_REDUCE = search, chunk, wrap_chunk, reduce
+          cfg = M._hull_search()
+          key = (cfg.wrap, cfg.chunk, cfg.two_pass if (cfg.chunk or cfg.wrap) else None)
+          if key in seen:
+            continue
+          seen.add(key)
+          reduce_name = "two_pass" if cfg.two_pass else "one_pass"
+          if cfg.wrap:
+            kind, label = "wrap", f"wrap/{cfg.chunk or 'all'}/{reduce_name}"
+          elif cfg.chunk:
+            kind, label = "chunked", f"chunked/{cfg.chunk}/{reduce_name}"
+          else:
+            kind, label = "all", "all"
+          out.append({"options": (search, chunk, wrap_chunk, reduce), "search": kind, "chunk": cfg.chunk or None,
+                      "reduce": reduce_name if (cfg.chunk or cfg.wrap) else None, "formulation": label})
   return out
 
 
@@ -178,12 +197,15 @@ def main(argv: list[str] | None = None) -> dict:
   parser.add_argument("--qhull-grasps", type=int, default=2000, help="grasps for the qhull peer")
   parser.add_argument("--select", nargs="+", default=["gather", "matmul"], choices=["auto", "gather", "matmul"],
                       help="how candidate facets are formed (see mjx_grasp.metrics._TRIPLE_SELECT)")
-  parser.add_argument("--search", nargs="+", default=["all", "chunked"], choices=["auto", "all", "chunked"],
+  parser.add_argument("--search", nargs="+", default=["all", "chunked", "wrap"],
+                      choices=["auto", "all", "chunked", "wrap"],
                       help="search formulations (see mjx_grasp.metrics._TRIPLE_SEARCH); each one is timed")
   parser.add_argument("--chunk", type=int, nargs="+", default=[None],
                       help="triples per step of the chunked search (default: the module's, per backend)")
+  parser.add_argument("--wrap-chunk", type=int, nargs="+", default=[None],
+                      help="pairs per block of the wrap search, 0 for all in one (default: the module's)")
   parser.add_argument("--reduce", nargs="+", default=["auto"], choices=["auto", "one_pass", "two_pass"],
-                      help="how the chunked search reduces a block (see mjx_grasp.metrics._SEARCH_REDUCE)")
+                      help="how the chunked and wrap searches reduce a block (see mjx_grasp.metrics._SEARCH_REDUCE)")
   parser.add_argument("--no-quality", action="store_true", help="skip the full grasp_quality timing")
   parser.add_argument("--x64", action="store_true", help="run JAX in float64")
   args = parser.parse_args(argv)
@@ -214,18 +236,22 @@ def main(argv: list[str] | None = None) -> dict:
         f"epsilon_tau {accuracy['max_abs_diff_epsilon_tau']:.2e}", flush=True)
 
   results = []
-  saved = (M._TRIPLE_SELECT, M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._SEARCH_REDUCE)
+  saved = (M._TRIPLE_SELECT, M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._WRAP_CHUNK, M._SEARCH_REDUCE)
   try:
     auto_search = M._hull_search()._asdict()
     auto_matmul = auto_search["matmul"]
-    variants = _search_variants(args.search, args.chunk, args.reduce)
-    for select, v in ((s, v) for s in args.select for v in variants):
+    wrap_chunks = [None if c == 0 else c for c in args.wrap_chunk]
+    variants = _search_variants(args.search, args.chunk, wrap_chunks, args.reduce)
+    # The wrap search forms no triples: one row for it, under the first --select.
+    runs = [(s, v) for s in args.select for v in variants if v["search"] != "wrap" or s == args.select[0]]
+    for select, v in runs:
       M._TRIPLE_SELECT = select
-      M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._SEARCH_REDUCE = v["options"]
+      M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._WRAP_CHUNK, M._SEARCH_REDUCE = v["options"]
       matmul = M._use_matmul_select()
-      form = {"select": select, "uses_matmul": matmul, "search": v["search"], "chunk": v["chunk"],
-              "reduce": v["reduce"], "formulation": v["formulation"]}
-      name = f"{select:6s} {v['formulation']:20s}"
+      wrap = v["search"] == "wrap"
+      form = {"select": None if wrap else select, "uses_matmul": None if wrap else matmul, "search": v["search"],
+              "chunk": v["chunk"], "reduce": v["reduce"], "formulation": v["formulation"]}
+      name = f"{'-' if wrap else select:6s} {v['formulation']:20s}"
       for batch in batches:
         d = _device_arrays({k: v[:batch] for k, v in g.items()}, dtype)
         eps_args = (d["positions"], d["normals"], d["mask"], d["center"])
@@ -244,7 +270,7 @@ def main(argv: list[str] | None = None) -> dict:
                "grasps_per_s": batch / r["median_s"], "speedup_vs_qhull_1core": batch / r["median_s"]
                / peer["grasps_per_s"], **_memory(r["compiled"], batch),
                "estimated_bytes_per_grasp": _estimated_bytes_per_grasp(np.dtype(dtype).itemsize, matmul,
-                                                                       v["chunk"] or 0),
+                                                                       v["chunk"] or 0, wrap),
                "qhull_grasps_compared": shared, **own_diff}
         results.append(row)
         print(f"  {name} batch {batch:7d}: {row['grasps_per_s']:12.0f} grasps/s  "
@@ -265,7 +291,7 @@ def main(argv: list[str] | None = None) -> dict:
           print(f"  {name} batch {batch:7d}: {batch / rq['median_s']:12.0f} grasps/s  (full grasp_quality)",
                 flush=True)
   finally:
-    M._TRIPLE_SELECT, M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._SEARCH_REDUCE = saved
+    M._TRIPLE_SELECT, M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._WRAP_CHUNK, M._SEARCH_REDUCE = saved
 
   payload = {"benchmark": "metrics", "device_info": device_info(), "dtype": np.dtype(dtype).name,
              "contacts": NUM_CONTACTS, "edges": NUM_EDGES, **M.hull_primitive_count(NUM_CONTACTS, NUM_EDGES),

@@ -293,15 +293,16 @@ def _friction_cone_edges(normals, mu, num_edges):
 
 
 def hull_primitive_count(num_contacts: int, num_edges: int = 4) -> dict[str, int]:
-  """Static sizes of the exact hull formulation for ``num_contacts`` slots (for memory planning).
+  """Static sizes of the exact hull formulations for ``num_contacts`` slots (for memory planning).
 
   Returns:
-    ``points`` (= n m), ``triples`` (candidate facets, C(n m, 3)) and ``flops_per_hull`` (multiply-adds of the
-    support evaluation, 3 per point and triple).
+    ``points`` (= n m), ``triples`` (candidate facets of the triple searches, C(n m, 3)), ``flops_per_hull``
+    (multiply-adds of their support evaluation, 3 per point and triple) and ``pairs`` (point pairs of the default
+    wrap search, the default on CPU, C(n m, 2), each tested against every point).
   """
   p = int(num_contacts) * int(num_edges)
   t = p * (p - 1) * (p - 2) // 6
-  return {"points": p, "triples": t, "flops_per_hull": 3 * p * t}
+  return {"points": p, "triples": t, "flops_per_hull": 3 * p * t, "pairs": p * (p - 1) // 2}
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -314,21 +315,29 @@ def hull_primitive_count(num_contacts: int, num_edges: int = 4) -> dict[str, int
 #: time. Both give the same differences (the products are by 0 and +-1), so results agree to rounding.
 _TRIPLE_SELECT = "auto"
 
-#: How the search over the triples is laid out: "all" (every triple of the hull at once as (3, T) arrays, then one
-#: argmin; under vmap XLA keeps several (batch, T) intermediates alive, 220 to 300 kB per grasp for both hulls at
+#: How the search over candidate facets is laid out: "all" (every triple of the hull at once as (3, T) arrays, then
+#: one argmin; under vmap XLA keeps several (batch, T) intermediates alive, 220 to 300 kB per grasp for both hulls at
 #: T = 3276 in float32, so the kernel is memory-bound and large batches run out of memory), "chunked" (a lax.scan over
 #: blocks of _SEARCH_CHUNK triples: each step computes its block's candidates completely and folds them into a running
-#: best value and triple per hull, so only O(_SEARCH_CHUNK) is live per grasp: 4 to 12 kB for both hulls) or "auto"
-#: (chunked on every backend: on GPUs for the memory traffic; on CPU, with the options below at their defaults, it was
-#: also up to 1.3 times faster than "all" at batches of 1024 to 16384). Both take the first minimum of the same
-#: candidate values, so they pick the same triple and agree bit for bit, up to the compiler fusing (and so rounding)
-#: differently. Read at trace time.
+#: best value and triple per hull, so only O(_SEARCH_CHUNK) is live per grasp: 4 to 12 kB for both hulls), "wrap"
+#: (one candidate pair of planes per point PAIR instead of one plane per triple, found by gift-wrapping around the
+#: pair's line: C(N, 2) = 378 pairs instead of 3276 triples, in blocks of _WRAP_CHUNK pairs; see _search_wrap) or
+#: "auto" (see _AUTO_SEARCH). "all" and "chunked" take the first minimum of the same candidate values, so they pick the
+#: same triple and agree bit for bit, up to the compiler fusing (and so rounding) differently; "wrap" finds the same
+#: nearest facet through a different triple of its points, so it agrees with them to rounding. Read at trace time.
 _TRIPLE_SEARCH = "auto"
 
 #: Triples per step of the chunked search: a positive int, or None for 64 on CPU (the fastest of 32 to 256 there) and
 #: 256 elsewhere (fewer, larger steps for a GPU). Read at trace time. The last block is padded with triples whose
 #: difference vectors are exactly 0: they are degenerate and never win.
 _SEARCH_CHUNK = None
+
+#: Pairs per block of the wrap search: None for all pairs in one block (the fastest on CPU: XLA fuses the whole search
+#: into one pass that writes only the pair frames and one candidate per pair), or a positive int for blocks of that
+#: many pairs, searched one after the other (unrolled, not a lax.scan, which XLA:CPU ran 3 times slower) and folded
+#: into a running first minimum. The last block is padded with pairs of a point with itself: degenerate, they never
+#: win. Read at trace time.
+_WRAP_CHUNK = None
 
 #: How a block's first minimum is found in the chunked search: "one_pass" (one variadic reduction over (value, key)
 #: pairs, so a GPU can fuse the candidates into it and never store them), "two_pass" (min of the values, then min of
@@ -341,13 +350,14 @@ class _HullSearch(NamedTuple):
   """The static choices of the hull search (part of the compile key).
 
   matmul: the triples are formed by selection matrices (see _TRIPLE_SELECT); chunk: triples per step of the chunked
-  search, 0 for the all-at-once search (see _TRIPLE_SEARCH); two_pass: how the chunked search reduces a block (see
-  _SEARCH_REDUCE).
+  search, 0 for the all-at-once search (see _TRIPLE_SEARCH), or for the wrap search pairs per block, 0 for all in one
+  (see _WRAP_CHUNK); two_pass: how a block is reduced (see _SEARCH_REDUCE); wrap: the pair search of _search_wrap.
   """
 
   matmul: bool
   chunk: int
   two_pass: bool
+  wrap: bool = False
 
 
 @functools.lru_cache(maxsize=None)
@@ -389,7 +399,7 @@ def _triple_selector_chunks(num_points: int, chunk: int, dtype_name: str) -> np.
   return out.reshape(3, num_points, n_chunks, chunk).transpose(2, 0, 1, 3).copy()
 
 
-def _resolve_option(name: str, value: str, choices: tuple[str, str], on_cpu: str, elsewhere: str) -> str:
+def _resolve_option(name: str, value: str, choices: tuple[str, ...], on_cpu: str, elsewhere: str) -> str:
   """A static module option: one of ``choices``, or "auto" for ``on_cpu`` / ``elsewhere`` by the default backend."""
   if value not in ("auto",) + choices:
     raise ValueError(f"{name} must be one of {('auto',) + choices}, got {value!r}")
@@ -402,8 +412,21 @@ def _use_matmul_select() -> bool:
   return _resolve_option("_TRIPLE_SELECT", _TRIPLE_SELECT, ("gather", "matmul"), "matmul", "gather") == "matmul"
 
 
-def _use_chunked_search() -> bool:
-  return _resolve_option("_TRIPLE_SEARCH", _TRIPLE_SEARCH, ("all", "chunked"), "chunked", "chunked") == "chunked"
+#: What _TRIPLE_SEARCH = "auto" resolves to, (on CPU, elsewhere): the wrap search on CPU, where it agrees with the
+#: triple searches to rounding and was 2.5 to 3.3 times as fast as the chunked one (benchmarks/metrics.py, both hulls,
+#: batches of 1024 and 4096); the chunked triple search elsewhere, the formulation measured on a GPU so far (the wrap
+#: search keeps 34.5 kB of temporaries per grasp against 4.5 kB, and has not been timed on an accelerator).
+_AUTO_SEARCH = ("wrap", "chunked")
+
+
+def _search_kind() -> str:
+  return _resolve_option("_TRIPLE_SEARCH", _TRIPLE_SEARCH, ("all", "chunked", "wrap"), *_AUTO_SEARCH)
+
+
+def _positive_chunk(name: str, chunk: Any) -> int:
+  if not isinstance(chunk, (int, np.integer)) or isinstance(chunk, bool) or chunk < 1:
+    raise ValueError(f"{name} must be a positive int or None, got {chunk!r}")
+  return int(chunk)
 
 
 def _use_two_pass_reduce() -> bool:
@@ -414,14 +437,17 @@ def _use_two_pass_reduce() -> bool:
 def _hull_search() -> _HullSearch:
   """The module's search options, resolved for the default backend (the wrappers pass it as a static argument)."""
   matmul = _use_matmul_select()
-  if not _use_chunked_search():
+  kind = _search_kind()
+  on_cpu = jax.default_backend() == "cpu"
+  if kind == "all":
     return _HullSearch(matmul, 0, False)
+  if kind == "wrap":
+    chunk = 0 if _WRAP_CHUNK is None else _positive_chunk("_WRAP_CHUNK", _WRAP_CHUNK)
+    return _HullSearch(matmul, chunk, _use_two_pass_reduce(), True)
   chunk = _SEARCH_CHUNK
   if chunk is None:
-    chunk = 64 if jax.default_backend() == "cpu" else 256
-  if not isinstance(chunk, (int, np.integer)) or isinstance(chunk, bool) or chunk < 1:
-    raise ValueError(f"_SEARCH_CHUNK must be a positive int or None, got {chunk!r}")
-  return _HullSearch(matmul, int(chunk), _use_two_pass_reduce())
+    chunk = 64 if on_cpu else 256
+  return _HullSearch(matmul, _positive_chunk("_SEARCH_CHUNK", chunk), _use_two_pass_reduce())
 
 
 def _hull_margin(points: jax.Array, valid: jax.Array, search: _HullSearch) -> tuple[jax.Array, jax.Array]:
@@ -437,10 +463,13 @@ def _hull_margin(points: jax.Array, valid: jax.Array, search: _HullSearch) -> tu
   the origin gives a negative value; collinear points leave no triple. All three come out <= 0 (up to rounding),
   as qhull, which fails on such input (the original code then returns 0), would have it.
 
+  The wrap search (_search_wrap, the default on CPU) reaches the same r with C(N, 2) instead of C(N, 3) candidates: the
+  supporting planes through the line of a point pair, among which are all facets, each an upper bound of r.
+
   Args:
     points: (N, 3) finite points, rows not valid are ignored.
     valid: (N,) bool.
-    search: how the candidate triples are formed and searched (static, see _TRIPLE_SELECT and _TRIPLE_SEARCH).
+    search: how the candidate facets are formed and searched (static, see _TRIPLE_SELECT and _TRIPLE_SEARCH).
 
   Returns:
     (margin, inside): margin = min over candidate facets of the origin's distance to them (negative when the origin is
@@ -463,21 +492,42 @@ def _hull_margin(points: jax.Array, valid: jax.Array, search: _HullSearch) -> tu
   # attain it. That is the exact gradient almost everywhere (a min/max of smooth pieces is differentiated through
   # its active piece) for the cost of one candidate instead of C(N, 3), and the backward pass stores nothing.
   fixed = jax.lax.stop_gradient(points)
-  if search.chunk:
-    best, t, use_hi = _search_chunked(fixed, valid, scale, search.matmul, search.chunk, search.two_pass)
+  if search.wrap:
+    # The winning pair's two extreme planes, each from its three points: the smaller support is the margin.
+    g = _centroid(fixed, valid)
+    best, p = _search_wrap(fixed, valid, g, scale, search.chunk, search.two_pass)
+    ii, jj = (jnp.asarray(x)[p] for x in _pairs(num))
+    k_hi, k_lo, found = _wrap_extreme(fixed, g, fixed[ii], fixed[jj], scale)
+    has = jnp.isfinite(best) & found
+    a, b = points[ii], points[jj]
+    m_hi, has_hi = _plane_support(points, a, b, points[k_hi], True, has)
+    m_lo, has_lo = _plane_support(points, a, b, points[k_lo], False, has)
+    margin = jnp.minimum(jnp.where(has_hi, m_hi, jnp.inf), jnp.where(has_lo, m_lo, jnp.inf))
+    has = has_hi | has_lo
+    margin = jnp.where(has, margin, 0)
   else:
-    cand, use_hi_all = _facet_candidates(fixed, valid, scale, search.matmul)
-    t = jnp.argmin(cand)
-    best, use_hi = cand[t], use_hi_all[t]
-  has = jnp.isfinite(best)
-  i, j, k = (jnp.asarray(x) for x in _triples(num))
-  a, b, c = points[i[t]], points[j[t]], points[k[t]]
-  cr = jnp.cross(b - a, c - a)
-  u = cr * jax.lax.rsqrt(jnp.where(has, jnp.sum(cr * cr), 1))
-  d = jnp.sum(points * u, axis=-1)
-  margin = jnp.where(has, jnp.where(use_hi, jnp.max(d), -jnp.min(d)), 0)
+    if search.chunk:
+      best, t, use_hi = _search_chunked(fixed, valid, scale, search.matmul, search.chunk, search.two_pass)
+    else:
+      cand, use_hi_all = _facet_candidates(fixed, valid, scale, search.matmul)
+      t = jnp.argmin(cand)
+      best, use_hi = cand[t], use_hi_all[t]
+    i, j, k = (jnp.asarray(x) for x in _triples(num))
+    margin, has = _plane_support(points, points[i[t]], points[j[t]], points[k[t]], use_hi, jnp.isfinite(best))
   inside = has & (margin > _INSIDE_ULPS * eps * scale)
   return unit * margin, inside
+
+
+def _plane_support(points: jax.Array, a: jax.Array, b: jax.Array, c: jax.Array, use_hi: ArrayLike,
+                   has: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """(h(u) if ``use_hi`` else h(-u), with u the unit normal of (b - a) x (c - a); whether it exists), with gradient;
+  0 where it does not (``has`` False or a, b, c collinear to the last bit)."""
+  cr = jnp.cross(b - a, c - a)
+  cr_sq = jnp.sum(cr * cr)
+  has = has & (cr_sq > 0)
+  u = cr * jax.lax.rsqrt(jnp.where(has, cr_sq, 1))
+  d = jnp.sum(points * u, axis=-1)
+  return jnp.where(has, jnp.where(use_hi, jnp.max(d), -jnp.min(d)), 0), has
 
 
 def _form_triples(pt: jax.Array, valid: jax.Array, matmul: bool,
@@ -613,6 +663,212 @@ def _search_chunked(points: jax.Array, valid: jax.Array, scale: jax.Array, matmu
   return best, key // 2, key % 2 == 1
 
 
+@functools.lru_cache(maxsize=None)
+def _pairs(num_points: int) -> tuple[np.ndarray, np.ndarray]:
+  """(I, J) int32: the C(N, 2) unordered point pairs as cyclic shifts, so that they are formed without a gather.
+
+  Pairs (i, (i + s) mod N) for s = 1 .. (N - 1) // 2 and every i, then, for even N, (i, i + N / 2) for i < N / 2. The
+  orientation of a pair does not matter to the wrap search (it takes both planes through the pair's line).
+  """
+  base = np.arange(num_points)
+  shifts = range(1, (num_points - 1) // 2 + 1)
+  firsts = [base for _ in shifts]
+  seconds = [(base + s) % num_points for s in shifts]
+  if num_points % 2 == 0 and num_points >= 2:
+    half = num_points // 2
+    firsts.append(base[:half])
+    seconds.append(base[:half] + half)
+  if not firsts:
+    return np.zeros(0, np.int32), np.zeros(0, np.int32)
+  return np.concatenate(firsts).astype(np.int32), np.concatenate(seconds).astype(np.int32)
+
+
+def _pair_points(x: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
+  """(x[..., I], x[..., J]) over the last axis in the order of _pairs, by static slices; padded to ``size`` with
+  pairs of the first entry with itself."""
+  num = x.shape[-1]
+  shift = lambda s: jnp.concatenate([x[..., s:], x[..., :s]], axis=-1)
+  shifts = range(1, (num - 1) // 2 + 1)
+  firsts, seconds = [x for _ in shifts], [shift(s) for s in shifts]
+  if num % 2 == 0:
+    firsts.append(x[..., :num // 2])
+    seconds.append(x[..., num // 2:])
+  pad = size - len(_pairs(num)[0])
+  if pad:
+    fill = jnp.broadcast_to(x[..., :1], x.shape[:-1] + (pad,))
+    firsts.append(fill)
+    seconds.append(fill)
+  return jnp.concatenate(firsts, axis=-1), jnp.concatenate(seconds, axis=-1)
+
+
+def _centroid(points: jax.Array, valid: jax.Array) -> jax.Array:
+  """(3,) mean of the valid points (0 without any)."""
+  count = jnp.sum(valid)
+  total = jnp.sum(jnp.where(valid[:, None], points, 0), axis=0)
+  return total / jnp.maximum(count, 1).astype(points.dtype)
+
+
+def _pair_frames(pa, pb, g, thr):
+  """Per pair (a, b): the unit vectors (c, d) of the plane orthogonal to the line ab, and whether they exist.
+
+  ``pa``, ``pb`` are component-first, (3, K) or (3,); ``g`` (3,). With e = (b - a) / |b - a|, c is the unit part of
+  g - a orthogonal to e (two Gram-Schmidt passes, so c . e is at rounding level even when g is near the line) and
+  d = e x c, so (c, d, e) is right-handed. A pair has no frame when |b - a| or that part of g - a is at most ``thr``.
+  """
+  ex, ey, ez = pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]
+  le2 = ex * ex + ey * ey + ez * ez
+  ok = le2 > thr * thr
+  r = jax.lax.rsqrt(jnp.where(ok, le2, 1))
+  ex, ey, ez = ex * r, ey * r, ez * r
+  cx, cy, cz = g[0] - pa[0], g[1] - pa[1], g[2] - pa[2]
+  for _ in range(2):
+    t = cx * ex + cy * ey + cz * ez
+    cx, cy, cz = cx - t * ex, cy - t * ey, cz - t * ez
+  lc2 = cx * cx + cy * cy + cz * cz
+  ok = ok & (lc2 > thr * thr)
+  r = jax.lax.rsqrt(jnp.where(ok, lc2, 1))
+  cx, cy, cz = cx * r, cy * r, cz * r
+  dx, dy, dz = ey * cz - ez * cy, ez * cx - ex * cz, ex * cy - ey * cx
+  return (cx, cy, cz), (dx, dy, dz), ok
+
+
+def _project(q, pa, c, d):
+  """(x, y) = ((q - a) . c, (q - a) . d): points q projected onto the planes orthogonal to the lines through ``pa``,
+  in the frames of _pair_frames. Component tuples that broadcast against each other. The difference is taken first,
+  so a point next to a is projected without cancellation."""
+  wx, wy, wz = q[0] - pa[0], q[1] - pa[1], q[2] - pa[2]
+  return wx * c[0] + wy * c[1] + wz * c[2], wx * d[0] + wy * d[1] + wz * d[2]
+
+
+def _off_line(x: jax.Array, y: jax.Array, thr: jax.Array) -> jax.Array:
+  """The projection is farther than rounding from the line (|x| + |y| > thr); the pair's own points are not."""
+  return jnp.abs(x) + jnp.abs(y) > thr
+
+
+def _pseudo_angle(x: jax.Array, y: jax.Array) -> jax.Array:
+  """y / (|x| + |y|) for x >= 0, 2 - that for x < 0 <= y, -2 - that for x, y < 0: strictly increasing in atan2(y, x)
+  over (-pi, pi], to (-2, 2], without trigonometry. Garbage at (0, 0)."""
+  right = x >= 0
+  # One use of the quotient: XLA does not fuse a divide into more than one consumer, and would store it.
+  offset = jnp.where(right, 0, jnp.where(y >= 0, 2, -2)).astype(x.dtype)
+  return offset + jnp.where(right, y, -y) / (jnp.abs(x) + jnp.abs(y))
+
+
+def _wrap_candidates(pt: jax.Array, g: jax.Array, pa: jax.Array, pb: jax.Array, in_use: jax.Array,
+                     scale: jax.Array) -> jax.Array:
+  """Per pair (a, b), (3, K) each: min(d+, d-) of its two extreme planes if its line supports the hull, else +inf.
+  See _search_wrap. ``pt`` (3, N) all points, ``g`` (3,) their centroid, ``in_use`` (K,).
+
+  The extreme projections are found by a running comparison of cross products, with no division (XLA would not fuse
+  a divide used twice, and would store it once per point): w+ is the most counterclockwise projection with y >= 0,
+  w- the most clockwise with y < 0, each starting at (1, +-eps), just off c. Within one open half-plane the cross
+  product orders directions by angle; the starting direction is eps above (below) c so that a projection at angle pi
+  (y = 0, x < 0) is counterclockwise of it and one at angle 0 is not, while the planes start eps * |a| from
+  supporting ones, a rounding-level distance. Component-first layout and an explicit loop over the points, as in
+  _candidates.
+  """
+  num = pt.shape[1]
+  dtype = pt.dtype
+  eps = jnp.finfo(dtype).eps
+  thr = _DEGENERATE_ULPS * eps * scale
+  c, d, ok = _pair_frames(pa, pb, g, thr)
+  one = jnp.ones(in_use.shape, dtype)
+  xh, yh, xl, yl = one, one * eps, one, -one * eps
+  for n in range(num):
+    x, y = _project((pt[0, n], pt[1, n], pt[2, n]), pa, c, d)
+    off = _off_line(x, y, thr)
+    up = off & (y >= 0) & (xh * y - yh * x > 0)
+    down = off & (y < 0) & (xl * y - yl * x < 0)
+    xh, yh = jnp.where(up, x, xh), jnp.where(up, y, yh)
+    xl, yl = jnp.where(down, x, xl), jnp.where(down, y, yl)
+  # The projections lie in a half-plane through 0 iff the wedge from w- counterclockwise to w+ spans at most pi:
+  # cross(w-, w+) >= 0. The angles are in [-pi, pi]; a span near 2 pi (cross slightly negative, which rounding could
+  # lift) has both angles beyond pi / 2, which no span <= pi about c has: x+ >= 0 or x- >= 0.
+  ok = ok & in_use & (xl * yh - yl * xh >= 0) & ((xh >= 0) | (xl >= 0))
+  ca = c[0] * pa[0] + c[1] * pa[1] + c[2] * pa[2]
+  da = d[0] * pa[0] + d[1] * pa[1] + d[2] * pa[2]
+  # Outward unit normals n+ = (-y+ c + x+ d) / |w+| and n- = (y- c - x- d) / |w-|; offsets n . a. Every expensive
+  # operation has one use, so XLA fuses the loop above into a single pass that yields the candidates.
+  d_plus = (xh * da - yh * ca) * jax.lax.rsqrt(xh * xh + yh * yh)
+  d_minus = (yl * ca - xl * da) * jax.lax.rsqrt(xl * xl + yl * yl)
+  return jnp.where(ok, jnp.minimum(d_plus, d_minus), jnp.inf)
+
+
+def _search_wrap(points: jax.Array, valid: jax.Array, g: jax.Array, scale: jax.Array, chunk: int,
+                 two_pass: bool) -> tuple[jax.Array, jax.Array]:
+  """(best, p): the smallest offset of a supporting plane through the line of a point pair, and that pair's index in
+  _pairs; found by gift-wrapping about the line of every pair. +inf and 0 if no pair has one.
+
+  For a pair (a, b) with e = (b - a) / |b - a|, project the other points onto the plane orthogonal to e, in the frame
+  (c, d) of _pair_frames whose c points from the line towards the centroid g of the valid points. The line supports
+  the hull (it is a hull edge or lies in a facet) iff the projections lie in a closed half-plane through 0. They then
+  lie in a wedge of angle <= pi, and c, a positive combination of them, lies in that wedge too, so their angles about
+  c are within [-pi, pi] without wrapping around, and the test is: largest angle - smallest angle <= pi. The planes
+  through the line and the points of largest (+) and smallest (-) angle support the hull (every other point lies on
+  their inner side); for the projections w = (x, y) of those points their outward unit normals are
+  n+ = (-y+ c + x+ d) / |w+|, along (b - a) x (k+ - a), and n- = (y- c - x- d) / |w-|, along (k- - a) x (b - a), and
+  their offsets n . a (the origin's signed distance to them). A pair contributes min(d+, d-), or +inf when its line
+  does not support the hull (see _wrap_candidates for how the extremes are found without division or trigonometry).
+
+  Why the minimum is the inradius r: every facet of a full-dimensional hull has an edge between two input points, and
+  the two extreme planes about an edge are the two facets that meet there, so every facet is a candidate; every
+  candidate is a supporting plane, whose offset h(n) >= r when the origin is inside (see _hull_margin). If the origin
+  is not strictly inside, some facet has offset <= 0, and so has the minimum. A planar point set gives, through each
+  polygon edge, the set's own plane in both orientations (n+ = -n-), so min(d+, d-) = -|offset| <= 0; a collinear set
+  leaves no candidate (its centroid lies on every line through two of its points). As in the triple search, points
+  within 64 eps scale of a line count as on it, so a candidate can miss such a point by that much, and the offsets n . a
+  carry the rounding of the projections; _hull_margin therefore recomputes the winning pair's two planes from their
+  three points each, with gradient, as the largest support over all points (an upper bound of r for any normal).
+
+  Cost: C(N, 2) pairs x N points x about 35 comparisons, selects, multiplies and adds (378 x 28 for 7 contacts and 4
+  edges), against C(N, 3) triples x N points x 7 for the triple search, and no second pass over the points per
+  candidate. ``chunk`` pairs per block (0: all in one); the first minimum wins ties, as in _search_chunked.
+  """
+  num = points.shape[0]
+  n_pairs = len(_pairs(num)[0])
+  chunk = min(chunk, n_pairs) if chunk else n_pairs
+  n_chunks = -(-n_pairs // chunk)
+  pt = points.T  # (3, N)
+  pa, pb = _pair_points(pt, n_chunks * chunk)
+  va, vb = _pair_points(valid, n_chunks * chunk)
+  in_use = va & vb
+  pad = n_chunks * chunk - n_pairs
+  if pad:
+    in_use = in_use.at[n_pairs:].set(False)
+  reduce = _first_min_two_pass if two_pass else _first_min_one_pass
+  lane = jnp.arange(chunk, dtype=jnp.int32)
+
+  def block(pa_b, pb_b, use_b, start):
+    cand = _wrap_candidates(pt, g, pa_b, pb_b, use_b, scale)
+    if two_pass:  # store the candidates once instead of fusing the search into both reductions
+      cand = jax.lax.optimization_barrier(cand)
+    return reduce(cand, start + lane)
+
+  best, key = block(pa[:, :chunk], pb[:, :chunk], in_use[:chunk], 0)
+  for q in range(1, n_chunks):
+    # Static blocks, not a lax.scan: XLA:CPU ran the scan's body 3 times slower than the same blocks unrolled.
+    sl = slice(q * chunk, (q + 1) * chunk)
+    v, k = block(pa[:, sl], pb[:, sl], in_use[sl], q * chunk)
+    better = (v < best) | (jnp.isnan(v) & ~jnp.isnan(best))
+    best, key = jnp.where(better, v, best), jnp.where(better, k, key)
+  return best, key
+
+
+def _wrap_extreme(points: jax.Array, g: jax.Array, pa: jax.Array, pb: jax.Array,
+                  scale: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """(index of the point of largest angle, of smallest angle, whether any point is off the line) about the line
+  (pa, pb) in the frame _search_wrap measures angles in; the first point on ties."""
+  dtype = points.dtype
+  thr = _DEGENERATE_ULPS * jnp.finfo(dtype).eps * scale
+  c, d, _ = _pair_frames(pa, pb, g, thr)
+  x, y = _project((points[:, 0], points[:, 1], points[:, 2]), pa, c, d)
+  off = _off_line(x, y, thr)
+  a = _pseudo_angle(x, y)
+  k_hi = jnp.argmax(jnp.where(off, a, -4))
+  k_lo = jnp.argmin(jnp.where(off, a, 4))
+  return k_hi, k_lo, jnp.any(off)
+
+
 def _torque_points(edges: jax.Array, positions: jax.Array, center: jax.Array) -> jax.Array:
   r = positions - center[None, :]
   return jnp.cross(r[:, None, :], edges)
@@ -715,9 +971,11 @@ def epsilon_f(normals: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0, num_e
   (:func:`friction_cone_edges`) of all active contacts: the largest ball about the origin inside W_f. It is 0 if the
   origin is not strictly inside W_f (also when W_f is flat or a segment) or with fewer than 2 active contacts.
 
-  The value is exact (not sampled): it is the minimum, over the planes through every triple of primitives, of the
-  origin's distance to the supporting plane of W_f with that normal; it equals qhull's nearest-facet distance to
-  rounding. Cost per call: C(n m, 3) triples times n m points (3276 x 28 for 7 contacts and 4 edges).
+  The value is exact (not sampled): it is the minimum, over a set of candidate planes that contains every facet of
+  W_f, of the origin's distance to the plane; it equals qhull's nearest-facet distance to rounding. On CPU the
+  candidates are the supporting planes through the line of every pair of primitives (C(n m, 2) pairs times n m
+  points: 378 x 28 for 7 contacts and 4 edges); elsewhere the planes through every triple (C(n m, 3) x n m: 3276 x 28).
+  See docs/metrics.md.
 
   Args:
     normals: (n, 3) contact normals pointing from the hand into the object, any nonzero length.

@@ -6,8 +6,10 @@ it found it, so other test modules keep JAX's float32 default.
 
 from __future__ import annotations
 
+import contextlib
 import doctest
 import functools
+import itertools
 import pathlib
 import re
 
@@ -191,8 +193,26 @@ def _standardize(g: dict) -> tuple[dict, int]:
   return g, batch
 
 
+# The hull search formulations the qhull checks run with (mjx_grasp.metrics._TRIPLE_SEARCH); the helpers below take
+# search=None for the module's default ("auto").
+SEARCHES = ("chunked", "wrap")
+
+
+@contextlib.contextmanager
+def hull_search(search: str | None):
+  """Sets mjx_grasp.metrics._TRIPLE_SEARCH for the calls (and so the traces) inside, then restores it."""
+  saved = M._TRIPLE_SEARCH
+  if search is not None:
+    M._TRIPLE_SEARCH = search
+  try:
+    yield
+  finally:
+    M._TRIPLE_SEARCH = saved
+
+
+# The option is read when a function is traced, so each search has its own jitted functions.
 @functools.cache
-def _quality_fn():
+def _quality_fn(search: str | None = None):
   f = lambda p, n, fr, m, c, w, mu: M.grasp_quality(p, n, fr, m, c, w, mu=mu)
   return jax.jit(jax.vmap(f, in_axes=(0, 0, 0, 0, 0, 0, None)))
 
@@ -203,24 +223,27 @@ def _objective(pos, nrm, frc, center, wrenches, mu, mask, weights):
 
 
 @functools.cache
-def _grad_fn():
+def _grad_fn(search: str | None = None):
   vg = jax.value_and_grad(_objective, argnums=(0, 1, 2, 3, 4, 5))
   return jax.jit(jax.vmap(vg, in_axes=(0, 0, 0, 0, 0, None, 0, None)))
 
 
-def quality(g: dict, dtype=np.float32, mu: float = 1.0) -> M.GraspQuality:
-  """grasp_quality of a batch of grasps (dict of numpy arrays with a leading batch axis)."""
+def quality(g: dict, dtype=np.float32, mu: float = 1.0, search: str | None = None) -> M.GraspQuality:
+  """grasp_quality of a batch of grasps (dict of numpy arrays with a leading batch axis), with the hull search
+  ``search`` (see SEARCHES)."""
   gs, batch = _standardize(g)
   p, n, f, m, c, w = as_jax(gs, dtype)
-  q = _quality_fn()(p, n, f, m, c, w, jnp.asarray(mu, dtype))
+  with hull_search(search):
+    q = _quality_fn(search)(p, n, f, m, c, w, jnp.asarray(mu, dtype))
   return jax.tree_util.tree_map(lambda x: np.asarray(x)[:batch], q)
 
 
-def gradients(g: dict, dtype=np.float32, mu: float = 1.0, weights=(1.0, 10.0, 0.1, 0.1)):
+def gradients(g: dict, dtype=np.float32, mu: float = 1.0, weights=(1.0, 10.0, 0.1, 0.1), search: str | None = None):
   """(value, (d/dpositions, d/dnormals, d/dforces, d/dcenter, d/dwrenches, d/dmu)) of sum_k weights_k metric_k."""
   gs, batch = _standardize(g)
   p, n, f, m, c, w = as_jax(gs, dtype)
-  val, grads = _grad_fn()(p, n, f, c, w, jnp.asarray(mu, dtype), m, jnp.asarray(weights, dtype))
+  with hull_search(search):
+    val, grads = _grad_fn(search)(p, n, f, c, w, jnp.asarray(mu, dtype), m, jnp.asarray(weights, dtype))
   grads = [np.asarray(x)[:batch] for x in grads]
   slots = g["mask"].shape[1]
   grads[:3] = [x[:, :slots] for x in grads[:3]]
@@ -345,22 +368,25 @@ def _check_epsilons_against_qhull(g, q, rtol, atol_rel, both_branches=True):
     assert np.all(got[~inside] == 0), name
 
 
-def test_epsilons_match_qhull_float64():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_epsilons_match_qhull_float64(search):
   g = random_grasps(10, 1000)
   with jax.enable_x64(True):
-    q = quality(g, np.float64)
+    q = quality(g, np.float64, search=search)
   assert q.epsilon_f.dtype == np.float64
   _check_epsilons_against_qhull(g, q, rtol=1e-6, atol_rel=1e-12)
 
 
-def test_epsilons_match_qhull_float32():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_epsilons_match_qhull_float32(search):
   g = random_grasps(11, 1000)
-  q = quality(g, np.float32)
+  q = quality(g, np.float32, search=search)
   assert q.epsilon_f.dtype == np.float32
   _check_epsilons_against_qhull(rounded(g, np.float32), q, rtol=1e-4, atol_rel=1e-6)
 
 
-def test_epsilons_match_qhull_near_the_basis_pole():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_epsilons_match_qhull_near_the_basis_pole(search):
   # The tangent basis is singular at n = -z; normals 1e-7 to 0.1 rad from it (and exactly on it) must still give
   # true cones and the qhull epsilons of the reference cones.
   rng = np.random.default_rng(12)
@@ -372,7 +398,7 @@ def test_epsilons_match_qhull_near_the_basis_pole():
   mask = g["mask"].copy()
   mask[:, 0] = True
   g["mask"] = mask
-  q = quality(g, np.float32)
+  q = quality(g, np.float32, search=search)
   _check_epsilons_against_qhull(rounded(g, np.float32), q, rtol=1e-4, atol_rel=1e-6, both_branches=False)
 
 
@@ -383,15 +409,16 @@ def _grasp(pos, nrm, forces=None, center=(0.0, 0.0, 0.0), mass=0.5):
               center=np.asarray(center, float), wrenches=np.array([[0, 0, 9.81 * mass, 0, 0, 0]]))
 
 
-def _one(g, dtype=np.float64, mu: float = 1.0) -> M.GraspQuality:
-  q = quality({k: np.asarray(v)[None] for k, v in g.items()}, dtype, mu)
+def _one(g, dtype=np.float64, mu: float = 1.0, search: str | None = None) -> M.GraspQuality:
+  q = quality({k: np.asarray(v)[None] for k, v in g.items()}, dtype, mu, search=search)
   return jax.tree_util.tree_map(lambda x: x[0], q)
 
 
-def test_antipodal_pair():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_antipodal_pair(search):
   g = _grasp([[-0.05, 0, 0], [0.05, 0, 0]], [[1.0, 0, 0], [-1.0, 0, 0]])
   with jax.enable_x64(True):
-    q = _one(g)
+    q = _one(g, search=search)
   assert q.enough_contacts and q.force_origin_inside and not q.torque_origin_inside
   e = ref_cone_edges(g["normals"])
   assert q.epsilon_f == pytest.approx(qhull_epsilon(e.reshape(-1, 3)), rel=1e-9)
@@ -403,7 +430,8 @@ def test_antipodal_pair():
   assert q.epsilon_tau == 0
 
 
-def test_coplanar_force_primitives_give_zero():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_coplanar_force_primitives_give_zero(search):
   # Without friction the primitives are the normals themselves; three coplanar normals span a flat hull.
   nrm = [[1.0, 0, 0], [-0.5, 0.866, 0], [-0.5, -0.866, 0]]
   g = _grasp(0.05 * -np.asarray(nrm), nrm)
@@ -411,41 +439,44 @@ def test_coplanar_force_primitives_give_zero():
     ConvexHull(np.asarray(nrm))
   for dtype, ctx in ((np.float32, jax.enable_x64(False)), (np.float64, jax.enable_x64(True))):
     with ctx:
-      q = _one(g, dtype, mu=0.0)
-      q1 = _one(g, dtype, mu=1.0)
+      q = _one(g, dtype, mu=0.0, search=search)
+      q1 = _one(g, dtype, mu=1.0, search=search)
     assert q.epsilon_f == 0 and not q.force_origin_inside
     assert q1.epsilon_f > 0.1 and q1.force_origin_inside  # with friction the same contacts span 3-D
 
 
-def test_coplanar_contacts_with_friction_match_qhull():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_coplanar_contacts_with_friction_match_qhull(search):
   ang = np.array([0.0, 2.1, 4.0, 5.0])
   pos = 0.05 * np.stack([np.cos(ang), np.sin(ang), np.zeros(4)], 1)
   g = _grasp(pos, -pos + np.array([0.0, 0.0, 0.01]))
   with jax.enable_x64(True):
-    q = _one(g)
+    q = _one(g, search=search)
   rf, rt, _ = ref_epsilons(g["positions"], g["normals"], g["mask"], g["center"])
   assert rt > 0 and rf > 0
   assert q.epsilon_f == pytest.approx(rf, rel=1e-9) and q.epsilon_tau == pytest.approx(rt, rel=1e-9)
 
 
+@pytest.mark.parametrize("search", SEARCHES)
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_collinear_primitives_give_zero(dtype):
+def test_collinear_primitives_give_zero(dtype, search):
   # mu = 0 antipodal: force primitives +-x (collinear through the origin, qhull cannot build a hull).
   g = _grasp([[-0.05, 0, 0], [0.05, 0, 0], [0.0, 0.05, 0]], [[1.0, 0, 0], [-1.0, 0, 0], [-1.0, 0, 0]])
   with jax.enable_x64(dtype == np.float64):
-    q = _one(g, dtype, mu=0.0)
+    q = _one(g, dtype, mu=0.0, search=search)
   assert q.epsilon_f == 0 and not q.force_origin_inside
   # Torque primitives of contacts whose normals pass through the centre are all 0: a single repeated point.
   g2 = _grasp([[-0.05, 0, 0], [0.05, 0, 0], [0, -0.05, 0], [0, 0, 0.05]],
               [[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0]])
   with jax.enable_x64(dtype == np.float64):
-    q2 = _one(g2, dtype, mu=0.0)
-    q3 = _one(g2, dtype, mu=1.0)
+    q2 = _one(g2, dtype, mu=0.0, search=search)
+    q3 = _one(g2, dtype, mu=1.0, search=search)
   assert q2.epsilon_tau == 0 and not q2.torque_origin_inside and q2.epsilon_f == 0
   assert q3.epsilon_tau > 0 and q3.epsilon_f > 0
 
 
-def test_origin_outside_gives_zero():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_origin_outside_gives_zero(search):
   # All normals within 45 degrees of +x: every force primitive has x > 0, the origin lies outside.
   rng = np.random.default_rng(5)
   nrm = np.array([1.0, 0, 0]) + 0.3 * rng.normal(size=(5, 3))
@@ -455,11 +486,12 @@ def test_origin_outside_gives_zero():
   hull = ConvexHull(e.reshape(-1, 3))
   assert np.any(hull.equations[:, 3] > 0)
   with jax.enable_x64(True):
-    q = _one(g, mu=0.2)
+    q = _one(g, mu=0.2, search=search)
   assert q.epsilon_f == 0 and not q.force_origin_inside and q.enough_contacts
 
 
-def test_repeated_contacts_change_nothing():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_repeated_contacts_change_nothing(search):
   g = random_grasps(6, 1, kmin=3, kmax=5, garbage=False)
   g1 = single(g, 0)
   idx = np.nonzero(g1["mask"])[0]
@@ -471,13 +503,14 @@ def test_repeated_contacts_change_nothing():
     g2[key][free[0]] = g2[key][idx[0]]
   g2["forces"][free[0]] = 0.0  # a duplicate without force: delta changes by neither numerator nor denominator
   with jax.enable_x64(True):
-    q1, q2 = _one(g1), _one(g2)
+    q1, q2 = _one(g1, search=search), _one(g2, search=search)
   for name in ("epsilon_f", "epsilon_tau", "delta_cur"):
     assert getattr(q2, name) == pytest.approx(getattr(q1, name), rel=1e-10, abs=1e-14), name
   assert q2.num_contacts == q1.num_contacts + 1
 
 
-def test_zero_and_unnormalized_normals():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_zero_and_unnormalized_normals(search):
   g = single(random_grasps(7, 1, kmin=5, kmax=5, garbage=False), 0)
   idx = np.nonzero(g["mask"])[0]
   scaled = dict(g, normals=g["normals"] * np.random.default_rng(0).uniform(0.01, 100, (SLOTS, 1)))
@@ -486,7 +519,7 @@ def test_zero_and_unnormalized_normals():
   dropped = dict(g, mask=g["mask"].copy())
   dropped["mask"][idx[0]] = False
   with jax.enable_x64(True):
-    q, qs, qz, qd = (_one(x) for x in (g, scaled, zeroed, dropped))
+    q, qs, qz, qd = (_one(x, search=search) for x in (g, scaled, zeroed, dropped))
   for name in ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task"):
     assert getattr(qs, name) == pytest.approx(getattr(q, name), rel=1e-9, abs=1e-14), name
     # A zero normal makes its slot inactive, exactly like masking it out.
@@ -494,18 +527,19 @@ def test_zero_and_unnormalized_normals():
   assert qz.num_contacts == 4 and qz.finite_input
 
 
-def test_masked_garbage_and_nan_do_not_leak():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_masked_garbage_and_nan_do_not_leak(search):
   g = random_grasps(8, 16, kmin=3)
   clean = {k: v.copy() for k, v in g.items()}
   for key in ("positions", "normals", "forces"):
     clean[key][~g["mask"]] = 0.25
-  q, qc = quality(g), quality(clean)
+  q, qc = quality(g, search=search), quality(clean, search=search)
   for name in METRICS:
     np.testing.assert_array_equal(getattr(q, name), getattr(qc, name), err_msg=name)
   assert np.all(q.finite_input)
   # Gradients exist and vanish on masked slots even when they hold NaN.
-  _, grads = gradients(g)
-  _, grads_clean = gradients(clean)
+  _, grads = gradients(g, search=search)
+  _, grads_clean = gradients(clean, search=search)
   for gr, gc in zip(grads, grads_clean):
     assert np.all(np.isfinite(gr))
     np.testing.assert_array_equal(gr, gc)
@@ -513,7 +547,8 @@ def test_masked_garbage_and_nan_do_not_leak():
     assert np.all(gr[~g["mask"]] == 0) and np.any(gr[g["mask"]] != 0)
 
 
-def test_nan_in_an_active_slot_zeros_every_metric():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_nan_in_an_active_slot_zeros_every_metric(search):
   g = random_grasps(9, 4, kmin=4, garbage=False)
   for b, key in enumerate(("positions", "normals", "forces", "center")):
     arr = g[key][b]
@@ -521,18 +556,19 @@ def test_nan_in_an_active_slot_zeros_every_metric():
       arr[1] = np.nan
     else:
       arr[np.nonzero(g["mask"][b])[0][0], 1] = np.nan
-  q = quality(g)
+  q = quality(g, search=search)
   assert not np.any(q.finite_input)
   for name in METRICS:
     assert np.all(getattr(q, name) == 0), name
   assert not np.any(q.force_origin_inside | q.torque_origin_inside)
-  _, grads = gradients(g)
+  _, grads = gradients(g, search=search)
   assert all(np.all(np.isfinite(gr)) for gr in grads)
 
 
-def test_too_few_contacts():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_too_few_contacts(search):
   g = random_grasps(13, 16, kmin=0, kmax=1, garbage=True)
-  q = quality(g)
+  q = quality(g, search=search)
   assert np.all(q.num_contacts == g["mask"].sum(1))
   assert not np.any(q.enough_contacts)
   assert np.all(q.epsilon_f == 0) and np.all(q.epsilon_tau == 0)
@@ -540,7 +576,8 @@ def test_too_few_contacts():
   assert none.any() and np.all(q.delta_cur[none] == 0) and np.all(q.delta_task[none] == 0)
 
 
-def test_degenerate_inputs_give_finite_outputs_and_gradients():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_degenerate_inputs_give_finite_outputs_and_gradients(search):
   n = SLOTS
   base = random_grasps(14, 1, garbage=False)
   cases = []
@@ -554,8 +591,8 @@ def test_degenerate_inputs_give_finite_outputs_and_gradients():
   g = {k: np.stack([c[k] for c in cases]) for k in cases[0]}
   for dtype, x64 in ((np.float32, False), (np.float64, True)):
     with jax.enable_x64(x64), np.errstate(all="ignore"):
-      q = quality(g, dtype)
-      val, grads = gradients(g, dtype)
+      q = quality(g, dtype, search=search)
+      val, grads = gradients(g, dtype, search=search)
     for name in METRICS:
       assert np.all(np.isfinite(getattr(q, name))), (name, getattr(q, name))
     assert np.all(np.isfinite(val)) and all(np.all(np.isfinite(gr)) for gr in grads)
@@ -663,20 +700,21 @@ def test_grasp_matrix_matches_textbook_and_maps_forces_to_wrenches():
 # Gradients, invariances, API.
 
 
-def test_gradients_match_finite_differences():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_gradients_match_finite_differences(search):
   g = random_grasps(30, 12, kmin=4, garbage=False)
   rng = np.random.default_rng(30)
   keys = ("positions", "normals", "forces", "center", "wrenches")
   dirs = {k: rng.normal(size=g[k].shape) for k in keys}
   dmu, h = 0.3, 1e-6
   with jax.enable_x64(True):
-    q = quality(g, np.float64, mu=0.8)
+    q = quality(g, np.float64, mu=0.8, search=search)
     assert np.mean(q.force_origin_inside) > 0.5 and np.mean(q.torque_origin_inside) > 0.5
     for i, name in enumerate(METRICS):
       weights = np.eye(4)[i]
-      value, grads = gradients(g, np.float64, mu=0.8, weights=weights)
+      value, grads = gradients(g, np.float64, mu=0.8, weights=weights, search=search)
       shifted = lambda s: gradients({**g, **{k: g[k] + s * h * dirs[k] for k in keys}}, np.float64,
-                                    mu=0.8 + s * h * dmu, weights=weights)[0]
+                                    mu=0.8 + s * h * dmu, weights=weights, search=search)[0]
       fd = (shifted(1) - shifted(-1)) / (2 * h)
       an = sum((gr * dirs[k]).reshape(len(gr), -1).sum(1) for gr, k in zip(grads, keys)) + grads[5] * dmu
       live = value != 0
@@ -684,7 +722,8 @@ def test_gradients_match_finite_differences():
       np.testing.assert_allclose(an, fd, rtol=1e-5, atol=1e-7, err_msg=name)
 
 
-def test_invariance_to_slot_order_and_padding():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_invariance_to_slot_order_and_padding(search):
   g = random_grasps(40, 16)
   rng = np.random.default_rng(40)
   perm = np.stack([rng.permutation(SLOTS) for _ in range(16)])
@@ -694,22 +733,24 @@ def test_invariance_to_slot_order_and_padding():
   pad = lambda x, v: np.concatenate([x, np.full(x.shape[:1] + (5,) + x.shape[2:], v)], axis=1)
   gpad = dict(g, **{k: pad(g[k], np.nan) for k in ("positions", "normals", "forces")}, mask=pad(g["mask"], False))
   with jax.enable_x64(True):
-    q, qp, qpad = (quality(x, np.float64) for x in (g, gp, gpad))
+    q, qp, qpad = (quality(x, np.float64, search=search) for x in (g, gp, gpad))
   for name in ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task", "num_contacts", "force_origin_inside",
                "torque_origin_inside"):
     np.testing.assert_allclose(getattr(qp, name), getattr(q, name), rtol=1e-9, atol=1e-13, err_msg=name)
     np.testing.assert_allclose(getattr(qpad, name), getattr(q, name), rtol=1e-9, atol=1e-13, err_msg=name)
 
 
-def test_scalar_vmap_and_jit_agree():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_scalar_vmap_and_jit_agree(search):
   g = random_grasps(41, 1, kmin=3)
-  vm = quality(g)
+  vm = quality(g, search=search)
   one = [a[0] for a in as_jax(g, np.float32)]
-  eager = M.grasp_quality(*one)
-  jitted = jax.jit(M.grasp_quality)(*one)
-  pos, nrm, frc, mask, c, w = one
-  standalone = dict(epsilon_f=M.epsilon_f(nrm, mask), epsilon_tau=M.epsilon_tau(pos, nrm, mask, c),
-                    delta_cur=M.delta_cur(nrm, frc, mask), delta_task=M.delta_task(pos, nrm, frc, mask, c, w))
+  with hull_search(search):
+    eager = M.grasp_quality(*one)
+    jitted = jax.jit(lambda *a: M.grasp_quality(*a))(*one)  # a new function: traced with this search
+    pos, nrm, frc, mask, c, w = one
+    standalone = dict(epsilon_f=M.epsilon_f(nrm, mask), epsilon_tau=M.epsilon_tau(pos, nrm, mask, c),
+                      delta_cur=M.delta_cur(nrm, frc, mask), delta_task=M.delta_task(pos, nrm, frc, mask, c, w))
   assert vm.epsilon_f[0] > 0 and vm.epsilon_tau[0] > 0
   for name in METRICS + ("num_contacts", "force_origin_inside", "torque_origin_inside"):
     ref = getattr(vm, name)[0]
@@ -817,24 +858,35 @@ def _epsilon_value_and_grad():
   return jax.jit(jax.vmap(both, in_axes=(0, 0, 0, 0, None)))
 
 
-def test_chunked_and_all_at_once_search_agree(monkeypatch):
+def test_search_layouts_and_formulations_agree(monkeypatch):
+  # Every triple layout picks the same triple as "all" (first minimum of the same values), so values and gradients
+  # agree to rounding everywhere. The wrap search reaches the same nearest facet through another triple of its
+  # points: the same values, and the same gradients where that facet and its points are unique. Not so for the
+  # symmetric hand-built grasps (several nearest facets, each with its own one-sided gradient), nor for d/dmu at
+  # mu = 0 (the m edges of a cone coincide, but move apart in different directions as mu grows).
   g = _search_test_grasps()
+  random_rows = slice(0, 40)
   args = [jnp.asarray(np.asarray(g[k], np.float32)) if k != "mask" else jnp.asarray(g[k])
           for k in ("positions", "normals", "mask", "center")]
-  configs = {  # (_TRIPLE_SELECT, _TRIPLE_SEARCH, _SEARCH_CHUNK, _SEARCH_REDUCE)
-      "all": ("matmul", "all", None, "auto"),
-      "all-gather": ("gather", "all", None, "auto"),
-      "default": ("auto", "auto", None, "auto"),
-      "matmul-100-two": ("matmul", "chunked", 100, "two_pass"),  # 100 does not divide T = 3276
-      "gather-100-one": ("gather", "chunked", 100, "one_pass"),
-      "gather-5000-two": ("gather", "chunked", 5000, "two_pass"),  # more than T: one block
+  configs = {  # (_TRIPLE_SELECT, _TRIPLE_SEARCH, _SEARCH_CHUNK, _SEARCH_REDUCE, _WRAP_CHUNK)
+      "all": ("matmul", "all", None, "auto", None),
+      "all-gather": ("gather", "all", None, "auto", None),
+      "chunked-default": ("auto", "chunked", None, "auto", None),
+      "matmul-100-two": ("matmul", "chunked", 100, "two_pass", None),  # 100 does not divide T = 3276
+      "gather-100-one": ("gather", "chunked", 100, "one_pass", None),
+      "gather-5000-two": ("gather", "chunked", 5000, "two_pass", None),  # more than T: one block
+      "default": ("auto", "auto", None, "auto", None),
+      "wrap": ("auto", "wrap", None, "auto", None),
+      "wrap-100-one": ("auto", "wrap", None, "one_pass", 100),  # 100 does not divide C(28, 2) = 378
+      "wrap-100-two": ("auto", "wrap", None, "two_pass", 100),
   }
-  names = ("_TRIPLE_SELECT", "_TRIPLE_SEARCH", "_SEARCH_CHUNK", "_SEARCH_REDUCE")
-  out = {}
+  names = ("_TRIPLE_SELECT", "_TRIPLE_SEARCH", "_SEARCH_CHUNK", "_SEARCH_REDUCE", "_WRAP_CHUNK")
+  out, wrap = {}, {}
   for mu in (1.0, 0.0):  # mu = 0: the force primitives are the normals, flat and degenerate hulls
     for label, values in configs.items():
       for name, value in zip(names, values):
         monkeypatch.setattr(M, name, value)
+      wrap[label] = M._hull_search().wrap
       (ef, et), grads = _epsilon_value_and_grad()(*args, jnp.float32(mu))
       out[label, mu] = [np.asarray(x) for x in (ef, et, *grads)]
     ref = out["all", mu]
@@ -844,22 +896,132 @@ def test_chunked_and_all_at_once_search_agree(monkeypatch):
       for q, (x, r) in enumerate(zip(got, ref)):
         assert np.all(np.isfinite(x)), (label, mu, q)
         tol = dict(rtol=1e-6, atol=1e-7) if q < 2 else dict(rtol=1e-5, atol=1e-6)
+        if q >= 2 and wrap[label]:
+          if q == 5 and mu == 0:
+            continue
+          x, r = x[random_rows], r[random_rows]
         np.testing.assert_allclose(x, r, **tol, err_msg=f"{label} mu={mu} output {q}")
       np.testing.assert_array_equal(got[0] > 0, ref[0] > 0)
       np.testing.assert_array_equal(got[1] > 0, ref[1] > 0)
+  assert wrap["wrap"] and not wrap["chunked-default"]
+
+
+def _hull_test_points(seed: int, batch: int, num: int = 28) -> tuple[np.ndarray, np.ndarray]:
+  """Point sets for the hull search alone, (batch, num, 3) and a validity mask: points in a ball plus friction-cone
+  edges (so many points are not hull vertices), sets shifted until the origin is near a facet or outside, flat slabs,
+  lattices (coplanar points, duplicates, exact ties), planar and collinear sets."""
+  rng = np.random.default_rng(seed)
+  kind = np.arange(batch) % 8
+  ball = rng.normal(size=(batch, num, 3))
+  ball *= rng.uniform(0, 1, (batch, num, 1)) ** (1 / 3) / np.linalg.norm(ball, axis=-1, keepdims=True)
+  edges = M.friction_cone_edges(rng.normal(size=(batch * num // 4, 3)), mu=0.8)
+  cones = np.asarray(edges, np.float64).reshape(batch, num, 3)
+  pts = np.where((kind % 2 == 0)[:, None, None], ball, cones)
+  take = rng.random((batch, num)) < 0.5
+  pts = np.where(take[..., None] & (kind >= 4)[:, None, None], 0.5 * ball, pts)  # cone edges plus interior points
+  shift = rng.normal(size=(batch, 1, 3))
+  shift *= rng.uniform(0.2, 1.5, (batch, 1, 1)) / np.linalg.norm(shift, axis=-1, keepdims=True)
+  pts = pts + np.where((kind % 4 == 1)[:, None, None], shift, 0)  # origin near a facet or outside
+  pts[kind == 2] *= np.array([1, 1, 1e-3])  # thin slab
+  pts[kind == 3] = np.round(3 * pts[kind == 3]) / 3  # lattice
+  pts[kind == 6, :, 2] = 0.1  # planar, off the origin
+  line = rng.normal(size=(batch, 1, 3))
+  pts[kind == 7] = (line * rng.normal(size=(batch, num, 1)) + 0.3 * rng.normal(size=(batch, 1, 3)))[kind == 7]
+  valid = rng.random((batch, num)) < 0.85
+  valid[:, :4] = True
+  return pts, valid
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_wrap_search_agrees_with_triple_search(dtype):
+  pts, valid = _hull_test_points(47, 800)
+  kind = np.arange(len(pts)) % 8
+  with jax.enable_x64(dtype == np.float64):
+    x = jnp.asarray(pts.astype(dtype))
+    searches = {"chunked": M._HullSearch(True, 64, True), "wrap": M._HullSearch(True, 0, True, True),
+                "wrap-blocks-one-pass": M._HullSearch(False, 100, False, True)}
+    out = {name: [np.asarray(v) for v in jax.jit(jax.vmap(
+        lambda p, v, s=s: M._hull_margin(p, v, s)))(x, jnp.asarray(valid))] for name, s in searches.items()}
+  pts = pts.astype(dtype).astype(np.float64)
+  scale = np.max(np.where(valid, np.linalg.norm(pts, axis=-1), 0), axis=1)
+  ref = np.array([qhull_epsilon(p[v]) for p, v in zip(pts, valid)])
+  eps = np.finfo(dtype).eps
+  m_tri, in_tri = out["chunked"]
+  for name in ("wrap", "wrap-blocks-one-pass"):
+    m, inside = out[name]
+    np.testing.assert_array_equal(inside, in_tri, err_msg=name)
+    # Same nearest facet where the origin is inside; where it is not, both are <= 0 up to rounding.
+    np.testing.assert_allclose(m[in_tri], m_tri[in_tri], rtol=0, atol=16 * eps * scale.max(), err_msg=name)
+    assert np.all(m[~inside] <= M._INSIDE_ULPS * eps * scale[~inside]), name
+    np.testing.assert_allclose(m[ref > 0], ref[ref > 0], rtol=0, atol=16 * eps * scale.max(), err_msg=name)
+  # Both branches, and every kind of set, occur.
+  assert 0.2 < np.mean(in_tri) < 0.8
+  assert np.any(in_tri[kind == 1]) and np.any(~in_tri[kind == 1]) and np.any(in_tri[kind >= 4])
+  assert not np.any(in_tri[kind >= 6])
+
+
+def test_wrap_search_blocks_find_the_minimum():
+  # The blocked wrap search returns the value and pair of argmin over all pairs' candidates (+inf and pair 0 when no
+  # pair has a candidate), for block sizes that do and do not divide the C(10, 2) = 45 pairs, with both reductions.
+  pts, valid = _hull_test_points(48, 64, num=10)
+  pts[:8, 5:] = pts[:8, :5]  # duplicates: exact ties
+  valid[8] = False
+  valid[8, :2] = True  # two points: no candidate
+  pts, valid = jnp.asarray(pts, jnp.float32), jnp.asarray(valid)
+  scale = jnp.max(jnp.linalg.norm(pts, axis=-1), axis=-1)
+
+  def all_pairs(p, v, s):
+    g = M._centroid(p, v)
+    n_pairs = len(M._pairs(10)[0])
+    pa, pb = M._pair_points(p.T, n_pairs)
+    va, vb = M._pair_points(v, n_pairs)
+    return M._wrap_candidates(p.T, g, pa, pb, va & vb, s)
+
+  cand = np.asarray(jax.jit(jax.vmap(all_pairs))(pts, valid, scale))
+  t = np.argmin(cand, axis=1)
+  want = (np.take_along_axis(cand, t[:, None], 1)[:, 0], t)
+  assert np.any(np.isinf(want[0])) and np.all(t[np.isinf(want[0])] == 0)
+  for chunk, two_pass in ((7, False), (7, True), (20, True), (45, False), (100, True)):
+    fn = jax.jit(jax.vmap(lambda p, v, s: M._search_wrap(p, v, M._centroid(p, v), s, chunk, two_pass)))
+    best, pair = (np.asarray(x) for x in fn(pts, valid, scale))
+    # The same value (to rounding: the compiler fuses each block on its own) and a pair attaining it (each facet is
+    # found through each of its edges, so the minimum is rarely unique).
+    label = f"chunk={chunk} two_pass={two_pass}"
+    np.testing.assert_allclose(best, want[0], rtol=1e-6, atol=1e-6, err_msg=label)
+    np.testing.assert_allclose(np.take_along_axis(cand, pair[:, None], 1)[:, 0], want[0], rtol=1e-6, atol=1e-6,
+                               err_msg=label)
+    assert np.all(pair[np.isinf(want[0])] == 0), label
+
+
+def test_pairs_cover_every_pair_once():
+  for n in (3, 4, 7, 10, 28, 29):
+    i, j = M._pairs(n)
+    assert sorted(map(tuple, np.sort(np.stack([i, j], 1), 1).tolist())) == list(itertools.combinations(range(n), 2))
+    x = np.arange(n, dtype=np.float32)[None] * np.ones((3, 1), np.float32)
+    pa, pb = (np.asarray(y) for y in M._pair_points(jnp.asarray(x), len(i) + 2))
+    np.testing.assert_array_equal(pa[:, :len(i)], x[:, i])
+    np.testing.assert_array_equal(pb[:, :len(i)], x[:, j])
+    assert np.all(pa[:, len(i):] == x[:, :1]) and np.all(pb[:, len(i):] == x[:, :1])
 
 
 def test_search_options_are_checked(monkeypatch):
   n, m = jnp.ones((3, 3)), jnp.ones(3, bool)
-  for name, value in (("_TRIPLE_SEARCH", "bogus"), ("_SEARCH_REDUCE", "bogus"), ("_SEARCH_CHUNK", 0),
-                      ("_SEARCH_CHUNK", 2.5)):
+  for search, name, value in (("auto", "_TRIPLE_SEARCH", "bogus"), ("chunked", "_SEARCH_REDUCE", "bogus"),
+                              ("wrap", "_SEARCH_REDUCE", "bogus"), ("chunked", "_SEARCH_CHUNK", 0),
+                              ("chunked", "_SEARCH_CHUNK", 2.5), ("wrap", "_WRAP_CHUNK", 0),
+                              ("wrap", "_WRAP_CHUNK", True)):
     with monkeypatch.context() as mp:
+      mp.setattr(M, "_TRIPLE_SEARCH", search)
       mp.setattr(M, name, value)
       with pytest.raises(ValueError, match=name):
         M.epsilon_f(n, m)
   monkeypatch.setattr(M, "_TRIPLE_SEARCH", "all")
   monkeypatch.setattr(M, "_SEARCH_CHUNK", 0)  # only the chunked search reads it
+  monkeypatch.setattr(M, "_WRAP_CHUNK", 0)  # only the wrap search reads it
   assert M._hull_search().chunk == 0
+  monkeypatch.setattr(M, "_TRIPLE_SEARCH", "wrap")
+  monkeypatch.setattr(M, "_WRAP_CHUNK", None)
+  assert M._hull_search().wrap and M._hull_search().chunk == 0  # all pairs in one block
 
 
 def test_grasp_quality_is_a_typed_pytree():
@@ -892,7 +1054,9 @@ def test_input_validation():
 
 
 def test_hull_primitive_count():
-  assert M.hull_primitive_count(7, 4) == {"points": 28, "triples": 3276, "flops_per_hull": 3 * 28 * 3276}
+  assert M.hull_primitive_count(7, 4) == {"points": 28, "triples": 3276, "flops_per_hull": 3 * 28 * 3276,
+                                          "pairs": 378}
+  assert M.hull_primitive_count(7, 4)["pairs"] == len(M._pairs(28)[0])
 
 
 def test_docstring_examples_run():
