@@ -13,7 +13,6 @@ last ~25 ms.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
@@ -177,8 +176,9 @@ def mujoco_c_grasp(m, case: GraspCase, motor, steps: int = 0):
   """MuJoCo C data of the hand at ``case``'s shell pose (its wrist error included), servoed to that pose and to the
   finger motor commands ``motor`` (3,) for ``steps`` physics steps.
 
-  The wrist joints start at their targets and the fingers open. This is the C-side twin of the env's grasp pose, for comparing MJX with MuJoCo C and for
-  closed-grasp benchmarks; ``m`` is a model of ``case``'s object (``model.load_mj_model``).
+  The wrist joints start at their targets and the fingers open. This is the C-side twin of the env's grasp pose,
+  for comparing MJX with MuJoCo C and for closed-grasp benchmarks; ``m`` is a model of ``case``'s object
+  (``model.load_mj_model``).
   """
   import mujoco
 

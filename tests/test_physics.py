@@ -10,7 +10,7 @@ import pytest
 from mujoco import mjx
 
 from mjx_grasp import env as env_lib
-from mjx_grasp import _mjx_compat, hand, sensing
+from mjx_grasp import _mjx_compat, sensing
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import SimConfig
 
@@ -19,7 +19,7 @@ BOX = ("box", (0.07, 0.065, 0.18), 0.3)
 
 
 def _closed_c_state(object_type, size, mass, motor, steps=600):
-  """MuJoCo C: the hand at the grasp pose of case A, fingers servoed to ``motor``; returns (m, d)."""
+  """MuJoCo C: the hand at the grasp pose of case A, fingers servoed to ``motor``; returns (m, d, case)."""
   m = model_lib.load_mj_model(object_type, size, mass, sim=SIM)
   case = model_lib.case_from_object(object_type, size, mass)
   return m, env_lib.mujoco_c_grasp(m, case, motor, steps), case
