@@ -412,11 +412,11 @@ def _use_matmul_select() -> bool:
   return _resolve_option("_TRIPLE_SELECT", _TRIPLE_SELECT, ("gather", "matmul"), "matmul", "gather") == "matmul"
 
 
-#: What _TRIPLE_SEARCH = "auto" resolves to, (on CPU, elsewhere): the wrap search on CPU, where it agrees with the
-#: triple searches to rounding and was 2.5 to 3.3 times as fast as the chunked one (benchmarks/metrics.py, both hulls,
-#: batches of 1024 and 4096); the chunked triple search elsewhere, the formulation measured on a GPU so far (the wrap
-#: search keeps 34.5 kB of temporaries per grasp against 4.5 kB, and has not been timed on an accelerator).
-_AUTO_SEARCH = ("wrap", "chunked")
+#: What _TRIPLE_SEARCH = "auto" resolves to, (on CPU, elsewhere): the wrap search on both. It agrees with the triple
+#: searches to rounding and was the fastest measured (benchmarks/metrics.py, epsilon_f + epsilon_tau): 2.5 to 3.3 times
+#: the chunked triple search on a 2-core CPU (batches of 1024 and 4096), and on an H100 8.5 times at batch 65,536 and
+#: 30 times at 1,048,576 (9.3M and 13.1M grasps/s), with 23 to 40 kB of temporaries per grasp against 7 to 11 kB.
+_AUTO_SEARCH = ("wrap", "wrap")
 
 
 def _search_kind() -> str:
@@ -972,10 +972,10 @@ def epsilon_f(normals: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0, num_e
   origin is not strictly inside W_f (also when W_f is flat or a segment) or with fewer than 2 active contacts.
 
   The value is exact (not sampled): it is the minimum, over a set of candidate planes that contains every facet of
-  W_f, of the origin's distance to the plane; it equals qhull's nearest-facet distance to rounding. On CPU the
-  candidates are the supporting planes through the line of every pair of primitives (C(n m, 2) pairs times n m
-  points: 378 x 28 for 7 contacts and 4 edges); elsewhere the planes through every triple (C(n m, 3) x n m: 3276 x 28).
-  See docs/metrics.md.
+  W_f, of the origin's distance to the plane; it equals qhull's nearest-facet distance to rounding. The
+  candidates are the two extreme supporting planes about the line of every pair of primitives (C(n m, 2) pairs
+  times n m points: 378 x 28 for 7 contacts and 4 edges; the planes through every triple, C(n m, 3) x n m = 3276 x 28,
+  remain selectable). See docs/metrics.md.
 
   Args:
     normals: (n, 3) contact normals pointing from the hand into the object, any nonzero length.
