@@ -7,7 +7,9 @@
    of each group minus its steady-state time), training chunks, evaluation, analysis and I/O (the rest).
 2. The floor: ``mjx.step`` alone (``benchmarks.physics.physics_fn``) on grasp states at the sweep's total batch
    (models x envs per model of the largest group) and timestep. The sweep's effective physics rate is its steady
-   training env steps/s x physics steps per env step; ``physics_fraction`` = effective / floor.
+   training env periods/s (every env of every model advances one policy period per iteration, acting or in a reset
+   phase) x physics steps per period; ``physics_fraction`` = effective / floor. ``policy_physics_fraction`` counts
+   policy steps only (``physics_fraction`` x ``acting_fraction``, the share of env periods that are policy steps).
 3. The env step alone on the same batch (``GraspEnv.step`` vmapped, no learning): training time minus the env-step
    time of its iterations estimates the learner's share (a derived split, labelled so).
 4. The peer a user would pick instead, measured here: MuJoCo C through ``mujoco.rollout`` on all CPU cores for the
@@ -47,8 +49,13 @@ def peak_memory_gb() -> float | None:
   return None if peak is None else peak / 2**30
 
 
-def run_sweep_timed(out: Path, sweep_args: list[str]) -> dict:
-  """Run one sweep; returns its phase timings and rates."""
+def run_sweep_timed(out: Path, sweep_args: list[str], envs_per_model: int) -> dict:
+  """Run one sweep; returns its phase timings and rates.
+
+  Every training iteration steps every env of every model by one policy period, whether the env acts (a policy step,
+  which counts toward the budget) or is in a reset phase (approach, closing, settling: simulated, not counted). So a
+  chunk's simulated env periods are its iterations x models x ``envs_per_model``, and its policy steps are fewer.
+  """
   from mjx_grasp import sweep
 
   args = sweep.build_parser().parse_args(sweep_args + ["--out", str(out / "run"), "--force"])
@@ -63,29 +70,41 @@ def run_sweep_timed(out: Path, sweep_args: list[str]) -> dict:
     if m:
       tested.append({"models": int(m.group(1)), "cases": int(m.group(2)), "seconds": float(m.group(3))})
 
+  last_iteration: dict[str, int] = {}
+
   def on_chunk(prog) -> None:
+    iters = prog.iteration - last_iteration.get(prog.group, 0)
+    last_iteration[prog.group] = prog.iteration
     chunks.append({"group": prog.group, "chunk": prog.chunk, "seconds": prog.chunk_seconds,
                    "env_steps": prog.chunk_env_steps, "grad_steps": prog.chunk_grad_steps,
+                   "iterations": iters, "env_periods": iters * prog.num_models * envs_per_model,
                    "compiled": bool(prog.compiled), "models": prog.num_models})
 
   t0 = time.perf_counter()
   sweep.run_sweep(spec, out / "run", force=True, say=say, on_chunk=on_chunk, devices=args.devices)
   wall = time.perf_counter() - t0
   steady = [c for c in chunks if not c["compiled"]]
-  steady_rate = (sum(c["env_steps"] for c in steady) / sum(c["seconds"] for c in steady)) if steady else None
-  steady_grad_rate = (sum(c["grad_steps"] for c in steady) / sum(c["seconds"] for c in steady)) if steady else None
+  steady_s = sum(c["seconds"] for c in steady)
+  steady_rate = (sum(c["env_steps"] for c in steady) / steady_s) if steady else None
+  steady_grad_rate = (sum(c["grad_steps"] for c in steady) / steady_s) if steady else None
+  steady_period_rate = (sum(c["env_periods"] for c in steady) / steady_s) if steady else None
+  # An iteration costs the same whether its envs act or reset, so the first chunk's compile time is its time minus
+  # its env periods at the steady period rate.
   compile_s = 0.0
   for c in chunks:
-    if c["compiled"] and steady_rate:
-      compile_s += max(c["seconds"] - c["env_steps"] / steady_rate, 0.0)
+    if c["compiled"] and steady_period_rate:
+      compile_s += max(c["seconds"] - c["env_periods"] / steady_period_rate, 0.0)
   train_s = sum(c["seconds"] for c in chunks)
   eval_s = sum(t["seconds"] for t in tested)
   return {"sweep_args": sweep_args, "wall_s": wall, "compile_s_est": compile_s, "train_chunks_s": train_s,
           "train_steady_s": train_s - compile_s, "eval_s": eval_s,
           "analysis_and_io_s": wall - train_s - eval_s, "steady_env_steps_per_s": steady_rate,
-          "steady_grad_steps_per_s": steady_grad_rate, "chunks": chunks, "tested": tested,
+          "steady_grad_steps_per_s": steady_grad_rate, "steady_env_periods_per_s": steady_period_rate,
+          "acting_fraction": (steady_rate / steady_period_rate) if steady_period_rate else None,
+          "chunks": chunks, "tested": tested,
           "models": sum(t["models"] for t in tested),
           "env_steps_total": sum(c["env_steps"] for c in chunks),
+          "env_periods_total": sum(c["env_periods"] for c in chunks),
           "grad_steps_total": sum(c["grad_steps"] for c in chunks)}
 
 
@@ -199,7 +218,7 @@ def main(argv=None) -> int:
     print(f"stable-baselines3 SAC ({sb3['device']}): {sb3['grad_steps_per_s']:,.0f} gradient steps/s", flush=True)
   del env, state
   if not args.skip_sweep:
-    sw = run_sweep_timed(out, sweep_args)
+    sw = run_sweep_timed(out, sweep_args, cfg.sac.num_envs)
     sw["peak_device_memory_gb"] = peak_memory_gb()
     result["sweep"] = sw
     write_json(out, "sweep_benchmark.json", result)
@@ -216,11 +235,14 @@ def main(argv=None) -> int:
     proj["peer_total_s_projection"] = peer_s + proj["peer_learner_s_projection"]
   if "sweep" in result and result["sweep"]["steady_env_steps_per_s"]:
     sw = result["sweep"]
-    eff = sw["steady_env_steps_per_s"] * per
+    # Effective physics: every simulated env period (policy steps and reset phases) at the steady rate.
+    eff = sw["steady_env_periods_per_s"] * per
     result["physics_fraction"] = eff / fe["floor_physics_steps_per_s"]
     result["effective_physics_steps_per_s"] = eff
-    # Env stepping share of training, estimated from the env step alone at the same batch.
-    env_share = sw["env_steps_total"] / fe["env_steps_per_s"]
+    # The same counting policy steps only: physics_fraction x acting_fraction.
+    result["policy_physics_fraction"] = sw["steady_env_steps_per_s"] * per / fe["floor_physics_steps_per_s"]
+    # Env stepping share of training, estimated from the env step alone at the same batch (it steps every env).
+    env_share = sw["env_periods_total"] / fe["env_steps_per_s"]
     sw["train_env_stepping_s_est"] = env_share
     sw["train_learner_s_est"] = max(sw["train_steady_s"] - env_share, 0.0)
     eval_rate = (sw["models"] * PAPER_TEST_EPISODES / sw["eval_s"]) if sw["eval_s"] else None
@@ -237,11 +259,13 @@ def main(argv=None) -> int:
   if "sweep" in result:
     sw = result["sweep"]
     for k in ("wall_s", "compile_s_est", "train_steady_s", "train_env_stepping_s_est", "train_learner_s_est",
-              "eval_s", "analysis_and_io_s", "steady_env_steps_per_s", "steady_grad_steps_per_s",
+              "eval_s", "analysis_and_io_s", "steady_env_steps_per_s", "steady_env_periods_per_s", "acting_fraction",
+              "steady_grad_steps_per_s",
               "peak_device_memory_gb", "models"):
       v = sw.get(k)
       print(f"| sweep {k} | {v:,.2f} |" if isinstance(v, float) else f"| sweep {k} | {v} |")
-  for k in ("physics_fraction", "effective_physics_steps_per_s", "peer_speedup_projection"):
+  for k in ("physics_fraction", "policy_physics_fraction", "effective_physics_steps_per_s",
+            "peer_speedup_projection"):
     if k in result:
       print(f"| {k} | {result[k]:,.3f} |")
   for k, v in proj.items():

@@ -37,6 +37,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -143,6 +144,8 @@ class TrainFns(NamedTuple):
     budget: policy steps per model, ``ceil(total_env_steps / num_envs) * num_envs``.
     networks: the brax SACNetworks.
     sac_cfg: the SACConfig these functions were built from.
+    iteration: ``iteration(train_state, env_params) -> (TrainState, EpisodeLog)``: one iteration (the body of
+      ``run_chunk``).
   """
 
   init: Callable[..., TrainState]
@@ -153,6 +156,7 @@ class TrainFns(NamedTuple):
   budget: int
   networks: sac_networks.SACNetworks
   sac_cfg: SACConfig
+  iteration: Callable[..., tuple[TrainState, EpisodeLog]]
 
 
 class BatchedTrainFns(NamedTuple):
@@ -161,7 +165,10 @@ class BatchedTrainFns(NamedTuple):
   Attributes:
     init: ``init(keys (M, 2), env_params=None) -> TrainState[M]``; ``env_params`` leaves carry a leading (M,) axis.
     run_chunk: ``run_chunk(train_state[M], num_iters, env_params=None) -> (TrainState[M], EpisodeLog[M, T])``; the
-      input train state is donated (its buffers are reused; do not touch it afterwards).
+      input train state is donated (its buffers are reused; do not touch it afterwards). It stops early, after the
+      first iteration at whose end every model (of a device) has spent its budget; the log rows of the iterations
+      not run are all zeros (no episode ends, nothing stored or counted), and ``TrainState.iteration`` counts only
+      the iterations run.
     train: ``train(keys (M, 2), env_params=None) -> (TrainState[M], EpisodeLog[M, T])``.
   """
 
@@ -401,7 +408,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     return run_chunk(init(key, env_params), total_iters, env_params)
 
   return TrainFns(init=init, run_chunk=run_chunk, train=train, policy_fn=policy_fn, total_iters=total_iters,
-                  budget=budget, networks=networks, sac_cfg=sac_cfg)
+                  budget=budget, networks=networks, sac_cfg=sac_cfg, iteration=iteration)
 
 
 def make_batched(fns: TrainFns, mesh: jax.sharding.Mesh | None = None) -> BatchedTrainFns:
@@ -422,8 +429,7 @@ def make_batched(fns: TrainFns, mesh: jax.sharding.Mesh | None = None) -> Batche
     return _per_device(jax.vmap(fns.init), mesh)(keys, env_params)
 
   def run_chunk(train_state, num_iters, env_params=None):
-    body = jax.vmap(lambda ts, p: fns.run_chunk(ts, num_iters, p))
-    return _per_device(body, mesh)(train_state, env_params)
+    return _per_device(functools.partial(_run_until_finished, fns, num_iters), mesh)(train_state, env_params)
 
   def train(keys, env_params=None):
     return _per_device(jax.vmap(fns.train), mesh)(keys, env_params)
@@ -433,6 +439,32 @@ def make_batched(fns: TrainFns, mesh: jax.sharding.Mesh | None = None) -> Batche
       run_chunk=jax.jit(run_chunk, static_argnums=1, donate_argnums=0),
       train=jax.jit(train),
   )
+
+
+def _run_until_finished(fns: TrainFns, num_iters: int, train_state: TrainState, env_params: PyTree
+                        ) -> tuple[TrainState, EpisodeLog]:
+  """Up to ``num_iters`` iterations of M vmapped models, stopping once every model has spent its budget.
+
+  Past its budget a model neither counts, stores, learns nor logs, so the iterations after the last model's budget
+  is spent would change nothing a run reports; a chunk that ends a group's training (where a few models lag behind
+  because more of their env periods went to resets) stops there instead of running to ``num_iters``. The log is
+  (M, num_iters, ...) as from a scan; the rows of iterations not run are zeros.
+  """
+  step = jax.vmap(fns.iteration)
+  row = jax.eval_shape(step, train_state, env_params)[1]
+  logs = jax.tree_util.tree_map(lambda s: jnp.zeros((num_iters,) + s.shape, s.dtype), row)
+
+  def cond(carry):
+    i, ts, _ = carry
+    return (i < num_iters) & ~jnp.all(finished(ts, fns.sac_cfg))
+
+  def body(carry):
+    i, ts, logs = carry
+    ts, log = step(ts, env_params)
+    return i + 1, ts, jax.tree_util.tree_map(lambda a, x: a.at[i].set(x), logs, log)
+
+  _, train_state, logs = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), train_state, logs))
+  return train_state, jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), logs)
 
 
 # ----------------------------------------------------------------------------------------------------------------

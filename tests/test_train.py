@@ -112,12 +112,24 @@ def test_sac_learns_toy_task(setup, run):
   logs = run["logs"]
   assert fns.budget == BUDGET and np.all(np.asarray(final.env_steps) == BUDGET)
   assert np.all(sum(np.asarray(l.policy_step).sum(axis=(1, 2)) for l in logs) == BUDGET)
-  assert np.all(np.asarray(final.iteration) == 2 * CHUNK)
   blocks = sum(np.asarray(l.learned).sum(axis=1) for l in logs)
   np.testing.assert_array_equal(np.asarray(final.grad_steps), blocks * CFG.grad_steps_per_iter)
   assert np.all((blocks >= BUDGET // CFG.num_envs - 10) & (blocks <= BUDGET // CFG.num_envs - 7)), blocks
-  # Budget spent before the last iteration: the tail neither stores nor learns.
-  assert not np.asarray(logs[1].stored)[:, -1].any() and not np.asarray(logs[1].learned)[:, -1].any()
+  # The second chunk stops after the iteration in which the last model spent its budget (before the cap of
+  # 2 * CHUNK); the rows of the iterations it did not run are zeros: nothing stepped, stored, learned or ended.
+  policy = np.concatenate([np.asarray(l.policy_step) for l in logs], axis=1)  # (M, 2 * CHUNK, E)
+  last = int(np.flatnonzero(policy.any(axis=(0, 2)))[-1]) + 1
+  assert CHUNK < last < 2 * CHUNK
+  assert np.all(np.asarray(final.iteration) == last)
+  tail = slice(last - CHUNK, None)
+  for field in (logs[1].active, logs[1].stored, logs[1].learned, logs[1].episode.done):
+    assert not np.asarray(field)[:, tail].any()
+  # A model that spent its budget before the others neither stores nor learns in the iterations that follow.
+  first = [int(np.flatnonzero(policy[k].any(axis=1))[-1]) + 1 for k in range(NUM_SEEDS)]
+  stored = np.concatenate([np.asarray(l.stored) for l in logs], axis=1)
+  learned = np.concatenate([np.asarray(l.learned) for l in logs], axis=1)
+  for k in range(NUM_SEEDS):
+    assert not stored[k, first[k]:].any() and not learned[k, first[k]:].any()
 
 
 def test_seed_alone_equals_seed_in_batch(setup, run):
