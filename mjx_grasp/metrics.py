@@ -298,7 +298,7 @@ def hull_primitive_count(num_contacts: int, num_edges: int = 4) -> dict[str, int
   Returns:
     ``points`` (= n m), ``triples`` (candidate facets of the triple searches, C(n m, 3)), ``flops_per_hull``
     (multiply-adds of their support evaluation, 3 per point and triple) and ``pairs`` (point pairs of the default
-    wrap search, the default on CPU, C(n m, 2), each tested against every point).
+    wrap search, C(n m, 2), each tested against every point).
   """
   p = int(num_contacts) * int(num_edges)
   t = p * (p - 1) * (p - 2) // 6
@@ -339,10 +339,10 @@ _SEARCH_CHUNK = None
 #: win. Read at trace time.
 _WRAP_CHUNK = None
 
-#: How a block's first minimum is found in the chunked search: "one_pass" (one variadic reduction over (value, key)
-#: pairs, so a GPU can fuse the candidates into it and never store them), "two_pass" (min of the values, then min of
-#: the keys where a value equals it: plain reductions, which XLA:CPU vectorizes, unlike variadic ones; 3 times faster
-#: there) or "auto" (two_pass on CPU, one_pass elsewhere). Same results. Read at trace time.
+#: How a block's first minimum is found in the chunked and wrap searches: "one_pass" (one variadic reduction over
+#: (value, key) pairs, so a GPU can fuse the candidates into it and never store them), "two_pass" (min of the values,
+#: then min of the keys where a value equals it: plain reductions, which XLA:CPU vectorizes, unlike variadic ones; 3
+#: times faster there) or "auto" (two_pass on CPU, one_pass elsewhere). Same results. Read at trace time.
 _SEARCH_REDUCE = "auto"
 
 
@@ -463,7 +463,7 @@ def _hull_margin(points: jax.Array, valid: jax.Array, search: _HullSearch) -> tu
   the origin gives a negative value; collinear points leave no triple. All three come out <= 0 (up to rounding),
   as qhull, which fails on such input (the original code then returns 0), would have it.
 
-  The wrap search (_search_wrap, the default on CPU) reaches the same r with C(N, 2) instead of C(N, 3) candidates: the
+  The wrap search (_search_wrap, the default) reaches the same r with C(N, 2) instead of C(N, 3) candidates: the
   supporting planes through the line of a point pair, among which are all facets, each an upper bound of r.
 
   Args:
