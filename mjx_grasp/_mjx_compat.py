@@ -2,6 +2,10 @@
 
 Everything else reads physics through public fields (qpos, xpos, sensordata, ...). When MJX changes its private
 layout, this file is the one to update.
+
+MuJoCo Warp data (``impl="warp"``) has fields that no vmap maps: the contact buffer and a few counters are shared by
+every world of a batched call. Any per-env operation on trees that hold such data (select, gather, slice) goes
+through ``map_batched``, which leaves the shared fields alone.
 """
 
 from __future__ import annotations
@@ -11,6 +15,94 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
+
+
+# MuJoCo Warp buffer overflows that make a world's physics wrong (contacts or constraint rows dropped). The solver's
+# iteration-limit bits are not among them: a fixed iteration count is the design.
+_BUFFER_OVERFLOW_BITS = (1 << 0) | (1 << 1) | (1 << 2) | (1 << 3) | (1 << 4) | (1 << 5) | (1 << 6) | (1 << 8)
+
+
+def _shared_fields() -> frozenset[str]:
+  from mujoco.mjx.warp import types as warp_types
+
+  return frozenset(warp_types.DATA_NON_VMAP)
+
+
+def _is_warp(d) -> bool:
+  return isinstance(d, mjx.Data) and d.impl == mjx.Impl.WARP
+
+
+def map_batched(fn, *trees):
+  """``jax.tree.map(fn, *trees)``, except on the fields of MuJoCo Warp data that every world shares (the contact
+  buffer, its counters): those come from the last tree unchanged. For MJX-JAX data and any other leaf, ``fn`` applies.
+
+  Use it for every per-env select, gather or slice of a tree that holds physics data.
+  """
+  from mujoco.mjx._src.types import tree_path_to_attr_str
+
+  def on_node(*nodes):
+    if not _is_warp(nodes[-1]):
+      return jax.tree_util.tree_map(fn, *nodes)
+    shared = _shared_fields()
+    return jax.tree_util.tree_map_with_path(
+        lambda path, *xs: xs[-1] if tree_path_to_attr_str(path) in shared else fn(*xs), *nodes)
+
+  return jax.tree_util.tree_map(on_node, *trees, is_leaf=lambda x: isinstance(x, mjx.Data))
+
+
+def where(mask: jax.Array, a, b):
+  """Per-env select of two trees (leaves with a leading env axis matching ``mask``, or ``mask`` a scalar inside a
+  vmap): True takes ``a``. Shared MuJoCo Warp fields come from ``b``."""
+
+  def sel(x, y):
+    m = jnp.reshape(mask, jnp.shape(mask) + (1,) * (jnp.ndim(x) - jnp.ndim(mask)))
+    return jnp.where(m, x, y)
+
+  return map_batched(sel, a, b)
+
+
+def quiet_solver_limits(mx: mjx.Model) -> mjx.Model:
+  """A Warp model that does not print a warning whenever the solver stops at its iteration limits (a fixed
+  iteration count is the design); buffer overflows still warn, and ``buffer_overflow`` flags them."""
+  if mx.impl != mjx.Impl.WARP:
+    return mx
+  bits = int(mx.opt._impl.warn_overflow) & ~((1 << 9) | (1 << 10))
+  return mx.tree_replace({"opt._impl.warn_overflow": bits})
+
+
+def buffer_overflow(d: mjx.Data) -> jax.Array:
+  """() bool per world: MuJoCo Warp dropped contacts or constraint rows of this world in the last step (its
+  buffers, sized by ``naconmax`` and ``njmax``, were too small); always False for MJX-JAX, whose sizes are static.
+
+  Besides the per-world flags, the shared contact counter is compared with the buffer size: when the worlds of one
+  call together need more contacts than the buffer holds, every world of the call is flagged.
+  """
+  if not _is_warp(d):
+    return jnp.bool_(False)
+  impl = d._impl
+  own = (impl.overflow & _BUFFER_OVERFLOW_BITS) != 0
+  total = jnp.any(jnp.asarray(impl.nacon) > impl.naconmax)
+  return own | total
+
+
+def warp_buffers(d: mjx.Data) -> dict[str, int]:
+  """Buffer sizes of MuJoCo Warp data: naconmax (contacts, all worlds) and njmax (constraint rows per world)."""
+  return {"naconmax": int(d._impl.naconmax), "njmax": int(d._impl.njmax)}
+
+
+def contact_count(d: mjx.Data) -> jax.Array:
+  """Contacts the last step generated: for Warp over all worlds of the call (shared counter), for MJX-JAX this
+  world's reserved contact slots."""
+  if _is_warp(d):
+    return jnp.asarray(d._impl.nacon).reshape(-1)[0]
+  return jnp.int32(d._impl.ncon)
+
+
+def constraint_rows(d: mjx.Data) -> jax.Array:
+  """Constraint rows of this world in the last step (Warp: nefc; MJX-JAX: the static efc size)."""
+  if _is_warp(d):
+    return jnp.asarray(d._impl.nefc).reshape(())
+  return jnp.int32(d._impl.nefc)
 
 
 def mesh_vertices(mx: mjx.Model, mesh_id: int) -> jax.Array | None:

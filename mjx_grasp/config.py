@@ -21,7 +21,13 @@ OBJECT_SAMPLINGS = ("episode", "slot")
 class SimConfig:
   """Physics settings (timestep study: docs/performance.md)."""
 
+  # "jax" (MJX-JAX: any device, differentiable), "warp" (MuJoCo Warp: a CUDA GPU, or slowly the CPU) or "auto" (the
+  # faster of the two for the scene's object type and batch size, from measured rates; docs/performance.md).
   impl: str = "jax"
+  # MuJoCo Warp buffer sizes: contacts per world (the shared contact buffer holds worlds x this) and constraint rows
+  # per world. A world that needs more is flagged as an overflow (EnvState.overflow), never silently truncated.
+  warp_contacts_per_world: int = 24
+  warp_constraints_per_world: int = 160
   timestep: float = 1.0 / 480.0
   iterations: int = 4
   ls_iterations: int = 6
@@ -153,6 +159,8 @@ def default_config(name: str = "eps_delta", reward: str = "eps_delta", sensing: 
 
 #: Numeric fields with a bounded range (inclusive).
 _RANGES: dict[str, tuple[float, float]] = {
+    "sim.warp_contacts_per_world": (1, 10_000),
+    "sim.warp_constraints_per_world": (1, 100_000),
     "env.close_tighten": (0.0, 3.55),
     "env.close_increment": (1e-3, 3.55),
 }

@@ -20,6 +20,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from mjx_grasp import _mjx_compat
 from mjx_grasp import cases as cases_lib
 from mjx_grasp import hand, metrics, rewards, sensing, stages
 from mjx_grasp import model as model_lib
@@ -68,7 +69,10 @@ class EnvState:
     episode_terms: (7,) sums of ``reward_terms`` over the episode's policy steps (per-episode logging).
     acting: () bool, the next step consumes the policy's action.
     done: () bool, the episode ended with the last step.
-    nonfinite: () bool, the physics state became non-finite (the episode ends, it is not scored).
+    nonfinite: () bool, the physics state became non-finite, or cannot be trusted because MuJoCo Warp's buffers
+      overflowed (``overflow``); the episode ends and is not scored.
+    overflow: () bool, MuJoCo Warp dropped contacts or constraint rows of this env in the episode's last step
+      (``sim.warp_contacts_per_world``, ``sim.warp_constraints_per_world`` or the scene's ``worlds`` too small).
     invalid: () bool, the object was knocked over on every retry (the episode ends, it is not scored).
     lift_success, hold_success: () bool.
     object_type: () int32, copy of case.object_type for logging.
@@ -101,6 +105,7 @@ class EnvState:
   lift_success: jax.Array
   hold_success: jax.Array
   object_type: jax.Array
+  overflow: jax.Array
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -210,7 +215,7 @@ class GraspEnv:
   uses_params: bool = True
 
   @classmethod
-  def create(cls, cfg: Config, object_type: str | None = None) -> "GraspEnv":
+  def create(cls, cfg: Config, object_type: str | None = None, worlds: int | None = None) -> "GraspEnv":
     """The env of ``cfg``.
 
     Args:
@@ -220,12 +225,14 @@ class GraspEnv:
         (``model.build``), so each physics step costs less, and ``reset_training`` draws cases of that type only.
         ``reset`` must then be given cases of that type (the motion of any other would be wrong: its shape would
         pass through the hand).
+      worlds: MuJoCo Warp only (``sim.impl``): the envs, over all models, that one batched call steps; it sizes the
+        shared contact buffer (``model.build``). Ignored by MJX-JAX.
     """
     substeps = TICK / cfg.sim.timestep
     if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
       allowed = ", ".join(f"1/{60 * n}" for n in (2, 4, 5, 6, 8, 10))
       raise ValueError(f"sim.timestep must divide the 1/60 s reward tick, e.g. {allowed}; got {cfg.sim.timestep}")
-    return cls(cfg=cfg, scene=model_lib.build(cfg.sim, object_type=object_type))
+    return cls(cfg=cfg, scene=model_lib.build(cfg.sim, object_type=object_type, worlds=worlds))
 
   @property
   def object_type(self) -> str | None:
@@ -258,7 +265,9 @@ class GraspEnv:
 
   def _initial_data(self, mx: mjx.Model, case: GraspCase, pose: jax.Array) -> mjx.Data:
     idx = self.scene.index
-    d = mjx.make_data(mx)
+    # Warp data comes from the scene's template: its buffers are sized for the batch, and Warp makes data only
+    # from a MuJoCo C model (outside any trace).
+    d = mjx.make_data(mx) if self.scene.warp_data is None else self.scene.warp_data
     qpos = d.qpos
     # Wrist joints: x, y, z, then yaw, pitch, roll (chain order); R = Rz(yaw) Ry(pitch) Rx(roll).
     qpos = qpos.at[idx.wrist_qpos].set(jnp.concatenate([pose[:3, 3], matrix_rpy(pose[:3, :3])[::-1]]))
@@ -289,7 +298,8 @@ class GraspEnv:
         reward_terms=jnp.zeros(len(rewards.TERM_NAMES)), episode_return=f(0.0),
         episode_terms=jnp.zeros(len(rewards.TERM_NAMES)), acting=jnp.bool_(False),
         done=jnp.bool_(False), nonfinite=jnp.bool_(False), invalid=jnp.bool_(False),
-        lift_success=jnp.bool_(False), hold_success=jnp.bool_(False), object_type=case.object_type, **phys)
+        lift_success=jnp.bool_(False), hold_success=jnp.bool_(False), object_type=case.object_type,
+        overflow=jnp.bool_(False), **phys)
 
   def reset_training(self, key: jax.Array, params: EnvParams | None = None) -> EnvState:
     """Reset with a fresh training case drawn from ``key``."""
@@ -439,10 +449,12 @@ class GraspEnv:
     case = jax.tree_util.tree_map(lambda a, b: jnp.where(retry, a, b), retry_case, state.case)
     re = self._physics_reset(k_retry, retry_case, state.retries + 1)
 
+    # Warp's flags are sticky until a reset: any dropped contact in the period's physics steps shows here.
+    overflow = _mjx_compat.buffer_overflow(d)
     nonfinite = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(obs)))
+    nonfinite = nonfinite | overflow
     obs = jnp.where(jnp.isfinite(obs), obs, 0.0)
-    pick = lambda new, old: jax.tree_util.tree_map(lambda x, y: jnp.where(retry, x, y), new, old)
-    data = pick(re["data"], d)
+    data = _mjx_compat.where(retry, re["data"], d)
     episode_over = done | give_up | nonfinite
     next_acting = ((stage == Stage.REFINE) | (stage == Stage.LIFT) | (stage == Stage.HOLD)) & ~episode_over
     reward = jnp.where(nonfinite, 0.0, reward)
@@ -462,4 +474,4 @@ class GraspEnv:
         episode_terms=state.episode_terms + jnp.where(policy_stage & ~nonfinite, terms, 0.0),
         acting=next_acting, done=episode_over,
         nonfinite=nonfinite, invalid=give_up, lift_success=lift_success & ~nonfinite,
-        hold_success=hold_success & ~nonfinite, object_type=case.object_type)
+        hold_success=hold_success & ~nonfinite, object_type=case.object_type, overflow=overflow)

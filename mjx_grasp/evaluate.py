@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_grasp import _mjx_compat
 from mjx_grasp.env import EnvParams, EnvState, GraspEnv
 from mjx_grasp.rewards import TERM_NAMES
 from mjx_grasp.types import OBJECT_TYPES, WRIST_CASES, GraspCase
@@ -36,7 +37,7 @@ def _episode_fns(env: GraspEnv, policy: PolicyFn):
     action = policy(policy_params, state.obs)
     nxt = env.step(state, action, env_params)
     # Freeze finished episodes so their outcome and length stay as they ended.
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(state.done, a, b), state, nxt)
+    return _mjx_compat.where(state.done, state, nxt)
 
   return reset, step
 
@@ -93,7 +94,7 @@ def outcomes(state: EnvState) -> dict[str, object]:
   instead of the whole physics state."""
   return {"case_id": state.case.case_id, "object_type": state.case.object_type, "wrist_case": state.case.wrist_case,
           "lift_success": state.lift_success, "hold_success": state.hold_success, "step_count": state.step_count,
-          "nonfinite": state.nonfinite, "invalid": state.invalid, "done": state.done, "retries": state.retries,
+          "nonfinite": state.nonfinite, "overflow": state.overflow, "invalid": state.invalid, "done": state.done, "retries": state.retries,
           "reward_terms": state.reward_terms}
 
 
@@ -108,6 +109,7 @@ def records(state: EnvState | dict) -> dict[str, np.ndarray]:
       "wrist_case": np.array(list(WRIST_CASES) + ["train"])[g(o["wrist_case"])],
       "lift_success": g(o["lift_success"]).astype(int), "hold_success": g(o["hold_success"]).astype(int),
       "episode_length": g(o["step_count"]), "nonfinite": g(o["nonfinite"]).astype(int),
+      "overflow": g(o.get("overflow", np.zeros_like(o["nonfinite"]))).astype(int),
       "invalid": g(o["invalid"]).astype(int), "finished": g(o["done"]).astype(int),
       "knocked_retries": g(o["retries"]),
   }

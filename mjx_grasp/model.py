@@ -106,7 +106,7 @@ def inactive_geoms(object_type: str) -> frozenset[str]:
 
 
 def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: SimConfig | None = None,
-                  pairs: str = "all") -> mujoco.MjModel:
+                  pairs: str = "all", impl: str = "jax") -> mujoco.MjModel:
   """The MuJoCo C model of the scene for one object (its shape active, the other two shrunk, mount placed).
 
   Args:
@@ -118,13 +118,22 @@ def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: 
     pairs: "all" keeps every ``<pair>`` of the scene (the model the batched MJX scene is built from); "object" keeps
       only the pairs that can touch for this object type (no pair with a geom of ``inactive_geoms``), which gives
       the same motion with fewer colliders.
+    impl: the scene as implementation ``impl`` ("jax" or "warp") collides it: MJX-JAX collides the cylinder as a
+      16-sided convex mesh prism, MuJoCo Warp as a primitive cylinder (see ``build``).
   """
   if pairs not in PAIR_SETS:
     raise ValueError(f"pairs must be one of {PAIR_SETS}, got {pairs!r}")
-  return _load(object_type, size, mass, sim, pairs_of=object_type if pairs == "object" else None)
+  if impl not in PHYSICS_IMPLS:
+    raise ValueError(f"impl must be one of {PHYSICS_IMPLS}, got {impl!r}")
+  return _load(object_type, size, mass, sim, pairs_of=object_type if pairs == "object" else None, impl=impl)
 
 
-def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: str | None) -> mujoco.MjModel:
+#: The MJX implementations a scene can be built for ("auto" in SimConfig.impl resolves to one of them).
+PHYSICS_IMPLS = ("jax", "warp")
+
+
+def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: str | None,
+          impl: str = "jax") -> mujoco.MjModel:
   """load_mj_model, keeping only the pairs that can touch for object type ``pairs_of`` (None: every pair)."""
   sim = sim or SimConfig()
   if size is None:
@@ -143,6 +152,14 @@ def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: 
   mesh = next(m for m in root.iter("mesh") if m.get("name") == "unit_cylinder")
   cyl_scale = (size[0], size[0], size[1]) if t == 1 else (tiny, tiny, tiny)
   mesh.set("scale", " ".join(map(repr, map(float, cyl_scale))))
+  if impl == "warp":
+    # A Warp model's mesh vertices are shared by every world, so no case could give the mesh its size; a primitive
+    # cylinder's size is per-world data (geom_size: radius, half-length).
+    cyl = geoms["object_cylinder"]
+    for attr in ("mesh",):
+      cyl.attrib.pop(attr, None)
+    cyl.set("type", "cylinder")
+    cyl.set("size", f"{cyl_scale[0]!r} {cyl_scale[2] / 2!r}")
   if t != 2:
     for name in hand.MOUNT_GEOMS:
       p = np.array(geoms[name].get("pos").split(), float)
@@ -262,33 +279,103 @@ class Scene:
   sim: SimConfig
   #: None: every object type's colliders; else the scene of that type alone (see ``build``).
   object_type: str | None = None
+  #: The implementation the scene runs on: "jax" or "warp" (``sim.impl`` resolved).
+  impl: str = "jax"
+  #: Warp only: the initial Data every reset starts from, its buffers sized for ``worlds`` worlds.
+  warp_data: mjx.Data | None = None
+  #: Warp only: the worlds (envs of all models) one batched physics call may hold.
+  worlds: int = 0
 
 
-def build(sim: SimConfig | None = None, object_type: str | None = None) -> Scene:
-  """Build the scene for the MJX implementation named in ``sim.impl`` ("jax" here; "warp" needs a CUDA GPU).
+#: Worlds a Warp scene is sized for when its builder does not say (``build``'s ``worlds``).
+DEFAULT_WARP_WORLDS = 8192
+
+
+def resolve_impl(sim: SimConfig, object_type: str | None = None, worlds: int | None = None) -> str:
+  """The implementation ``sim.impl`` names: "jax" or "warp"; "auto" picks the faster one from the package's table
+  of measured rates (``impl_table.json``, written by ``benchmarks/physics.py``) for this object type at the batch
+  size nearest ``worlds``, and "jax" without a CUDA GPU or without MuJoCo Warp."""
+  if sim.impl in PHYSICS_IMPLS:
+    return sim.impl
+  if sim.impl != "auto":
+    raise ValueError(f"sim.impl must be one of {PHYSICS_IMPLS + ('auto',)}, got {sim.impl!r}")
+  if jax.default_backend() != "gpu" or not warp_available():
+    return "jax"
+  return faster_impl(object_type, worlds or DEFAULT_WARP_WORLDS)
+
+
+def warp_available() -> bool:
+  """MuJoCo Warp (``warp-lang``, the ``warp`` extra) is installed."""
+  import importlib.util
+
+  return importlib.util.find_spec("warp") is not None
+
+
+def impl_table() -> dict:
+  """The measured physics rates behind ``sim.impl = "auto"``: ``{"rates": {object_type: {impl: {batch: steps/s}}},
+  "card": ..., "date": ...}``; object_type "all" is the scene of every object type."""
+  import json
+
+  path = importlib.resources.files("mjx_grasp.assets").joinpath("impl_table.json")
+  return json.loads(path.read_text()) if path.is_file() else {"rates": {}}
+
+
+def faster_impl(object_type: str | None, worlds: int) -> str:
+  """The implementation with the higher measured rate for ``object_type`` (None: every type) at the table's batch
+  size nearest ``worlds`` (log scale); "jax" when the table has no entry for both."""
+  rates = impl_table().get("rates", {}).get(object_type or "all", {})
+  if not all(i in rates and rates[i] for i in PHYSICS_IMPLS):
+    return "jax"
+  batches = sorted({int(b) for i in PHYSICS_IMPLS for b in rates[i]} & {int(b) for b in rates["jax"]}
+                   & {int(b) for b in rates["warp"]})
+  if not batches:
+    return "jax"
+  b = min(batches, key=lambda b: abs(np.log(b) - np.log(max(worlds, 1))))
+  return max(PHYSICS_IMPLS, key=lambda i: float(rates[i][str(b)]))
+
+
+def build(sim: SimConfig | None = None, object_type: str | None = None, worlds: int | None = None) -> Scene:
+  """Build the scene for the MJX implementation named in ``sim.impl``.
 
   Args:
     sim: timestep, solver and friction settings.
     object_type: None for the scene of every object type (each case chooses its shape). An object type gives the
       scene of that type alone: the same bodies, geoms and sensors, without the colliders of the shapes that cannot
       touch (``inactive_geoms``); fewer colliders per physics step, so only cases of that type may be applied.
+    worlds: Warp only: how many worlds (envs, over all models) one batched physics call holds. MuJoCo Warp keeps
+      the contacts of every world of a call in one buffer; it is sized ``worlds * sim.warp_contacts_per_world``.
+      A call with more worlds, or a world with more contacts or constraint rows than the buffers hold, is flagged
+      as an overflow by the env (``EnvState.overflow``), never silently truncated. None: ``DEFAULT_WARP_WORLDS``.
+
+  With ``impl = "warp"`` the cylinder is a primitive cylinder (MJX-JAX collides a 16-sided mesh prism, because it
+  has no cylinder-box collider; Warp's mesh vertices cannot take a per-world size).
   """
   sim = sim or SimConfig()
   if object_type is not None and object_type not in OBJECT_TYPES:
     raise ValueError(f"object_type must be None or one of {OBJECT_TYPES}, got {object_type!r}")
+  if worlds is not None and int(worlds) < 1:
+    raise ValueError(f"worlds must be a positive number of envs, got {worlds!r}")
+  impl = resolve_impl(sim, object_type, worlds)
+  if impl == "warp" and not warp_available():
+    raise ValueError("sim.impl = 'warp' needs MuJoCo Warp: pip install 'mjx_grasp[warp]' (and a CUDA GPU for speed)")
   # The sphere model carries the mount at its true place; apply_case lowers it for the other shapes.
-  m = _load("sphere", None, 0.25, sim, pairs_of=object_type)
-  impl = "jax" if sim.impl == "auto" else sim.impl
-  mx = mjx.put_model(m, impl=impl)
+  m = _load("sphere", None, 0.25, sim, pairs_of=object_type, impl=impl)
   idx = hand_index(m)
   if impl == "jax":
+    mx = mjx.put_model(m, impl="jax")
     # MJX collides the convex hull it built, whose vertex order need not match mesh_vert: scale that copy.
     vert = _mjx_compat.mesh_vertices(mx, idx.cylinder_mesh)
     if vert is not None:  # None in the scene of a box or sphere alone: the cylinder never collides there
       unit, mask = _unit_cylinder(np.asarray(vert, np.float64))
       idx = dataclasses.replace(idx, cyl_unit_vert=unit, cyl_axis_mask=mask)
     check_sensor_slots(m, idx, _mjx_compat.contacts_per_pair(m))
-  return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim, object_type=object_type)
+    return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim, object_type=object_type)
+  worlds = int(worlds or DEFAULT_WARP_WORLDS)
+  mx = _mjx_compat.quiet_solver_limits(mjx.put_model(m, impl="warp"))
+  data = mjx.make_data(m, impl="warp", naconmax=worlds * sim.warp_contacts_per_world,
+                       njmax=sim.warp_constraints_per_world)
+  return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim, object_type=object_type, impl="warp", warp_data=data,
+               worlds=worlds)
 
 
 def check_sensor_slots(m: mujoco.MjModel, idx: HandIndex, per_pair: dict[frozenset, int]) -> None:
@@ -320,25 +407,42 @@ def apply_case(scene: Scene, case: GraspCase) -> mjx.Model:
   geom_size = mx.geom_size
   geom_size = geom_size.at[idx.object_geoms[0]].set(box_half)
   geom_size = geom_size.at[idx.object_geoms[2]].set(jnp.array([1.0, 0.0, 0.0]) * sph_r)
-  # Cylinder: radial axes scale by r, the axis by the length (the unit mesh has length 1 along its axis).
-  mask = jnp.asarray(idx.cyl_axis_mask, jnp.float32)
-  cyl_scale = jnp.where(t == 1, mask * size[1] + (1 - mask) * size[0], tiny)
-  vert = jnp.asarray(idx.cyl_unit_vert, jnp.float32) * cyl_scale
+  warp = scene.impl == "warp"
+  if warp:
+    # A primitive cylinder: (radius, half-length).
+    cyl_r, cyl_half = jnp.where(t == 1, size[0], tiny), jnp.where(t == 1, size[1] / 2, tiny)
+    geom_size = geom_size.at[idx.object_geoms[1]].set(jnp.stack([cyl_r, cyl_half, jnp.float32(0.0)]))
+    cyl_extent = jnp.stack([cyl_r, cyl_r, cyl_half])
+    cyl_rbound = jnp.linalg.norm(cyl_extent[1:])
+  else:
+    # Cylinder: radial axes scale by r, the axis by the length (the unit mesh has length 1 along its axis).
+    mask = jnp.asarray(idx.cyl_axis_mask, jnp.float32)
+    cyl_scale = jnp.where(t == 1, mask * size[1] + (1 - mask) * size[0], tiny)
+    vert = jnp.asarray(idx.cyl_unit_vert, jnp.float32) * cyl_scale
+    cyl_extent = jnp.max(jnp.abs(vert), axis=0)
+    cyl_rbound = jnp.max(jnp.linalg.norm(vert, axis=1))
   rbound = mx.geom_rbound
   rbound = rbound.at[idx.object_geoms[0]].set(jnp.linalg.norm(box_half))
-  rbound = rbound.at[idx.object_geoms[1]].set(jnp.max(jnp.linalg.norm(vert, axis=1)))
+  rbound = rbound.at[idx.object_geoms[1]].set(cyl_rbound)
   rbound = rbound.at[idx.object_geoms[2]].set(sph_r)
+  # Local bounding boxes (centre 0, half extents): Warp's broadphase reads them.
+  half = jnp.stack([box_half, cyl_extent, jnp.full(3, sph_r)])
+  aabb = mx.geom_aabb
+  if aabb.ndim == 3:  # Warp: (ngeom, 2, 3) centre, half extents
+    aabb = aabb.at[idx.object_geoms, 0].set(0.0).at[idx.object_geoms, 1].set(half)
+  else:  # MJX-JAX: (ngeom, 6)
+    aabb = aabb.at[idx.object_geoms, :3].set(0.0).at[idx.object_geoms, 3:].set(half)
   mount_dz = jnp.where(t == 2, 0.0, -MOUNT_PARK_DEPTH)
   geom_pos = mx.geom_pos.at[idx.mount_geoms].set(
       jnp.asarray(idx.mount_pos, jnp.float32) + jnp.array([0.0, 0.0, 1.0]) * mount_dz)
   inertia = object_inertia(t, size, case.mass, scene.sim.inertia_scaling)
   mx = mx.replace(
-      geom_size=geom_size, geom_rbound=rbound, geom_pos=geom_pos,
+      geom_size=geom_size, geom_rbound=rbound, geom_pos=geom_pos, geom_aabb=aabb,
       body_mass=mx.body_mass.at[idx.object_body].set(case.mass),
       body_inertia=mx.body_inertia.at[idx.object_body].set(inertia),
   )
-  if scene.object_type not in (None, "cylinder"):
-    return mx  # the cylinder mesh takes part in no collision of this scene
+  if warp or scene.object_type not in (None, "cylinder"):
+    return mx  # no cylinder mesh in a Warp scene; in a box or sphere scene it takes part in no collision
   return _mjx_compat.with_mesh_vertices(mx, idx.cylinder_mesh, vert)
 
 

@@ -33,6 +33,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from mjx_grasp import _mjx_compat
+
 PyTree = Any
 
 
@@ -242,14 +244,10 @@ def where_envs(mask: jax.Array, a: PyTree, b: PyTree) -> PyTree:
     b: pytree like ``a``.
 
   Returns:
-    The selected pytree.
+    The selected pytree (the fields MuJoCo Warp data shares across worlds come from ``b``).
   """
 
-  def sel(x, y):
-    m = jnp.reshape(mask, mask.shape + (1,) * (jnp.ndim(x) - 1))
-    return jnp.where(m, x, y)
-
-  return jax.tree_util.tree_map(sel, a, b)
+  return _mjx_compat.where(mask, a, b)
 
 
 def _zero_where_not(mask: jax.Array, tree: PyTree) -> PyTree:
@@ -331,9 +329,9 @@ def step_envs(
     chosen = pending[order]
     fresh = reset_envs(env, key, max_resets, env_params)
 
-    def put(cur, new):
+    def put(new, cur):
       m = jnp.reshape(chosen, chosen.shape + (1,) * (jnp.ndim(cur) - 1))
       return cur.at[order].set(jnp.where(m, new, cur[order]))
 
-    next_states = jax.tree_util.tree_map(put, after, fresh)
+    next_states = _mjx_compat.map_batched(put, fresh, after)
   return next_states, transitions

@@ -31,7 +31,7 @@ def load_cases(path: str | None):
 
 
 def run_scripted(cfg: config_lib.Config, cases, seed: int = 0, progress: bool = True) -> dict[str, np.ndarray]:
-  env = GraspEnv.create(cfg)
+  env = GraspEnv.create(cfg, worlds=int(jax.numpy.shape(cases.mass)[0]))
   state = evaluate.run(env, cases, jax.random.PRNGKey(seed), progress=progress)
   return evaluate.records(state)
 
@@ -55,7 +55,10 @@ def summary_table(rows: dict[str, np.ndarray]) -> str:
       m = valid & (rows["object_type"] == obj) & ((rows["wrist_case"] == wc) if wc else True)
       cells.append(f"{100 * rows['hold_success'][m].mean():.0f}" if m.any() else "-")
     lines.append(f"| {obj} | " + " | ".join(cells) + " |")
-  lines.append(f"\nexcluded: {int((rows['nonfinite'] == 1).sum())} non-finite, "
+  overflow = int((rows["overflow"] == 1).sum()) if "overflow" in rows else 0
+  lines.append(f"\nexcluded: {int((rows['nonfinite'] == 1).sum())} non-finite"
+               + (f" ({overflow} of them MuJoCo Warp buffer overflows: raise sim.warp_contacts_per_world or "
+                  f"sim.warp_constraints_per_world)" if overflow else "") + ", "
                f"{int((rows['invalid'] == 1).sum())} knocked over on every retry; "
                f"{int((rows['knocked_retries'] > 0).sum())} cases needed a knocked-over retry")
   return "\n".join(lines)

@@ -401,12 +401,13 @@ class TrainingEnv:
     return self.env.step(state, action, params)
 
 
-def typed_envs(cfg: Config) -> tuple[Any, ...]:
-  """One GraspEnv per object type (OBJECT_TYPES order), each on the scene of its type alone."""
+def typed_envs(cfg: Config, worlds: int | None = None) -> tuple[Any, ...]:
+  """One GraspEnv per object type (OBJECT_TYPES order), each on the scene of its type alone (``worlds``: see
+  ``GraspEnv.create``)."""
   from mjx_grasp.env import GraspEnv
   from mjx_grasp.types import OBJECT_TYPES
 
-  return tuple(GraspEnv.create(cfg, object_type=t) for t in OBJECT_TYPES)
+  return tuple(GraspEnv.create(cfg, object_type=t, worlds=worlds) for t in OBJECT_TYPES)
 
 
 def training_env(env: Any, typed: Sequence[Any] | None = None) -> Any:
@@ -441,31 +442,49 @@ class Programs:
   typed: tuple[tuple[Any, Any], ...] | None = None
 
 
-_PROGRAMS: dict[tuple[Config, Any], Programs] = {}
+_PROGRAMS: dict[tuple[Any, ...], Programs] = {}
 
 
-def programs(cfg: Config, mesh: Any = None) -> Programs:
+def programs(cfg: Config, mesh: Any = None, num_models: int | None = None, num_cases: int | None = None) -> Programs:
   """Env and jitted functions for a group's static Config (over ``mesh``'s devices), built once per process.
 
   The jitted functions keep their compilations, so a second run with the same settings (a resume in the same
   process, or the tests) compiles nothing again.
+
+  Args:
+    num_models, num_cases: MuJoCo Warp only (``sim.impl``): models per device and test cases, which size the
+      contact buffers of the training envs (models x num_envs worlds) and of the test envs (models x cases worlds).
+      MJX-JAX ignores them and one set of programs serves every batch.
   """
-  if (cfg, mesh) not in _PROGRAMS:
+  from mjx_grasp import model as model_lib
+
+  warp = cfg.sim.impl != "jax"
+  if mesh is not None and model_lib.resolve_impl(cfg.sim, None, num_models) == "warp":
+    raise ValueError("sim.impl: MuJoCo Warp runs a sweep on one device here (its contact buffer is shared by all "
+                     "worlds of a call); pass --devices 1 or sim.impl=jax")
+  key = (cfg, mesh) + ((num_models, num_cases) if warp else ())
+  if key not in _PROGRAMS:
     from mjx_grasp import evaluate, train
     from mjx_grasp.env import GraspEnv
 
-    env = GraspEnv.create(cfg)
-    typed = typed_envs(cfg) if cfg.env.object_sampling == "slot" else None
+    def worlds(per_model):
+      return None if not warp or num_models is None or per_model is None else num_models * per_model
+
+    train_worlds, eval_worlds = worlds(cfg.sac.num_envs), worlds(num_cases)
+    env = GraspEnv.create(cfg, worlds=train_worlds)
+    typed = typed_envs(cfg, train_worlds) if cfg.env.object_sampling == "slot" else None
     fns = train.make_train(training_env(env, typed), cfg.sac)
 
     def policy(policy_params, obs):
       return fns.policy_fn(policy_params, obs)
 
     batched_eval = lambda e: evaluate.make_batched(e, policy, over_models=True, mesh=mesh)
-    _PROGRAMS[(cfg, mesh)] = Programs(
-        env=env, fns=fns, batched=train.make_batched(fns, mesh), eval_fns=batched_eval(env),
-        typed=None if typed is None else tuple((e, batched_eval(e)) for e in typed))
-  return _PROGRAMS[(cfg, mesh)]
+    test_env = env if not warp else GraspEnv.create(cfg, worlds=eval_worlds)
+    test_typed = typed if not warp or typed is None else typed_envs(cfg, eval_worlds)
+    _PROGRAMS[key] = Programs(
+        env=test_env, fns=fns, batched=train.make_batched(fns, mesh), eval_fns=batched_eval(test_env),
+        typed=None if test_typed is None else tuple((e, batched_eval(e)) for e in test_typed))
+  return _PROGRAMS[key]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -913,6 +932,8 @@ def write_analysis(run: RunDir, spec: SweepSpec, config_info: dict[str, Any], sa
       "n_rows": int(len(all_results["config"])),
       "fraction_knocked_retry": float(np.mean(retries > 0)) if len(retries) else 0.0,
       "fraction_nonfinite": float(np.mean(np.asarray(all_results["nonfinite"]).astype(bool))),
+      # Of them, MuJoCo Warp buffer overflows (sim.warp_contacts_per_world / warp_constraints_per_world too small).
+      "fraction_overflow": float(np.mean(np.asarray(all_results.get("overflow", np.zeros(n))).astype(bool))),
       "fraction_invalid": n_invalid / n,
       "fraction_unfinished": (float(np.mean(1 - np.asarray(all_results["finished"])))
                               if "finished" in all_results else 0.0),
@@ -927,6 +948,8 @@ def write_analysis(run: RunDir, spec: SweepSpec, config_info: dict[str, Any], sa
   info = dict(config_info)
   info["test cases needing a knocked-over retry"] = f"{100 * evaluation['fraction_knocked_retry']:.1f}%"
   info["test cases ending non-finite (excluded)"] = f"{100 * evaluation['fraction_nonfinite']:.1f}%"
+  if evaluation["fraction_overflow"]:
+    info["of them, MuJoCo Warp buffer overflows"] = f"{100 * evaluation['fraction_overflow']:.1f}%"
   info["test cases knocked over on every retry (invalid, excluded)"] = f"{100 * evaluation['fraction_invalid']:.1f}%"
   report.write_report(run.path, summary, figures, info)
   say(f"wrote {run.stats_path.name}, {len(figures)} figures and {run.report_path.name}")
@@ -1067,7 +1090,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       say(f"[{gi}/{len(groups)} {group.name}] already trained and tested; skipped")
       group_info[group.name] = {"chunks": latest[0], "skipped": True}
       continue
-    progs = programs(group.cfg, dev.mesh)
+    progs = programs(group.cfg, dev.mesh, num_models=dev.padded(group.num_models) // dev.count,
+                     num_cases=int(np.shape(cases.mass)[0]))
     keys = model_keys(spec.base_seed, group.model_seeds)
     params = group_params(group)
     pad = dev.padded(group.num_models) - group.num_models

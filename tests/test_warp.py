@@ -1,0 +1,168 @@
+"""MuJoCo Warp (``sim.impl = "warp"``) beside MJX-JAX: the same scene, the same env, MuJoCo C as the oracle.
+
+MuJoCo Warp also runs on the CPU (slowly, kernels compiled for it), so these tests run wherever ``warp-lang`` is
+installed (the ``warp`` extra); without it they skip. Tests that need a CUDA GPU skip without one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjx_grasp import _mjx_compat, evaluate, scripted, sensing
+from mjx_grasp import config as config_lib
+from mjx_grasp import env as env_lib
+from mjx_grasp import model as model_lib
+from mjx_grasp.config import SimConfig
+
+pytest.importorskip("warp", reason="MuJoCo Warp (warp-lang, the 'warp' extra) is not installed")
+
+WARP = SimConfig(impl="warp")
+BOX = ("box", (0.07, 0.065, 0.18), 0.3)
+CYL = ("cylinder", (0.04, 0.16, 0.0), 0.2)
+
+
+def test_warp_scene_cylinder_is_a_primitive_and_a_case_is_data():
+  scene = model_lib.build(WARP, worlds=4)
+  assert scene.impl == "warp" and scene.mjx_model.impl == mjx.Impl.WARP
+  idx = scene.index
+  g_cyl = idx.object_geoms[1]
+  assert scene.mj_model.geom_type[g_cyl] == mujoco.mjtGeom.mjGEOM_CYLINDER
+  assert _mjx_compat.warp_buffers(scene.warp_data) == {"naconmax": 4 * WARP.warp_contacts_per_world,
+                                                       "njmax": WARP.warp_constraints_per_world}
+  for object_type, size, mass in [BOX, CYL, ("sphere", (0.072, 0.0, 0.0), 0.3)]:
+    case = model_lib.case_from_object(object_type, size, mass)
+    mx = model_lib.apply_case(scene, case)
+    m = model_lib.load_mj_model(object_type, size, mass, sim=WARP, impl="warp")
+    b = idx.object_body
+    np.testing.assert_allclose(np.asarray(mx.body_mass)[b], m.body_mass[b], rtol=1e-6)
+    np.testing.assert_allclose(np.sort(np.asarray(mx.body_inertia)[b]), np.sort(m.body_inertia[b]), rtol=1e-5)
+    t = ("box", "cylinder", "sphere").index(object_type)
+    g = idx.object_geoms[t]
+    used = {"box": 3, "cylinder": 2, "sphere": 1}[object_type]
+    np.testing.assert_allclose(np.asarray(mx.geom_size)[g, :used], m.geom_size[g, :used], rtol=1e-6)
+    # MuJoCo C's compiled bounds of the active shape: Warp's broadphase reads them.
+    np.testing.assert_allclose(np.asarray(mx.geom_rbound)[g], m.geom_rbound[g], rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(mx.geom_aabb)[g].reshape(-1), m.geom_aabb[g], atol=1e-6)
+
+
+def test_sim_impl_choices_and_auto():
+  with pytest.raises(ValueError, match="sim.impl must be one of"):
+    config_lib.apply_overrides(config_lib.default_config(), ["sim.impl=cuda"])
+  with pytest.raises(ValueError, match="sim.warp_contacts_per_world"):
+    config_lib.apply_overrides(config_lib.default_config(), ["sim.warp_contacts_per_world=0"])
+  with pytest.raises(ValueError, match="impl must be one of"):
+    model_lib.load_mj_model("box", impl="cpp")
+  if jax.default_backend() != "gpu":
+    assert model_lib.resolve_impl(SimConfig(impl="auto"), "box", 1024) == "jax"  # Warp is fast only on a GPU
+
+
+def test_auto_picks_the_faster_measured_implementation(monkeypatch):
+  table = {"rates": {"box": {"jax": {"1024": 1.0, "8192": 5.0}, "warp": {"1024": 2.0, "8192": 4.0}},
+                     "all": {"jax": {"8192": 1.0}, "warp": {"8192": 3.0}}}}
+  monkeypatch.setattr(model_lib, "impl_table", lambda: table)
+  assert model_lib.faster_impl("box", 900) == "warp"
+  assert model_lib.faster_impl("box", 10_000) == "jax"
+  assert model_lib.faster_impl(None, 100) == "warp"
+  assert model_lib.faster_impl("sphere", 100) == "jax"  # nothing measured: the default
+
+
+def test_the_package_table_covers_every_scene_when_present():
+  table = model_lib.impl_table()
+  if not table.get("rates"):
+    pytest.skip("no measured table in the package")
+  for scene in ("all", "box", "cylinder", "sphere"):
+    rates = table["rates"].get(scene, {})
+    assert set(rates) == {"jax", "warp"}, scene
+    assert all(v > 0 for impl in rates.values() for v in impl.values())
+
+
+def _batched_data(n):
+  scene = model_lib.build(WARP, worlds=n)
+  return scene, jax.vmap(lambda q: scene.warp_data.replace(qpos=q))(
+      jnp.tile(scene.warp_data.qpos, (n, 1)) + jnp.arange(n, dtype=jnp.float32)[:, None])
+
+
+def test_per_env_select_and_slice_leave_the_shared_warp_buffers_alone():
+  scene, d = _batched_data(4)
+  naconmax = 4 * WARP.warp_contacts_per_world
+  assert d.qpos.shape == (4, scene.mj_model.nq)
+  assert d._impl.contact__pos.shape == (naconmax, 3)  # one buffer for all worlds
+  other = d.replace(qpos=-d.qpos)
+  mask = jnp.array([True, False, True, False])
+  out = _mjx_compat.where(mask, other, d)
+  np.testing.assert_array_equal(np.asarray(out.qpos[:, 0]), np.asarray(jnp.where(mask, -d.qpos[:, 0], d.qpos[:, 0])))
+  assert out._impl.contact__pos.shape == (naconmax, 3)
+  head = _mjx_compat.map_batched(lambda x: x[:2], d)
+  assert head.qpos.shape[0] == 2 and head._impl.contact__pos.shape == (naconmax, 3)
+  # Inside a vmap, the mask is a scalar per env.
+  inner = jax.vmap(lambda m, a, b: _mjx_compat.where(m, a, b))(mask, other, d)
+  np.testing.assert_array_equal(np.asarray(inner.qpos), np.asarray(out.qpos))
+
+
+def test_warp_matches_mujoco_c_closing_trajectory():
+  """MuJoCo C is the oracle: same model (the Warp scene), same controls, 0.5 s of closing on a box."""
+  object_type, size, mass = BOX
+  m = model_lib.load_mj_model(object_type, size, mass, sim=WARP, impl="warp")
+  case = model_lib.case_from_object(object_type, size, mass)
+  d = env_lib.mujoco_c_grasp(m, case, np.array([2.0, 2.0, 2.0]))
+  mujoco.mj_forward(m, d)
+  mx = mjx.put_model(m, impl="warp")
+  dx = mjx.put_data(m, d, impl="warp", naconmax=64, njmax=WARP.warp_constraints_per_world)
+  n = 240
+  run = jax.jit(lambda dx: jax.lax.scan(lambda c, _: (mjx.step(mx, c), None), dx, None, length=n)[0])
+  dx = run(dx)
+  for _ in range(n):
+    mujoco.mj_step(m, d)
+  idx = model_lib.hand_index(m)
+  fq = idx.finger_qpos.reshape(-1)
+  np.testing.assert_allclose(np.asarray(dx.qpos)[fq], d.qpos[fq], atol=0.02)
+  np.testing.assert_allclose(np.asarray(dx.qpos)[idx.wrist_qpos], d.qpos[idx.wrist_qpos], atol=2e-3)
+  assert d.qpos[idx.finger_qpos[:, 0]].min() > 0.5
+  assert not bool(_mjx_compat.buffer_overflow(dx))
+
+
+@pytest.fixture(scope="module")
+def scripted_runs(paper_cases_path):
+  """Scripted episodes of a few paper cases under both implementations, and under Warp with a contact buffer too
+  small for them."""
+  ts = scripted.load_cases(str(paper_cases_path))
+  rows = np.array([0, 9, 80, 89, 160, 169])  # box, cylinder, sphere; wrist cases A and B
+  cases = jax.tree_util.tree_map(lambda x: x[rows], ts)
+  out = {}
+  for name, sets in [("jax", ["sim.impl=jax"]), ("warp", ["sim.impl=warp"]),
+                     ("tiny", ["sim.impl=warp", "sim.warp_contacts_per_world=1"])]:
+    cfg = scripted.scripted_config(sets)
+    out[name] = scripted.run_scripted(cfg, cases, progress=False)
+  return out
+
+
+def test_scripted_outcomes_agree_with_mjx_jax(scripted_runs):
+  jx, wp = scripted_runs["jax"], scripted_runs["warp"]
+  assert wp["nonfinite"].sum() == 0 and wp["overflow"].sum() == 0
+  assert wp["finished"].all()
+  # Case A of the box and the cylinder is held under both; the whole small set agrees on at least 5 of 6.
+  assert (wp["hold_success"] == jx["hold_success"]).sum() >= 5
+  assert wp["lift_success"].sum() > 0
+
+
+def test_a_contact_buffer_overflow_is_flagged_never_scored(scripted_runs):
+  tiny = scripted_runs["tiny"]
+  assert tiny["overflow"].all()
+  assert tiny["nonfinite"].all()  # excluded from every success rate
+  assert tiny["hold_success"].sum() == 0 and tiny["lift_success"].sum() == 0
+  assert "MuJoCo Warp buffer overflows" in scripted.summary_table(tiny)
+
+
+@pytest.mark.skipif(jax.default_backend() != "gpu", reason="needs a CUDA GPU")
+def test_auto_uses_the_table_on_a_gpu():
+  table = model_lib.impl_table()
+  if not table.get("rates"):
+    pytest.skip("no measured table in the package")
+  assert model_lib.resolve_impl(SimConfig(impl="auto"), "box", 8192) == model_lib.faster_impl("box", 8192)
