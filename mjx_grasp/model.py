@@ -159,7 +159,7 @@ def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: 
     for attr in ("mesh",):
       cyl.attrib.pop(attr, None)
     cyl.set("type", "cylinder")
-    cyl.set("size", f"{cyl_scale[0]!r} {cyl_scale[2] / 2!r}")
+    cyl.set("size", f"{float(cyl_scale[0])!r} {float(cyl_scale[2]) / 2!r}")
   if t != 2:
     for name in hand.MOUNT_GEOMS:
       p = np.array(geoms[name].get("pos").split(), float)

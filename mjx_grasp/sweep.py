@@ -440,6 +440,8 @@ class Programs:
   batched: Any
   eval_fns: Any
   typed: tuple[tuple[Any, Any], ...] | None = None
+  #: The physics implementation of the training envs and of the test envs (``sim.impl`` resolved per scene).
+  impls: str = "jax"
 
 
 _PROGRAMS: dict[tuple[Any, ...], Programs] = {}
@@ -481,9 +483,13 @@ def programs(cfg: Config, mesh: Any = None, num_models: int | None = None, num_c
     batched_eval = lambda e: evaluate.make_batched(e, policy, over_models=True, mesh=mesh)
     test_env = env if not warp else GraspEnv.create(cfg, worlds=eval_worlds)
     test_typed = typed if not warp or typed is None else typed_envs(cfg, eval_worlds)
+    names = {"jax": "MJX-JAX", "warp": "MuJoCo Warp"}
+    scenes = [env] + list(typed or []) + [test_env] + list(test_typed or [])
+    used = sorted({names[e.scene.impl] for e in scenes})
     _PROGRAMS[key] = Programs(
         env=test_env, fns=fns, batched=train.make_batched(fns, mesh), eval_fns=batched_eval(test_env),
-        typed=None if test_typed is None else tuple((e, batched_eval(e)) for e in test_typed))
+        typed=None if test_typed is None else tuple((e, batched_eval(e)) for e in test_typed),
+        impls=" + ".join(used))
   return _PROGRAMS[key]
 
 
@@ -1096,7 +1102,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     params = group_params(group)
     pad = dev.padded(group.num_models) - group.num_models
     say(f"[{gi}/{len(groups)} {group.name}] {group.num_models} models ({len(group.configs)} configuration(s) x "
-        f"{len(group.seeds)} seeds), obs size {progs.env.observation_size}"
+        f"{len(group.seeds)} seeds), obs size {progs.env.observation_size}, physics {progs.impls}"
         + (f", on {dev.count} devices" if dev.count > 1 else "")
         + (f" (+{pad} padding copies of the last model, never reported)" if pad else ""))
     ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups), say=say,
@@ -1106,6 +1112,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     if writer:
       order = list(TEST_KEY_COLUMNS) + [c for c in cols if c not in TEST_KEY_COLUMNS]
       results_lib.write_columns(test_path, cols, order)
+    info["physics"] = progs.impls
     group_info[group.name] = info
 
   _barrier("mjx_grasp.sweep.tested")
@@ -1139,6 +1146,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       config_info[f"{name}: models that hit the iteration cap"] = ", ".join(info["unfinished_models"])
     if info.get("env_steps_per_s"):
       config_info[f"{name}: training env steps/s (all models)"] = f"{info['env_steps_per_s']:,.0f}"
+    if info.get("physics"):
+      config_info[f"{name}: physics"] = info["physics"]
   write_analysis(run, spec, config_info, say)
   run.mark_finished({"groups": group_info, "test_rows": n_test, "train_episodes": n_train,
                     "devices": dev.describe()})

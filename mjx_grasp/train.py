@@ -57,7 +57,7 @@ from brax.training.agents.sac import networks as sac_networks
 from flax import linen
 from flax import struct
 
-from mjx_grasp import rollout
+from mjx_grasp import _mjx_compat, rollout
 from mjx_grasp.config import SACConfig
 from mjx_grasp.types import OBJECT_TYPES
 
@@ -517,7 +517,8 @@ def pad_models(tree: PyTree, size: int) -> PyTree:
       raise ValueError(f"pad_models: {x.shape[0]} models do not fit {size}")
     return x if extra == 0 else np.concatenate([x, np.repeat(x[-1:], extra, axis=0)], axis=0)
 
-  return jax.tree_util.tree_map(pad, tree)
+  # MuJoCo Warp's shared buffers have no model axis: they stay as they are.
+  return _mjx_compat.map_batched(pad, tree)
 
 
 def _place(x: np.ndarray, sharding: jax.sharding.Sharding) -> jax.Array:
@@ -553,7 +554,7 @@ def gather_models(tree: PyTree, num_models: int | None = None) -> PyTree:
   host = jax.tree_util.tree_map(np.asarray, host)
   if num_models is None:
     return host
-  return jax.tree_util.tree_map(lambda x: x[:num_models], host)
+  return _mjx_compat.map_batched(lambda x: x[:num_models], host)
 
 
 # ----------------------------------------------------------------------------------------------------------------
