@@ -322,8 +322,10 @@ def impl_table() -> dict:
 
 def faster_impl(object_type: str | None, worlds: int) -> str:
   """The implementation with the higher measured rate for ``object_type`` (None: every type) at the table's batch
-  size nearest ``worlds`` (log scale); "jax" when the table has no entry for both."""
-  rates = impl_table().get("rates", {}).get(object_type or "all", {})
+  size nearest ``worlds`` (log scale). A scene of one type the table does not list takes the rates of the scene of
+  every type (the same shapes, more colliders); "jax" when neither is measured for both implementations."""
+  table = impl_table().get("rates", {})
+  rates = table.get(object_type or "all") or table.get("all", {})
   if not all(i in rates and rates[i] for i in PHYSICS_IMPLS):
     return "jax"
   batches = sorted({int(b) for i in PHYSICS_IMPLS for b in rates[i]} & {int(b) for b in rates["jax"]}

@@ -70,17 +70,21 @@ def test_auto_picks_the_faster_measured_implementation(monkeypatch):
   assert model_lib.faster_impl("box", 900) == "warp"
   assert model_lib.faster_impl("box", 10_000) == "jax"
   assert model_lib.faster_impl(None, 100) == "warp"
+  assert model_lib.faster_impl("sphere", 100) == "warp"  # not measured alone: the scene of every type decides
+  monkeypatch.setattr(model_lib, "impl_table", lambda: {"rates": {}})
   assert model_lib.faster_impl("sphere", 100) == "jax"  # nothing measured: the default
 
 
-def test_the_package_table_covers_every_scene_when_present():
+def test_the_package_table_is_well_formed_when_present():
   table = model_lib.impl_table()
   if not table.get("rates"):
     pytest.skip("no measured table in the package")
-  for scene in ("all", "box", "cylinder", "sphere"):
-    rates = table["rates"].get(scene, {})
+  assert "all" in table["rates"] and table.get("card")
+  for scene, rates in table["rates"].items():
+    assert scene in ("all",) + tuple(model_lib.OBJECT_TYPES), scene
     assert set(rates) == {"jax", "warp"}, scene
-    assert all(v > 0 for impl in rates.values() for v in impl.values())
+    assert all(float(v) > 0 and int(b) > 0 for impl in rates.values() for b, v in impl.items())
+  assert model_lib.faster_impl("box", 8192) in model_lib.PHYSICS_IMPLS
 
 
 def _batched_data(n):
