@@ -90,21 +90,6 @@ def warp_buffers(d: mjx.Data) -> dict[str, int]:
   return {"naconmax": int(d._impl.naconmax), "njmax": int(d._impl.njmax)}
 
 
-def contact_count(d: mjx.Data) -> jax.Array:
-  """Contacts the last step generated: for Warp over all worlds of the call (shared counter), for MJX-JAX this
-  world's reserved contact slots."""
-  if _is_warp(d):
-    return jnp.asarray(d._impl.nacon).reshape(-1)[0]
-  return jnp.int32(d._impl.ncon)
-
-
-def constraint_rows(d: mjx.Data) -> jax.Array:
-  """Constraint rows of this world in the last step (Warp: nefc; MJX-JAX: the static efc size)."""
-  if _is_warp(d):
-    return jnp.asarray(d._impl.nefc).reshape(())
-  return jnp.int32(d._impl.nefc)
-
-
 def mesh_vertices(mx: mjx.Model, mesh_id: int) -> jax.Array | None:
   """Convex-hull vertices (nvert, 3) of mesh ``mesh_id`` in its geom frame, as MJX collides them (None when no
   collision pair uses the mesh: MJX then builds no convex hull for it)."""

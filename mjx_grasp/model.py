@@ -156,8 +156,7 @@ def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: 
     # A Warp model's mesh vertices are shared by every world, so no case could give the mesh its size; a primitive
     # cylinder's size is per-world data (geom_size: radius, half-length).
     cyl = geoms["object_cylinder"]
-    for attr in ("mesh",):
-      cyl.attrib.pop(attr, None)
+    cyl.attrib.pop("mesh", None)
     cyl.set("type", "cylinder")
     cyl.set("size", f"{float(cyl_scale[0])!r} {float(cyl_scale[2]) / 2!r}")
   if t != 2:
@@ -281,10 +280,8 @@ class Scene:
   object_type: str | None = None
   #: The implementation the scene runs on: "jax" or "warp" (``sim.impl`` resolved).
   impl: str = "jax"
-  #: Warp only: the initial Data every reset starts from, its buffers sized for ``worlds`` worlds.
+  #: Warp only: the initial Data every reset starts from, its buffers sized for the worlds of ``build``.
   warp_data: mjx.Data | None = None
-  #: Warp only: the worlds (envs of all models) one batched physics call may hold.
-  worlds: int = 0
 
 
 #: Worlds a Warp scene is sized for when its builder does not say (``build``'s ``worlds``).
@@ -328,8 +325,7 @@ def faster_impl(object_type: str | None, worlds: int) -> str:
   rates = table.get(object_type or "all") or table.get("all", {})
   if not all(i in rates and rates[i] for i in PHYSICS_IMPLS):
     return "jax"
-  batches = sorted({int(b) for i in PHYSICS_IMPLS for b in rates[i]} & {int(b) for b in rates["jax"]}
-                   & {int(b) for b in rates["warp"]})
+  batches = sorted({int(b) for b in rates["jax"]} & {int(b) for b in rates["warp"]})
   if not batches:
     return "jax"
   b = min(batches, key=lambda b: abs(np.log(b) - np.log(max(worlds, 1))))
@@ -376,8 +372,7 @@ def build(sim: SimConfig | None = None, object_type: str | None = None, worlds: 
   mx = _mjx_compat.quiet_solver_limits(mjx.put_model(m, impl="warp"))
   data = mjx.make_data(m, impl="warp", naconmax=worlds * sim.warp_contacts_per_world,
                        njmax=sim.warp_constraints_per_world)
-  return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim, object_type=object_type, impl="warp", warp_data=data,
-               worlds=worlds)
+  return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim, object_type=object_type, impl="warp", warp_data=data)
 
 
 def check_sensor_slots(m: mujoco.MjModel, idx: HandIndex, per_pair: dict[frozenset, int]) -> None:
