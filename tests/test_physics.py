@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import sys
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -13,6 +16,9 @@ from mjx_grasp import env as env_lib
 from mjx_grasp import _mjx_compat, sensing
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import SimConfig
+
+sys.path.insert(0, os.path.dirname(__file__))
+import physics_checks  # noqa: E402
 
 SIM = SimConfig()
 BOX = ("box", (0.07, 0.065, 0.18), 0.3)
@@ -79,22 +85,7 @@ def test_mjx_matches_mujoco_c_closing_trajectory():
   """Same model, same controls: finger and wrist joints after 0.5 s of closing agree with MuJoCo C."""
   object_type, size, mass = BOX
   m = model_lib.load_mj_model(object_type, size, mass, sim=SIM)
-  case = model_lib.case_from_object(object_type, size, mass)
-  d = env_lib.mujoco_c_grasp(m, case, np.array([2.0, 2.0, 2.0]))
-  mujoco.mj_forward(m, d)
-  mx = mjx.put_model(m)
-  dx = mjx.put_data(m, d)
-  n = 240
-  run = jax.jit(lambda dx: jax.lax.scan(lambda c, _: (mjx.step(mx, c), None), dx, None, length=n)[0])
-  dx = run(dx)
-  for _ in range(n):
-    mujoco.mj_step(m, d)
-  idx = model_lib.hand_index(m)
-  fq = idx.finger_qpos.reshape(-1)
-  np.testing.assert_allclose(np.asarray(dx.qpos)[fq], d.qpos[fq], atol=0.02)
-  np.testing.assert_allclose(np.asarray(dx.qpos)[idx.wrist_qpos], d.qpos[idx.wrist_qpos], atol=2e-3)
-  # The fingers really moved (the comparison is not between two resting hands).
-  assert d.qpos[idx.finger_qpos[:, 0]].min() > 0.5
+  physics_checks.closing_matches_mujoco_c(m, model_lib.case_from_object(object_type, size, mass), "jax")
 
 
 def test_apply_case_equals_compiled_case_model():

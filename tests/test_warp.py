@@ -6,7 +6,8 @@ installed (the ``warp`` extra); without it they skip. Tests that need a CUDA GPU
 
 from __future__ import annotations
 
-import dataclasses
+import os
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -15,11 +16,13 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjx_grasp import _mjx_compat, evaluate, scripted, sensing
+from mjx_grasp import _mjx_compat, scripted
 from mjx_grasp import config as config_lib
-from mjx_grasp import env as env_lib
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import SimConfig
+
+sys.path.insert(0, os.path.dirname(__file__))
+import physics_checks  # noqa: E402
 
 pytest.importorskip("warp", reason="MuJoCo Warp (warp-lang, the 'warp' extra) is not installed")
 
@@ -115,20 +118,7 @@ def test_warp_matches_mujoco_c_closing_trajectory():
   object_type, size, mass = BOX
   m = model_lib.load_mj_model(object_type, size, mass, sim=WARP, impl="warp")
   case = model_lib.case_from_object(object_type, size, mass)
-  d = env_lib.mujoco_c_grasp(m, case, np.array([2.0, 2.0, 2.0]))
-  mujoco.mj_forward(m, d)
-  mx = mjx.put_model(m, impl="warp")
-  dx = mjx.put_data(m, d, impl="warp", naconmax=64, njmax=WARP.warp_constraints_per_world)
-  n = 240
-  run = jax.jit(lambda dx: jax.lax.scan(lambda c, _: (mjx.step(mx, c), None), dx, None, length=n)[0])
-  dx = run(dx)
-  for _ in range(n):
-    mujoco.mj_step(m, d)
-  idx = model_lib.hand_index(m)
-  fq = idx.finger_qpos.reshape(-1)
-  np.testing.assert_allclose(np.asarray(dx.qpos)[fq], d.qpos[fq], atol=0.02)
-  np.testing.assert_allclose(np.asarray(dx.qpos)[idx.wrist_qpos], d.qpos[idx.wrist_qpos], atol=2e-3)
-  assert d.qpos[idx.finger_qpos[:, 0]].min() > 0.5
+  dx = physics_checks.closing_matches_mujoco_c(m, case, "warp", naconmax=64, njmax=WARP.warp_constraints_per_world)
   assert not bool(_mjx_compat.buffer_overflow(dx))
 
 
