@@ -184,7 +184,7 @@ def main(argv=None) -> int:
   spec = sweep_lib.spec_from_args(sargs)
   cfgs = {c: sweep_lib.build_config(c, spec.overrides) for c in spec.configs}
   cfg = cfgs[spec.configs[0]]
-  groups = sweep_lib.make_groups(cfgs, spec.seeds)
+  groups = sweep_lib.make_groups(cfgs, spec.seeds, spec.shared_sensing)
   batch = max(g.num_models for g in groups) * cfg.sac.num_envs
   result: dict = {"info": info}
   # Floor and peers first, each written at once, so a sweep cut short still leaves them.

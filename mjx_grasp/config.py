@@ -68,6 +68,11 @@ class SensingConfig:
   normals: bool | None = None
   force_noise_std: float = 0.0  # N, Gaussian noise added to force channels
   position_quantization: float = 0.0  # m, grid of contact positions (0 = exact)
+  # Sensing frameworks whose observations one padded layout holds (empty: the observation of ``framework`` alone).
+  # Set, the observation has the blocks of the union of their channels, each model's framework is the per-model
+  # ``EnvParams.sensing_framework`` (default ``framework``, which must be one of them) and the channels it lacks read
+  # 0, so configurations of different sensing share one compiled program (sensing.Layout).
+  layout_frameworks: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,6 +162,11 @@ def default_config(name: str = "eps_delta", reward: str = "eps_delta", sensing: 
   return apply_overrides(cfg, [f"env.reward.framework={reward}", f"env.sensing.framework={sensing}"])
 
 
+#: Tuple fields whose every entry must be one of the choices (no entry twice).
+_TUPLE_CHOICES = {
+    "env.sensing.layout_frameworks": SENSING_FRAMEWORKS,
+}
+
 #: Numeric fields with a bounded range (inclusive).
 _RANGES: dict[str, tuple[float, float]] = {
     "sim.warp_contacts_per_world": (1, 10_000),
@@ -172,6 +182,15 @@ def validate(cfg: Config) -> Config:
     value = get_field(cfg, key)
     if value not in choices:
       raise ValueError(f"{key} must be one of {choices}, got {value!r}")
+  for key, choices in _TUPLE_CHOICES.items():
+    value = tuple(get_field(cfg, key))
+    bad = [v for v in value if v not in choices]
+    if bad or len(set(value)) != len(value):
+      raise ValueError(f"{key} must hold distinct values from {choices}, got {value!r}")
+  layout = cfg.env.sensing.layout_frameworks
+  if layout and cfg.env.sensing.framework not in layout:
+    raise ValueError(f"env.sensing.layout_frameworks must be empty or hold env.sensing.framework "
+                     f"({cfg.env.sensing.framework!r}), got {tuple(layout)!r}")
   for key, (lo, hi) in _RANGES.items():
     value = get_field(cfg, key)
     if not lo <= value <= hi:
@@ -196,7 +215,9 @@ def _parse(value: str, annotation: Any, key: str) -> Any:
   if "bool" in str(hint) and text.lower() in ("true", "false", "none"):
     return None if text.lower() == "none" else text.lower() == "true"
   if "tuple" in str(hint):
-    parts = [p for p in text.strip("()[]").split(",") if p.strip()]
+    parts = [p.strip() for p in text.strip("()[]").split(",") if p.strip()]
+    if "str" in str(hint):
+      return tuple(p.strip("'\"") for p in parts)
     return tuple(int(p) for p in parts)
   if hint in (int, "int"):
     return int(text)

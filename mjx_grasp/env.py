@@ -25,7 +25,7 @@ from mjx_grasp import cases as cases_lib
 from mjx_grasp import hand, metrics, rewards, sensing, stages
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import Config
-from mjx_grasp.types import OBJECT_TYPES, Contacts, GraspCase, Stage
+from mjx_grasp.types import OBJECT_TYPES, SENSING_FRAMEWORKS, Contacts, GraspCase, Stage
 
 TICK = 1.0 / 60.0
 TICKS_PER_STEP = 20
@@ -40,6 +40,9 @@ class EnvParams:
   """Per-model data that may differ inside one vmapped batch (configurations sharing shapes)."""
 
   reward_framework: jax.Array  # () int32 index into REWARD_FRAMEWORKS
+  # () int32 index into SENSING_FRAMEWORKS; it selects the observation only in a padded layout
+  # (``env.sensing.layout_frameworks``), where it must be one of the layout's frameworks.
+  sensing_framework: jax.Array
 
 
 @struct.dataclass
@@ -245,8 +248,27 @@ class GraspEnv:
     return sensing.channels(self.cfg.env.sensing)
 
   @property
+  def layout(self) -> sensing.Layout | None:
+    """The padded observation layout of ``env.sensing.layout_frameworks``, or None (``channels`` alone)."""
+    return sensing.layout(self.cfg.env.sensing)
+
+  @property
   def observation_size(self) -> int:
-    return self.channels.obs_size
+    layout = self.layout
+    return self.channels.obs_size if layout is None else layout.obs_size
+
+  @property
+  def observation_maps(self) -> tuple[np.ndarray, ...] | None:
+    """In a padded layout, for each of its frameworks the positions of that framework's unpadded observation in the
+    padded one (``sensing.Layout.index_map``); None otherwise. ``train.make_train`` initializes a model's networks
+    as those of its unpadded observation from them."""
+    layout = self.layout
+    return None if layout is None else tuple(layout.index_map(f) for f in layout.frameworks)
+
+  def observation_variant(self, params: EnvParams | None) -> jax.Array:
+    """() int32: which of ``observation_maps`` the model of ``params`` (None: the defaults) observes (traced)."""
+    params = self.default_params() if params is None else params
+    return self.layout.variant(params.sensing_framework)
 
   @property
   def action_size(self) -> int:
@@ -257,7 +279,25 @@ class GraspEnv:
     return int(round(TICK / self.cfg.sim.timestep))
 
   def default_params(self) -> EnvParams:
-    return EnvParams(reward_framework=jnp.int32(rewards.framework_index(self.cfg.env.reward.framework)))
+    return self.make_params()
+
+  def make_params(self, reward: str | None = None, sensing_framework: str | None = None) -> EnvParams:
+    """EnvParams of one model: a reward and a sensing framework by name (default: the config's).
+
+    Raises:
+      ValueError: an unknown reward framework, or a sensing framework that the observation cannot hold (outside
+        ``env.sensing.layout_frameworks``, or other than ``env.sensing.framework`` when that is empty).
+    """
+    s_cfg = self.cfg.env.sensing
+    sensing_framework = s_cfg.framework if sensing_framework is None else sensing_framework
+    if self.layout is not None:
+      self.layout.channels_of(sensing_framework)
+    elif sensing_framework != s_cfg.framework:
+      raise ValueError(f"sensing framework {sensing_framework!r} needs a padded observation: this env observes "
+                       f"{s_cfg.framework!r} alone (env.sensing.layout_frameworks is empty)")
+    return EnvParams(
+        reward_framework=jnp.int32(rewards.framework_index(reward or self.cfg.env.reward.framework)),
+        sensing_framework=jnp.int32(SENSING_FRAMEWORKS.index(sensing_framework)))
 
   # -- physics helpers -------------------------------------------------------------------------------------------
   def _ctrl(self, pose: jax.Array, motor: jax.Array) -> jax.Array:
@@ -403,7 +443,11 @@ class GraspEnv:
     fq = d.qpos[idx.finger_qpos]
     joints = sensing.joint_features(fq, d.qpos[idx.preshape_qpos])
     key, k_noise, k_retry = jax.random.split(state.key, 3)
-    obs = sensing.observation(self.channels, joints, c_shell, k_noise)
+    layout = self.layout
+    if layout is None:
+      obs = sensing.observation(self.channels, joints, c_shell, k_noise)
+    else:
+      obs = layout.observation(params.sensing_framework, joints, c_shell, k_noise)
 
     # Reward: mean of the samples; beta's terminal bonus below.
     terms = carry["terms_sum"] / n_sampled

@@ -251,7 +251,9 @@ def open_run(run_dir: str | os.PathLike) -> RunInfo:
       base_seed=int(record.get("base_seed", 0)), overrides=tuple(record.get("overrides", ())),
       cases=None if source.startswith("generated") or not source else source,
       test_objects=cases_info.get("objects_per_type"), test_cases=cases_info.get("num_cases"),
-      preset=record.get("preset", "paper"))
+      preset=record.get("preset", "paper"),
+      # A run recorded before sensing frameworks shared groups had one group per sensing framework.
+      sensing_groups=record.get("sensing_groups", "separate"))
   try:
     cases, info = sweep.load_test_cases(spec)
   except (OSError, ValueError) as e:
@@ -516,6 +518,7 @@ def _program(cfg, policy_fn: Callable) -> _Program:
 class _Model:
   cfg: Any
   reward: str
+  sensing: str
   policy_fn: Callable
   policy_params: Any
   key: Any
@@ -528,7 +531,7 @@ def _group_of(info: RunInfo, config: str):
     cfgs = {n: sweep.build_config(n, info.spec.overrides) for n in info.configs}
   except ValueError as e:
     raise UserError(f"cannot rebuild the configurations of {info.run.path}: {e}") from e
-  return cfgs, next(g for g in sweep.make_groups(cfgs, info.seeds) if config in g.configs)
+  return cfgs, next(g for g in sweep.make_groups(cfgs, info.seeds, info.spec.shared_sensing) if config in g.configs)
 
 
 def check_checkpoints(info: RunInfo, configs: Sequence[str]) -> None:
@@ -565,7 +568,8 @@ def load_model(info: RunInfo, config: str, seed: int, say: Callable[[str], None]
     raise UserError(f"cannot load the checkpoint {latest[1]}: {e}") from e
   m = next(i for i, (c, s) in enumerate(zip(group.model_configs, group.model_seeds)) if c == config and s == seed)
   say(f"loaded {config} seed {seed} from {latest[1]} (chunk {latest[0]})")
-  return _Model(cfg=group.cfg, reward=cfgs[config].env.reward.framework, policy_fn=progs.fns.policy_fn,
+  return _Model(cfg=group.cfg, reward=cfgs[config].env.reward.framework,
+                sensing=cfgs[config].env.sensing.framework, policy_fn=progs.fns.policy_fn,
                 policy_params=jax.tree_util.tree_map(lambda x: x[m], ts.policy_params), key=keys[m])
 
 
@@ -574,13 +578,12 @@ def simulate(info: RunInfo, model: _Model, ep: EpisodeSpec, say: Callable[[str],
   import jax
   import jax.numpy as jnp
 
-  from mjx_grasp import evaluate, rewards, sweep
-  from mjx_grasp.env import EnvParams
+  from mjx_grasp import evaluate, sweep
 
   prog = _program(model.cfg, model.policy_fn)
   case = jax.tree_util.tree_map(lambda x: jnp.asarray(x[ep.index]), info.cases)
   reset_key = jax.random.split(jax.random.fold_in(model.key, sweep._EVAL_STREAM), info.num_cases)[ep.index]
-  params = EnvParams(reward_framework=jnp.int32(rewards.framework_index(model.reward)))
+  params = prog.env.make_params(model.reward, model.sensing)
   prog.recorder.clear()
   state = prog.reset(reset_key, case, params)
   step_reward, step_acting, step_of_tick = [], [], []

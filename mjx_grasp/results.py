@@ -13,8 +13,8 @@ Layout of a run directory ``DIR``::
   DIR/report.md                        the run beside the paper's numbers
   DIR/DONE                             written last; a run with it is finished
 
-A *group* is a set of configurations that share every static setting (shapes included) and train as one
-model-batched program; its name is the ``+``-joined names of its configurations.
+A *group* is a set of configurations that share every static setting (the reward and sensing frameworks are
+per-model data) and train as one model-batched program; its name is the ``+``-joined names of its configurations.
 
 Only the standard library and numpy (and, for device names, jax) are used here, so a run directory can be inspected
 without MuJoCo. Every table is written to a temporary file and renamed into place, so an interrupted write never leaves a

@@ -16,6 +16,11 @@ Env interface (duck-typed; ``tests/toy_env.py`` is a minimal example):
     reset phases, e.g. closing the fingers, inside ``step`` sets it False there; such steps are no policy transitions:
     never stored, never counted as env steps); ``invalid`` () bool, the episode ended without a policy outcome (e.g.
     the object was knocked over on every reset retry). Absent fields read as ``acting = True``, ``invalid = False``.
+  * optional padded observations: ``observation_maps``, a tuple of (n_k,) int arrays or None, and
+    ``observation_variant(params) -> () int32``. An env whose models observe different subsets of one padded
+    observation (the others' entries always 0) gives, per variant k, the positions of its n_k observed entries; a
+    model observes variant ``observation_variant(params)``. ``train.make_train`` then starts each model from the
+    networks of its unpadded n_k inputs (``observation_maps`` and ``observation_variant`` below).
 
 Reset protocol: every episode starts from ``env.reset`` called with a key that was never used before, so each new
 episode draws a fresh case (no cached first state). An env whose episode ended stays "pending" (its terminal state is
@@ -31,6 +36,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from mjx_grasp import _mjx_compat
@@ -63,6 +69,9 @@ class EnvGroups:
         raise ValueError(f"EnvGroups: the envs disagree on {name}: {sorted(values)}")
     if len({uses_params(e) for e in envs}) != 1:
       raise ValueError("EnvGroups: the envs disagree on uses_params")
+    maps = [observation_maps(e) for e in envs]
+    if len({None if m is None else tuple(tuple(np.asarray(x).tolist()) for x in m) for m in maps}) != 1:
+      raise ValueError("EnvGroups: the envs disagree on observation_maps")
     self.envs, self.sizes = envs, sizes
 
   @property
@@ -80,6 +89,13 @@ class EnvGroups:
   @property
   def uses_params(self) -> bool:
     return uses_params(self.envs[0])
+
+  @property
+  def observation_maps(self) -> tuple[np.ndarray, ...] | None:
+    return observation_maps(self.envs[0])
+
+  def observation_variant(self, params: PyTree) -> jax.Array:
+    return observation_variant(self.envs[0], params)
 
   def bounds(self) -> list[tuple[int, int]]:
     """[start, stop) of each group in the batch."""
@@ -176,6 +192,17 @@ class Transitions:
 def uses_params(env: Any) -> bool:
   """Whether ``env.reset``/``env.step`` take a per-configuration ``params`` argument."""
   return bool(getattr(env, "uses_params", False))
+
+
+def observation_maps(env: Any) -> tuple[np.ndarray, ...] | None:
+  """The env's padded-observation variants (see the module docstring), or None when every model observes it all."""
+  maps = getattr(env, "observation_maps", None)
+  return None if maps is None else tuple(np.asarray(m, np.int64) for m in maps)
+
+
+def observation_variant(env: Any, env_params: PyTree) -> jax.Array:
+  """() int32: the variant of ``observation_maps`` that the model of ``env_params`` observes."""
+  return env.observation_variant(env_params)
 
 
 def env_reset(env: Any, key: jax.Array, env_params: PyTree = None) -> PyTree:

@@ -1,4 +1,5 @@
-"""Per-pad reduced contacts and the observation vectors of the sensing frameworks (SPEC §3, OI §1.6, §4.1).
+"""Per-pad reduced contacts and the observation vectors of the sensing frameworks (SPEC §3, OI §1.6, §4.1), each
+alone (``observation``) or several in one padded layout (``Layout``).
 
 Contacts come from the MJCF contact sensors (pad vs each object shape, ``mindist`` slots with found, force, pos,
 normal and tangent), which MJX-JAX and MuJoCo Warp both fill. Only contacts with the object count (the original
@@ -15,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_grasp.config import SensingConfig
-from mjx_grasp.types import Contacts
+from mjx_grasp.types import SENSING_FRAMEWORKS, Contacts
 
 #: Values per contact-sensor slot: found, force (3), pos (3), normal (3), tangent (3).
 SLOT_SIZE = 13
@@ -127,6 +128,10 @@ def _scale(x: jax.Array, lo, hi) -> jax.Array:
   return (jnp.clip(x, lo, hi) - lo) / (hi - lo)
 
 
+#: Values of each force channel in a pad block.
+FORCE_SIZES = {"full": 3, "normal": 1, "binary": 1, "none": 0}
+
+
 @dataclasses.dataclass(frozen=True)
 class Channels:
   """Which channels each pad block carries; resolved from a SensingConfig once (static)."""
@@ -139,7 +144,7 @@ class Channels:
 
   @property
   def block_size(self) -> int:
-    return 3 * self.normals + 3 * self.positions + {"full": 3, "normal": 1, "binary": 1, "none": 0}[self.force]
+    return 3 * self.normals + 3 * self.positions + FORCE_SIZES[self.force]
 
   @property
   def obs_size(self) -> int:
@@ -204,3 +209,93 @@ def observation(ch: Channels, joints: jax.Array, c_shell: Contacts, key: jax.Arr
     blocks.append(c_shell.active[:, None].astype(jnp.float32))
   pads = jnp.where(act, jnp.concatenate(blocks, axis=1), 0.0)
   return jnp.concatenate([parts[0], pads.reshape(-1)])
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+  """One padded observation for several sensing frameworks (``SensingConfig.layout_frameworks``; static).
+
+  The observation is 7 joint values then 7 pad blocks of the union of the frameworks' channels: a normal (3) if any
+  framework has normals, a position (3) if any has positions, then force slots, 3 if any framework has the full
+  force, else 1 if any has a 1-value force channel. A framework's observation holds its own values, in the order of
+  its unpadded observation (``observation`` with its Channels), in the slots of its channels (a 1-value force
+  channel, normal force or binary contact, in the first force slot); every other slot reads 0. ``index_map`` gives
+  those slots, so ``padded[index_map(f)] == observation(channels_of(f), ...)`` exactly, with the same force noise
+  for the same key.
+
+  Attributes:
+    frameworks: the sensing frameworks the layout holds.
+    channels: the Channels of each framework (the config's channel switches applied to each).
+  """
+
+  frameworks: tuple[str, ...]
+  channels: tuple[Channels, ...]
+
+  @property
+  def normals(self) -> bool:
+    return any(ch.normals for ch in self.channels)
+
+  @property
+  def positions(self) -> bool:
+    return any(ch.positions for ch in self.channels)
+
+  @property
+  def force_size(self) -> int:
+    return max(FORCE_SIZES[ch.force] for ch in self.channels)
+
+  @property
+  def block_size(self) -> int:
+    return 3 * self.normals + 3 * self.positions + self.force_size
+
+  @property
+  def obs_size(self) -> int:
+    return 7 + 7 * self.block_size
+
+  def channels_of(self, framework: str) -> Channels:
+    """Channels of ``framework``; raises ValueError naming the layout's frameworks if it holds no such one."""
+    if framework not in self.frameworks:
+      raise ValueError(f"sensing framework {framework!r} is not in the observation layout; "
+                       f"env.sensing.layout_frameworks holds {self.frameworks}")
+    return self.channels[self.frameworks.index(framework)]
+
+  def index_map(self, framework: str) -> np.ndarray:
+    """(n,) int positions in the padded observation of the n values of ``framework``'s unpadded observation."""
+    ch = self.channels_of(framework)
+    within, offset = [], 0
+    if self.normals:
+      within += [0, 1, 2] if ch.normals else []
+      offset += 3
+    if self.positions:
+      within += [offset, offset + 1, offset + 2] if ch.positions else []
+      offset += 3
+    within += list(range(offset, offset + FORCE_SIZES[ch.force]))
+    pads = 7 + np.arange(7)[:, None] * self.block_size + np.asarray(within, np.int64)[None, :]
+    return np.concatenate([np.arange(7), pads.reshape(-1)]).astype(np.int64)
+
+  def variant(self, framework: jax.Array) -> jax.Array:
+    """() int32 position in ``frameworks`` of a (traced) index into SENSING_FRAMEWORKS (0 if it is none of them)."""
+    ids = jnp.asarray([SENSING_FRAMEWORKS.index(f) for f in self.frameworks], jnp.int32)
+    return jnp.argmax(ids == framework).astype(jnp.int32)
+
+  def observation(self, framework: jax.Array, joints: jax.Array, c_shell: Contacts,
+                  key: jax.Array | None = None) -> jax.Array:
+    """The padded observation of the framework ``framework`` (() int index into SENSING_FRAMEWORKS, traced).
+
+    Each framework's unpadded observation is computed (the same noise key for all) and scattered into its slots; the
+    framework's is selected, so the values equal its own observation bit for bit.
+    """
+    padded = [jnp.zeros(self.obs_size).at[self.index_map(f)].set(observation(ch, joints, c_shell, key))
+              for f, ch in zip(self.frameworks, self.channels)]
+    if len(padded) == 1:
+      return padded[0]
+    return jnp.stack(padded)[self.variant(framework)]
+
+
+def layout(cfg: SensingConfig) -> Layout | None:
+  """The padded layout of ``cfg.layout_frameworks``, or None when it is empty (the observation of ``cfg.framework``
+  alone)."""
+  if not cfg.layout_frameworks:
+    return None
+  frameworks = tuple(cfg.layout_frameworks)
+  return Layout(frameworks=frameworks,
+                channels=tuple(channels(dataclasses.replace(cfg, framework=f)) for f in frameworks))

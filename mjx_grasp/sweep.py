@@ -8,9 +8,15 @@
 
 Configurations: the reward frameworks eps_delta, eps, delta, beta (with full sensing) and the sensing frameworks
 normal, binary, none (with the eps_delta reward); ``full`` names the eps_delta models in the sensing experiment.
-Configurations that share every static setting (here: the four reward frameworks) form one *group*: one compiled
-program trains all their seeds at once, the reward framework being per-model data. Seed k of every configuration
-starts from the same key, ``fold_in(PRNGKey(base_seed), k)``, alone or among any number of seeds.
+Configurations that share every static setting but the reward and sensing frameworks (here: all seven) form one
+*group*: one compiled program trains all their seeds at once, both frameworks being per-model data. A group of
+several sensing frameworks gives every model one padded observation, the blocks of the union of their channels
+(70 values for the paper's frameworks), in which the channels of a model's framework hold exactly its own
+observation and the others read 0; each model's networks start as those of its unpadded observation, and zero inputs
+never move their weights, so a model trains as it would on its own observation (``sensing.Layout``,
+``train.make_train``). ``--sensing-groups separate`` trains each sensing framework in a group of its own instead
+(unpadded observations). Seed k of every configuration starts from the same key, ``fold_in(PRNGKey(base_seed), k)``,
+alone or among any number of seeds.
 
 Each group trains in chunks of ``sac.checkpoint_every_iters`` iterations (one compiled call each) until every model
 has spent its budget of policy steps, with a checkpoint and the chunk's training episodes written after each chunk;
@@ -71,6 +77,10 @@ EXPERIMENT_CONFIGS: dict[str, tuple[str, ...]] = {
 }
 #: CLI experiment name -> key of :data:`mjx_grasp.stats.EXPERIMENTS`.
 STATS_EXPERIMENT = {"rewards": "reward", "sensing": "sensing"}
+
+#: How configurations of different sensing frameworks are grouped: "shared" (one group, padded observations) or
+#: "separate" (a group per sensing framework, each with its own observation size).
+SENSING_GROUPINGS = ("shared", "separate")
 
 #: Config fields that the configuration name decides; ``--set`` may not change them.
 _NAMED_FIELDS = ("env.reward.framework", "env.sensing.framework")
@@ -150,6 +160,7 @@ class SweepSpec:
     test_cases: number of test cases kept, evenly spaced over the (object-subset) set (None: all).
     experiments: CLI experiment names whose statistics are computed (restricted to the configurations run).
     preset: preset name.
+    sensing_groups: one of :data:`SENSING_GROUPINGS`.
   """
 
   configs: tuple[str, ...]
@@ -161,6 +172,12 @@ class SweepSpec:
   test_cases: int | None = None
   experiments: tuple[str, ...] = ("rewards", "sensing")
   preset: str = "paper"
+  sensing_groups: str = "shared"
+
+  @property
+  def shared_sensing(self) -> bool:
+    """Configurations of different sensing frameworks share a group (padded observations)."""
+    return self.sensing_groups == "shared"
 
 
 def resolve_config_name(name: str) -> str:
@@ -217,10 +234,14 @@ def build_config(name: str, overrides: Sequence[str] = ()) -> Config:
   return cfg
 
 
-def group_key(cfg: Config) -> Config:
-  """The static part of a configuration: its Config without the name and the (per-model) reward framework."""
+def group_key(cfg: Config, shared_sensing: bool = True) -> Config:
+  """The static part of a configuration: its Config without the name and the (per-model) reward framework, and with
+  ``shared_sensing`` without the (then per-model) sensing framework."""
   reward = dataclasses.replace(cfg.env.reward, framework=config_lib.RewardConfig().framework)
-  return dataclasses.replace(cfg, name="group", env=dataclasses.replace(cfg.env, reward=reward))
+  sensing = cfg.env.sensing
+  if shared_sensing:
+    sensing = dataclasses.replace(sensing, framework=config_lib.SensingConfig().framework)
+  return dataclasses.replace(cfg, name="group", env=dataclasses.replace(cfg.env, reward=reward, sensing=sensing))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -231,9 +252,11 @@ class Group:
     name: ``+``-joined configuration names (directory-safe).
     configs: configuration names.
     seeds: seed ids.
-    cfg: the shared static Config (see :func:`group_key`).
+    cfg: the shared static Config (see :func:`group_key`); its ``env.sensing.layout_frameworks`` holds the group's
+      sensing frameworks when they are several (a padded observation), else it is empty and
+      ``env.sensing.framework`` is the group's one framework.
     rewards: reward framework of each configuration.
-    sensing: sensing framework of the group.
+    sensings: sensing framework of each configuration.
   """
 
   name: str
@@ -241,7 +264,7 @@ class Group:
   seeds: tuple[int, ...]
   cfg: Config
   rewards: tuple[str, ...]
-  sensing: str
+  sensings: tuple[str, ...]
 
   @property
   def model_configs(self) -> list[str]:
@@ -259,20 +282,40 @@ class Group:
     return [r for r in self.rewards for _ in self.seeds]
 
   @property
+  def model_sensings(self) -> list[str]:
+    """(M,) sensing framework of each model."""
+    return [s for s in self.sensings for _ in self.seeds]
+
+  @property
   def num_models(self) -> int:
     return len(self.configs) * len(self.seeds)
 
 
-def make_groups(cfgs: Mapping[str, Config], seeds: Sequence[int]) -> list[Group]:
-  """Group configurations whose static settings are equal (order of first appearance kept)."""
+def make_groups(cfgs: Mapping[str, Config], seeds: Sequence[int], shared_sensing: bool = True) -> list[Group]:
+  """Group configurations whose static settings are equal (order of first appearance kept).
+
+  With ``shared_sensing`` the sensing framework is no static setting: a group whose configurations have several
+  sensing frameworks (or whose ``env.sensing.layout_frameworks`` is set) observes their padded layout, its
+  ``layout_frameworks`` the union in :data:`~mjx_grasp.types.SENSING_FRAMEWORKS` order. A group of one framework
+  keeps that framework's own observation.
+  """
+  from mjx_grasp.types import SENSING_FRAMEWORKS
+
   by_key: dict[Config, list[str]] = {}
   for name, cfg in cfgs.items():
-    by_key.setdefault(group_key(cfg), []).append(name)
+    by_key.setdefault(group_key(cfg, shared_sensing), []).append(name)
   groups = []
   for key, names in by_key.items():
-    groups.append(Group(name="+".join(names), configs=tuple(names), seeds=tuple(seeds), cfg=key,
-                        rewards=tuple(cfgs[n].env.reward.framework for n in names),
-                        sensing=key.env.sensing.framework))
+    sensings = tuple(cfgs[n].env.sensing.framework for n in names)
+    used = set(sensings) | set(key.env.sensing.layout_frameworks)
+    layout = tuple(f for f in SENSING_FRAMEWORKS if f in used)
+    if len(layout) > 1 or key.env.sensing.layout_frameworks:
+      sensing = dataclasses.replace(key.env.sensing, framework=layout[0], layout_frameworks=layout)
+    else:
+      sensing = dataclasses.replace(key.env.sensing, framework=sensings[0])
+    cfg = dataclasses.replace(key, env=dataclasses.replace(key.env, sensing=sensing))
+    groups.append(Group(name="+".join(names), configs=tuple(names), seeds=tuple(seeds), cfg=config_lib.validate(cfg),
+                        rewards=tuple(cfgs[n].env.reward.framework for n in names), sensings=sensings))
   return groups
 
 
@@ -359,7 +402,9 @@ def run_config(spec: SweepSpec, cfgs: Mapping[str, Config], groups: Sequence[Gro
       "envs_per_model": any_cfg.sac.num_envs,
       "overrides": list(spec.overrides),
       "cases": dict(cases_info),
-      "groups": {g.name: {"configs": list(g.configs), "num_models": g.num_models, "sensing": g.sensing}
+      "sensing_groups": spec.sensing_groups,
+      "groups": {g.name: {"configs": list(g.configs), "num_models": g.num_models, "sensing": list(g.sensings),
+                          "layout_frameworks": list(g.cfg.env.sensing.layout_frameworks)}
                  for g in groups},
       "config": {name: config_lib.to_dict(cfg) for name, cfg in cfgs.items()},
       "devices": dict(devices) if devices is not None else None,
@@ -393,6 +438,13 @@ class TrainingEnv:
   @property
   def action_size(self) -> int:
     return self.env.action_size
+
+  @property
+  def observation_maps(self):
+    return self.env.observation_maps
+
+  def observation_variant(self, params=None):
+    return self.env.observation_variant(params)
 
   def reset(self, key, params=None):
     return self.env.reset_training(key, params)
@@ -586,14 +638,28 @@ def model_keys(base_seed: int, seeds: Sequence[int]):
 
 
 def group_params(group: Group):
-  """EnvParams with the (M,) reward framework of each model."""
+  """EnvParams with the (M,) reward and sensing framework of each model.
+
+  Raises:
+    ValueError: a model's sensing framework is outside the group's observation (see :func:`make_groups`).
+  """
   import jax.numpy as jnp
 
-  from mjx_grasp import rewards
+  from mjx_grasp import rewards, sensing
   from mjx_grasp.env import EnvParams
+  from mjx_grasp.types import SENSING_FRAMEWORKS
 
+  layout = sensing.layout(group.cfg.env.sensing)
+  for name, s in zip(group.configs, group.sensings):
+    if layout is not None:
+      layout.channels_of(s)
+    elif s != group.cfg.env.sensing.framework:
+      raise ValueError(f"configuration {name} observes {s!r} but group {group.name} observes "
+                       f"{group.cfg.env.sensing.framework!r} alone")
   return EnvParams(reward_framework=jnp.asarray([rewards.framework_index(r) for r in group.model_rewards],
-                                                jnp.int32))
+                                                jnp.int32),
+                   sensing_framework=jnp.asarray([SENSING_FRAMEWORKS.index(s) for s in group.model_sensings],
+                                                 jnp.int32))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -701,10 +767,11 @@ def _episode_table(rows: list[dict], group: Group, offsets: np.ndarray) -> list[
   """train.episode_rows of one chunk -> rows of train_episodes.csv (episode numbers continued across chunks)."""
   index = {(c, s): m for m, (c, s) in enumerate(zip(group.model_configs, group.model_seeds))}
   reward_of = dict(zip(group.configs, group.rewards))
+  sensing_of = dict(zip(group.configs, group.sensings))
   out = []
   for r in rows:
     m = index[(r["config"], r["seed"])]
-    out.append({"config": r["config"], "reward": reward_of[r["config"]], "sensing": group.sensing,
+    out.append({"config": r["config"], "reward": reward_of[r["config"]], "sensing": sensing_of[r["config"]],
                 "seed": r["seed"], "episode": int(offsets[m]) + r["episode"], "env_step": r["env_step"],
                 "object_type": r["object"], "lift_success": r["lift_success"], "hold_success": r["hold_success"],
                 "return": r["return"], "length": r["length"], "nonfinite": r["nonfinite"], "invalid": r["invalid"],
@@ -877,10 +944,9 @@ def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: 
     out = _merge_case_columns(parts, n_cases)
   rec = evaluate.records(out)
   say(f"  tested {m} models x {n_cases} cases in {time.time() - t0:.0f} s")
-  reward_of = dict(zip(group.configs, group.rewards))
   rep = lambda values: np.repeat(np.asarray(values), n_cases)
-  cols = {"config": rep(group.model_configs), "reward": rep([reward_of[c] for c in group.model_configs]),
-          "sensing": np.full(m * n_cases, group.sensing), "seed": rep(group.model_seeds)}
+  cols = {"config": rep(group.model_configs), "reward": rep(group.model_rewards),
+          "sensing": rep(group.model_sensings), "seed": rep(group.model_seeds)}
   cols.update(rec)
   return cols
 
@@ -1057,7 +1123,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     say = lambda line: None
   try:
     cfgs = {name: build_config(name, spec.overrides) for name in spec.configs}
-    groups = make_groups(cfgs, spec.seeds)
+    groups = make_groups(cfgs, spec.seeds, spec.shared_sensing)
     cases, cases_info = load_test_cases(spec)
   except UserError:
     raise
@@ -1102,7 +1168,10 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     params = group_params(group)
     pad = dev.padded(group.num_models) - group.num_models
     say(f"[{gi}/{len(groups)} {group.name}] {group.num_models} models ({len(group.configs)} configuration(s) x "
-        f"{len(group.seeds)} seeds), obs size {progs.env.observation_size}, physics {progs.impls}"
+        f"{len(group.seeds)} seeds), obs size {progs.env.observation_size}"
+        + (f" (padded for {'+'.join(group.cfg.env.sensing.layout_frameworks)})"
+           if group.cfg.env.sensing.layout_frameworks else "")
+        + f", physics {progs.impls}"
         + (f", on {dev.count} devices" if dev.count > 1 else "")
         + (f" (+{pad} padding copies of the last model, never reported)" if pad else ""))
     ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups), say=say,
@@ -1209,6 +1278,9 @@ def build_parser() -> argparse.ArgumentParser:
                       "preset and the options above)")
   p.add_argument("--preset", choices=tuple(PRESETS), default="paper",
                  help="defaults for the options above (default: paper)")
+  p.add_argument("--sensing-groups", choices=SENSING_GROUPINGS, default="shared",
+                 help="shared (default): configurations of different sensing frameworks train in one group on a "
+                      "padded observation; separate: one group per sensing framework, each on its own observation")
   p.add_argument("--resume", action="store_true",
                  help="continue the unfinished run in --out from its last checkpoints (give the original options)")
   p.add_argument("--force", action="store_true", help="overwrite a run (finished or not) in --out")
@@ -1252,7 +1324,7 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
   test_cases = args.test_cases if args.test_cases is not None else preset.test_cases
   return SweepSpec(configs=tuple(configs), seeds=tuple(range(seeds)), base_seed=args.base_seed,
                    overrides=tuple(overrides), cases=args.cases, test_objects=test_objects, test_cases=test_cases,
-                   experiments=tuple(experiments), preset=args.preset)
+                   experiments=tuple(experiments), preset=args.preset, sensing_groups=args.sensing_groups)
 
 
 def _setup_compile_cache(option: str | None) -> None:

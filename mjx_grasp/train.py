@@ -146,6 +146,8 @@ class TrainFns(NamedTuple):
     sac_cfg: the SACConfig these functions were built from.
     iteration: ``iteration(train_state, env_params) -> (TrainState, EpisodeLog)``: one iteration (the body of
       ``run_chunk``).
+    init_networks: ``init_networks(k_policy, k_q, env_params=None) -> (policy_params, q_params)``: the initial
+      networks that ``init`` draws from its keys (a model of a padded observation starts from those of its own).
   """
 
   init: Callable[..., TrainState]
@@ -157,6 +159,7 @@ class TrainFns(NamedTuple):
   networks: sac_networks.SACNetworks
   sac_cfg: SACConfig
   iteration: Callable[..., tuple[TrainState, EpisodeLog]]
+  init_networks: Callable[..., tuple[PyTree, PyTree]]
 
 
 class BatchedTrainFns(NamedTuple):
@@ -222,6 +225,40 @@ def make_networks(observation_size: int, action_size: int, sac_cfg: SACConfig) -
   )
 
 
+def embed_inputs(params: PyTree, padded_like: PyTree, index_map: np.ndarray, obs_size: int) -> PyTree:
+  """Parameters of a network of an n-input observation as those of the same network of a padded observation.
+
+  The two trees differ only in the first layer's kernel, (n + a, H) against (obs_size + a, H), where the a inputs
+  after the observation (the critics' action, a = 0 for the actor) are the same. Its row i moves to row
+  ``index_map[i]`` (an observation input) or ``obs_size + i - n`` (one after it); every other row is 0. Every other
+  leaf is kept as it is, so on a padded observation that is 0 off ``index_map`` the network computes what the
+  n-input network computes on ``padded[index_map]``.
+
+  Args:
+    params: parameters of the network of the n = len(index_map) inputs.
+    padded_like: parameters (or shapes) of the network of the padded observation.
+    index_map: (n,) positions of the n inputs in the padded observation.
+    obs_size: size of the padded observation.
+
+  Raises:
+    ValueError: the trees differ in another way.
+  """
+  n = len(index_map)
+
+  def embed(small, like):
+    if tuple(small.shape) == tuple(like.shape):
+      return small
+    extra = small.shape[0] - n
+    if small.ndim != 2 or tuple(small.shape[1:]) != tuple(like.shape[1:]) or extra < 0 or \
+        like.shape[0] != obs_size + extra:
+      raise ValueError(f"embed_inputs: a leaf of shape {tuple(small.shape)} cannot become {tuple(like.shape)} "
+                       f"({n} of {obs_size} observation inputs)")
+    rows = np.concatenate([np.asarray(index_map, np.int64), obs_size + np.arange(extra)])
+    return jnp.zeros(like.shape, small.dtype).at[rows].set(small)
+
+  return jax.tree_util.tree_map(embed, params, padded_like)
+
+
 def make_policy_fn(networks: sac_networks.SACNetworks) -> Callable[..., jax.Array]:
   """Action function for evaluation and acting.
 
@@ -249,7 +286,8 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
 
   Args:
     env: the env; ``env_params`` given to the returned functions reach ``env.reset``/``env.step`` when the env
-      declares ``uses_params = True``.
+      declares ``uses_params = True``. An env with ``observation_maps`` (a padded observation whose models observe
+      different parts) has each model's networks start as those of its unpadded observation (``init``).
     sac_cfg: hyperparameters and protocol.
 
   Returns:
@@ -286,13 +324,37 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
       max_replay_size=sac_cfg.replay_size, dummy_data_sample=dummy, sample_batch_size=sac_cfg.batch_size)
   learn_threshold = max(sac_cfg.learning_starts, 1)
 
+  maps = rollout.observation_maps(env)
+  # A padded observation's variants: the networks of each variant's unpadded observation (see init_networks).
+  variant_networks = None if maps is None else [make_networks(len(m), act_size, sac_cfg) for m in maps]
+
+  def init_networks(k_policy: jax.Array, k_q: jax.Array, env_params: PyTree = None) -> tuple[PyTree, PyTree]:
+    """Initial actor and critic parameters.
+
+    With a padded observation (``observation_maps``) a model starts from the networks of its own unpadded
+    observation, drawn from the same keys, with their first-layer rows moved to the positions that the padded
+    observation gives those inputs and zeros in the other rows (``embed_inputs``): the very parameters that a model
+    of the unpadded observation starts from. Its padded inputs are always 0, so their gradients, Adam's moments and
+    hence their first-layer rows stay 0, and the model trains as that unpadded model does (to float rounding).
+    """
+    policy_params = networks.policy_network.init(k_policy)
+    q_params = networks.q_network.init(k_q)
+    if maps is None:
+      return policy_params, q_params
+    variants = [(embed_inputs(n.policy_network.init(k_policy), policy_params, m, obs_size),
+                 embed_inputs(n.q_network.init(k_q), q_params, m, obs_size))
+                for n, m in zip(variant_networks, maps)]
+    if len(variants) == 1:
+      return variants[0]
+    v = rollout.observation_variant(env, env_params)
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs)[v], *variants)
+
   def init(key: jax.Array, env_params: PyTree = None) -> TrainState:
     """Fresh TrainState of one model from its (2,) key alone."""
     if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
       key = jax.random.key_data(key)  # raw uint32 keys keep the state a plain array pytree (checkpointable)
     k_policy, k_q, k_buffer, k_env, k_run = jax.random.split(key, 5)
-    policy_params = networks.policy_network.init(k_policy)
-    q_params = networks.q_network.init(k_q)
+    policy_params, q_params = init_networks(k_policy, k_q, env_params)
     return TrainState(
         policy_params=policy_params,
         q_params=q_params,
@@ -408,7 +470,8 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     return run_chunk(init(key, env_params), total_iters, env_params)
 
   return TrainFns(init=init, run_chunk=run_chunk, train=train, policy_fn=policy_fn, total_iters=total_iters,
-                  budget=budget, networks=networks, sac_cfg=sac_cfg, iteration=iteration)
+                  budget=budget, networks=networks, sac_cfg=sac_cfg, iteration=iteration,
+                  init_networks=init_networks)
 
 
 def make_batched(fns: TrainFns, mesh: jax.sharding.Mesh | None = None) -> BatchedTrainFns:

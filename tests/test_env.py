@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -13,7 +15,7 @@ from mjx_grasp import env as env_lib
 from mjx_grasp import model as model_lib
 from mjx_grasp import rewards, sensing, stages
 from mjx_grasp.config import EnvConfig, RewardConfig, SensingConfig
-from mjx_grasp.types import Contacts, Stage
+from mjx_grasp.types import SENSING_FRAMEWORKS, Contacts, Stage
 
 
 def _run_schedule(cfg: EnvConfig, lifted_per_step, early_at=None):
@@ -194,3 +196,83 @@ def test_no_recompile_across_stages_and_new_cases(episode):
   s = step(s, jnp.zeros(9), params)
   assert step._cache_size() == 1 and reset._cache_size() == 1
   assert np.isfinite(np.asarray(s.data.qpos)).all()
+
+
+def _layout(frameworks, **kw):
+  cfg = SensingConfig(framework=frameworks[0], layout_frameworks=tuple(frameworks), **kw)
+  return cfg, sensing.layout(cfg)
+
+
+@pytest.mark.parametrize("frameworks,size", [(("full", "normal", "binary", "none"), 70), (("full", "none"), 70),
+                                             (("normal", "binary", "none"), 56), (("binary", "none"), 56)])
+def test_padded_observation_holds_each_unpadded_observation(frameworks, size):
+  """padded[index_map(f)] == f's own observation exactly, with the same force noise and quantized positions, and every
+  other entry is 0; under jit and vmap over a traced per-model framework index."""
+  cfg, layout = _layout(frameworks, force_noise_std=2.0, position_quantization=0.01)
+  assert layout.obs_size == size
+  c = _contacts([1, 1, 0, 1, 0, 1, 1])
+  joints = jnp.array([1.5, 0.295, 0.0, 0.6, 3.0, -0.01, np.pi / 4])
+  key = jax.random.PRNGKey(5)
+  ids = jnp.asarray([SENSING_FRAMEWORKS.index(f) for f in frameworks], jnp.int32)
+  padded = np.asarray(jax.jit(jax.vmap(layout.observation, in_axes=(0, None, None, None)))(ids, joints, c, key))
+  for f, obs in zip(frameworks, padded):
+    ch = sensing.channels(dataclasses.replace(cfg, framework=f))
+    want = np.asarray(sensing.observation(ch, joints, c, key))
+    idx = layout.index_map(f)
+    assert obs.shape == (size,) and idx.shape == want.shape == (ch.obs_size,)
+    assert len(set(idx.tolist())) == len(idx) and np.all(np.diff(idx) > 0)
+    np.testing.assert_array_equal(obs[idx], want)
+    rest = np.ones(size, bool)
+    rest[idx] = False
+    np.testing.assert_array_equal(obs[rest], 0.0)
+  # The noise is there (the same draw for every framework) and the positions are quantized.
+  exact = sensing.observation(sensing.channels(dataclasses.replace(cfg, framework=frameworks[0], force_noise_std=0.0)),
+                              joints, c, key)
+  if frameworks[0] in ("full", "normal"):
+    assert float(jnp.max(jnp.abs(exact - padded[0]))) > 0
+
+
+def test_padded_layout_slots():
+  _, layout = _layout(("full", "normal", "binary", "none"))
+  np.testing.assert_array_equal(layout.index_map("full"), np.arange(70))
+  np.testing.assert_array_equal(layout.index_map("none"), np.arange(7))
+  blocks = 7 + np.arange(7)[:, None] * 9
+  one_force = np.concatenate([np.arange(7), (blocks + np.arange(7)).reshape(-1)])  # normal, position, force slot 0
+  np.testing.assert_array_equal(layout.index_map("normal"), one_force)
+  np.testing.assert_array_equal(layout.index_map("binary"), one_force)
+  # Channel switches apply to every framework of the layout; "none" then still has no channel.
+  _, no_pos = _layout(("full", "binary", "none"), positions=False)
+  assert no_pos.obs_size == 7 + 7 * 6 and len(no_pos.index_map("binary")) == 7 + 7 * 4
+  assert sensing.layout(SensingConfig()) is None
+  with pytest.raises(ValueError, match="not in the observation layout"):
+    _layout(("binary", "none"))[1].index_map("full")
+
+
+def test_layout_frameworks_config():
+  cfg = config_lib.apply_overrides(config_lib.default_config(sensing="none"),
+                                   ["env.sensing.layout_frameworks=full,none"])
+  assert cfg.env.sensing.layout_frameworks == ("full", "none")
+  assert config_lib.from_json(config_lib.to_json(cfg)) == cfg
+  for bad in ("full,nonsense", "full,full,none"):
+    with pytest.raises(ValueError, match=r"env.sensing.layout_frameworks must hold distinct values from"):
+      config_lib.apply_overrides(config_lib.default_config(), [f"env.sensing.layout_frameworks={bad}"])
+  with pytest.raises(ValueError, match=r"layout_frameworks must be empty or hold env.sensing.framework \('full'\)"):
+    config_lib.apply_overrides(config_lib.default_config(), ["env.sensing.layout_frameworks=normal,none"])
+
+
+def test_padded_env_sizes_and_params():
+  """An env with layout_frameworks observes the padded layout; without, sizes and params are as before."""
+  plain = env_lib.GraspEnv.create(config_lib.default_config(sensing="none"))
+  assert plain.observation_size == 7 and plain.observation_maps is None
+  assert int(plain.default_params().sensing_framework) == SENSING_FRAMEWORKS.index("none")
+  with pytest.raises(ValueError, match="needs a padded observation"):
+    plain.make_params(sensing_framework="full")
+  cfg = config_lib.apply_overrides(config_lib.default_config(), ["env.sensing.layout_frameworks=full,normal,none"])
+  env = env_lib.GraspEnv.create(cfg)
+  assert env.observation_size == 70
+  assert [len(m) for m in env.observation_maps] == [70, 56, 7]
+  p = env.make_params("beta", "none")
+  assert int(p.reward_framework) == 3 and int(p.sensing_framework) == 3
+  assert int(env.observation_variant(p)) == 2 and int(env.observation_variant(None)) == 0
+  with pytest.raises(ValueError, match="not in the observation layout"):
+    env.make_params(sensing_framework="binary")

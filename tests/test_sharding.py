@@ -1,11 +1,12 @@
-"""The sweep spread over several devices: 4 forced CPU host devices in a subprocess against one device here.
+"""The sweep spread over several devices: 5 forced CPU host devices in a subprocess against one device here.
 
 XLA's device count is fixed when jax starts, and this pytest process already runs jax on one CPU device, so the
-sharded sweeps run in a subprocess started with ``XLA_FLAGS=--xla_force_host_platform_device_count=4``. Every sweep
-has the sizes of ``tests/test_sweep.py`` (its ARGS: 2 configurations x 2 seeds = 4 models), so the one-device runs
-here reuse that module's compiled programs (in-process and through the persistent compile cache), and the
-subprocess compiles the sharded programs once for all its runs. The sharded runs use ``--devices 3``: 4 models do
-not divide 3 devices, so every group is padded to 6 models and the padding must stay out of every output.
+sharded sweeps run in a subprocess started with ``XLA_FLAGS=--xla_force_host_platform_device_count=5``. Every sweep
+has the sizes of ``tests/test_sweep.py`` (its ARGS: 3 configurations of one padded-observation group x 2 seeds = 6
+models), so the one-device runs here reuse that module's compiled programs (in-process and through the persistent
+compile cache), and the subprocess compiles the sharded programs once for all its runs. The sharded runs use
+``--devices 4``: 6 models do not divide 4 devices, so the group is padded to 8 models and the padding must stay out
+of every output.
 
 Runs compared with the one-device run (``single``):
   - ``sharded``: the whole sweep on 3 devices;
@@ -37,14 +38,13 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_sweep import ARGS  # noqa: E402
+from test_sweep import ARGS, CONFIGS, GROUP  # noqa: E402
 
 from mjx_grasp import results as results_lib  # noqa: E402
 from mjx_grasp import sweep  # noqa: E402
 
-FORCED_DEVICES = 4
-SHARDED = 3  # devices of the sharded runs: 4 models padded to 6
-GROUP = "eps_delta+beta"
+FORCED_DEVICES = 5
+SHARDED = 4  # devices of the sharded runs: 6 models padded to 8
 #: Float columns of the two tables (and every ``final_*`` and ``mean_*`` column); every other column must match
 #: exactly.
 FLOAT_COLUMNS = {"return"}
@@ -141,16 +141,16 @@ def test_padding_never_reported(runs):
   run = results_lib.RunDir(runs["base"] / "sharded")
   cfg = run.read_config()
   assert cfg["devices"]["count"] == SHARDED and cfg["devices"]["sharded"]
-  assert cfg["groups"][GROUP]["num_models"] == 4
+  assert cfg["groups"][GROUP]["num_models"] == 6
   done = json.loads(run.done_path.read_text())
-  assert done["groups"][GROUP]["devices"] == SHARDED and done["groups"][GROUP]["models_on_devices"] == 6
+  assert done["groups"][GROUP]["devices"] == SHARDED and done["groups"][GROUP]["models_on_devices"] == 8
   _, test_rows = results_lib.read_csv(run.test_results_path)
   _, train_rows = results_lib.read_csv(run.train_episodes_path)
   seeds = {(r["config"], r["seed"]) for r in test_rows}
-  assert seeds == {(c, str(s)) for c in ("eps_delta", "beta") for s in (0, 1)}
-  assert len(test_rows) == 4 * 3
+  assert seeds == {(c, str(s)) for c in CONFIGS for s in (0, 1)}
+  assert len(test_rows) == 6 * 3
   assert {(r["config"], r["seed"]) for r in train_rows} <= seeds
-  # The episode counter covers the group's 4 models only.
+  # The episode counter covers the group's 6 models only.
   assert done["train_episodes"] == len(train_rows) == done["groups"][GROUP]["episodes"]
   single = json.loads(results_lib.RunDir(runs["base"] / "single").done_path.read_text())
   assert single["groups"][GROUP]["env_steps"] == done["groups"][GROUP]["env_steps"]

@@ -2,9 +2,9 @@
 
 Every sweep here runs in this process through ``sweep.main`` with the same sizes, so the jitted training and test
 programs are compiled once (``sweep.programs`` keeps them per static configuration) and reused by the interrupted
-and resumed runs. The sizes are the smallest that still end at least one training episode per model: 2
-configurations of one group (eps_delta and beta) x 2 seeds, one env per model, a 3-step refine stage and 3 test
-cases, one of each object type.
+and resumed runs. The sizes are the smallest that still end at least one training episode per model: 3
+configurations of one group (eps_delta and beta with full sensing, none with the joints alone, on one padded
+observation) x 2 seeds, one env per model, a 3-step refine stage and 3 test cases, one of each object type.
 """
 
 from __future__ import annotations
@@ -20,7 +20,10 @@ from mjx_grasp import results as results_lib
 from mjx_grasp import stats as stats_lib
 from mjx_grasp import sweep
 
-CONFIGS = ("eps_delta", "beta")
+CONFIGS = ("eps_delta", "beta", "none")
+GROUP = "eps_delta+beta+none"
+REWARD = {"eps_delta": "eps_delta", "beta": "beta", "none": "eps_delta"}
+SENSING = {"eps_delta": "full", "beta": "full", "none": "none"}
 SEEDS = 2
 TEST_CASES = 3
 CHUNK = 8
@@ -58,10 +61,11 @@ def resumed_run(full_run, tmp_path_factory) -> dict:
   code = sweep.main([*ARGS, "--out", str(out)], stop_after_chunks=1, on_chunk=seen.append)
   run = results_lib.RunDir(out)
   state = {"interrupt_code": code, "chunks_seen": len(seen), "finished_after_interrupt": run.is_finished(),
-           "checkpoints_after_interrupt": [c for c, _ in run.checkpoints("eps_delta+beta")]}
-  # An unfinished run is neither overwritten nor resumed with different settings.
+           "checkpoints_after_interrupt": [c for c, _ in run.checkpoints(GROUP)]}
+  # An unfinished run is neither overwritten nor resumed with different settings (nor another grouping).
   state["rerun_code"] = sweep.main([*ARGS, "--out", str(out)])
   state["mismatch_code"] = sweep.main([*ARGS, "--seeds", str(SEEDS + 1), "--out", str(out), "--resume"])
+  state["grouping_mismatch_code"] = sweep.main([*ARGS, "--sensing-groups", "separate", "--out", str(out), "--resume"])
   state["resume_code"] = sweep.main([*ARGS, "--out", str(out), "--resume"])
   state["out"] = out
   return state
@@ -79,6 +83,10 @@ def test_artifacts(full_run):
   assert "revision" in cfg["git"]
   assert cfg["config"]["beta"]["env"]["reward"]["framework"] == "beta"
   assert cfg["config"]["eps_delta"]["sac"]["num_envs"] == 1
+  # One group for both sensing frameworks, on the padded observation of full and none.
+  assert cfg["sensing_groups"] == "shared"
+  assert cfg["groups"] == {GROUP: {"configs": list(CONFIGS), "num_models": len(CONFIGS) * SEEDS,
+                                   "sensing": [SENSING[c] for c in CONFIGS], "layout_frameworks": ["full", "none"]}}
 
 
 def test_test_results_schema(full_run):
@@ -94,7 +102,7 @@ def test_test_results_schema(full_run):
   assert {r["object_type"] for r in rows} == {"box", "cylinder", "sphere"}
   for r in rows:
     assert r["lift_success"] in ("0", "1") and r["hold_success"] in ("0", "1")
-    assert r["sensing"] == "full" and r["reward"] == r["config"]
+    assert r["sensing"] == SENSING[r["config"]] and r["reward"] == REWARD[r["config"]]
   table = stats_lib.load_test_results(full_run / "test_results.csv")
   assert table["seed"].dtype.kind == "i"
 
@@ -114,7 +122,7 @@ def test_train_episodes(full_run):
     assert float(r["mean_epsilon_f"]) >= 0.0 and math.isfinite(float(r["mean_delta"]))
   done = json.loads((full_run / "DONE").read_text())
   # The rows are the logged episodes; the counter is the train state's own count of ended episodes.
-  assert len(rows) == done["groups"]["eps_delta+beta"]["episodes"] == done["train_episodes"]
+  assert len(rows) == done["groups"][GROUP]["episodes"] == done["train_episodes"]
   per_model = {}
   for r in rows:
     per_model.setdefault((r["config"], r["seed"]), []).append(int(r["episode"]))
@@ -124,6 +132,7 @@ def test_train_episodes(full_run):
   for r in rows:
     assert r["object_type"] in ("box", "cylinder", "sphere")
     assert 0 < int(r["env_step"]) <= STEPS
+    assert r["sensing"] == SENSING[r["config"]] and r["reward"] == REWARD[r["config"]]
 
 
 def test_stats_figures_report(full_run):
@@ -131,7 +140,9 @@ def test_stats_figures_report(full_run):
   test = s["experiments"]["reward"]["tests"]["eps_delta>beta"]
   assert {"statistic", "pvalue", "n", "mean_a", "mean_b"} <= set(test)
   assert test["n"] + test["n_dropped_nonfinite"] <= SEEDS * TEST_CASES
-  assert "sensing" not in s["experiments"], "an experiment with one framework run is left out"
+  # The sensing experiment of the frameworks run (full = eps_delta, none), from the one group's results.
+  assert s["experiments"]["sensing"]["configs"] == {"full": "eps_delta", "none": "none"}
+  assert "full-none" in s["experiments"]["sensing"]["differences"]
   assert 0.0 <= s["evaluation"]["fraction_knocked_retry"] <= 1.0
   figures = sorted((full_run / "figures").glob("*.png"))
   assert figures
@@ -150,6 +161,7 @@ def test_resume_reproduces(full_run, resumed_run):
   assert resumed_run["checkpoints_after_interrupt"] == [1]
   assert resumed_run["rerun_code"] == 2, "an unfinished run is not overwritten without --resume or --force"
   assert resumed_run["mismatch_code"] == 2, "a resume with other settings is refused"
+  assert resumed_run["grouping_mismatch_code"] == 2, "a resume with another sensing grouping is refused"
   assert resumed_run["resume_code"] == 0
   out = resumed_run["out"]
   for name in ("test_results.csv", "train_episodes.csv"):
@@ -226,3 +238,71 @@ def test_merge_case_columns_puts_each_type_back_in_case_order():
   out = sweep._merge_case_columns([(rows_a, a), (rows_b, b)], 5)
   np.testing.assert_array_equal(out["x"], [[10, 11, 12, 13, 14], [20, 21, 22, 23, 24]])
   np.testing.assert_array_equal(out["t"][:, :, 0], [[0, 1, 1, 0, 1]] * 2)
+
+
+def test_trained_padded_models_never_moved_their_unused_inputs(full_run):
+  """The none models of the padded group: after real training their first-layer rows of the 63 tactile inputs are
+  still exactly 0 (actor, critics, target critics), while their joint rows learned."""
+  import jax
+  import numpy as np
+
+  from mjx_grasp import train
+
+  spec = sweep.spec_from_args(sweep.build_parser().parse_args(ARGS))
+  cfgs = {c: sweep.build_config(c, spec.overrides) for c in spec.configs}
+  (group,) = sweep.make_groups(cfgs, spec.seeds)
+  progs = sweep.programs(group.cfg)  # the run's programs: nothing new is compiled
+  keys, params = sweep.model_keys(spec.base_seed, group.model_seeds), sweep.group_params(group)
+  start = jax.tree_util.tree_map(np.array, progs.batched.init(keys, params))
+  latest = results_lib.RunDir(full_run).latest_checkpoint(GROUP)
+  ts, _ = train.load_checkpoint(latest[1], jax.eval_shape(progs.batched.init, keys, params))
+  none = [m for m, s in enumerate(group.model_sensings) if s == "none"]
+  assert none == [4, 5] and progs.env.observation_size == 70
+  assert int(np.min(np.asarray(ts.grad_steps))) > 0
+  for name in ("policy_params", "q_params", "target_q_params"):
+    trained = [np.asarray(x) for x in _first_kernels(getattr(ts, name))]
+    initial = _first_kernels(getattr(start, name))
+    for k, k0 in zip(trained, initial):
+      np.testing.assert_array_equal(k[none, 7:70], 0.0)
+      np.testing.assert_array_equal(k0[none, 7:70], 0.0)
+      assert np.any(k[none, :7] != k0[none, :7])
+      assert np.all(np.any(k[:4, 7:70] != 0.0, axis=(1, 2))), "the full models observe every input"
+
+
+def _first_kernels(params):
+  p = params["params"]
+  return [p[k]["hidden_0"]["kernel"] for k in sorted(p)] if "MLP_0" in p else [p["hidden_0"]["kernel"]]
+
+
+def test_sensing_groups_shared_or_separate():
+  """The paper's 7 configurations: one group on the padded 70-value observation (the default), or with
+  ``--sensing-groups separate`` one group per sensing framework on its own observation, as before."""
+  from mjx_grasp import sensing
+
+  args = sweep.build_parser().parse_args(["--seeds", "2"])
+  spec = sweep.spec_from_args(args)
+  assert spec.sensing_groups == "shared" and len(spec.configs) == 7
+  cfgs = {c: sweep.build_config(c, spec.overrides) for c in spec.configs}
+  (one,) = sweep.make_groups(cfgs, spec.seeds, spec.shared_sensing)
+  assert one.num_models == 14 and one.configs == spec.configs
+  assert one.cfg.env.sensing.layout_frameworks == ("full", "normal", "binary", "none")
+  assert sensing.layout(one.cfg.env.sensing).obs_size == 70
+  assert one.model_sensings == [s for c in spec.configs for s in [sweep.CONFIGS[c][1]] * 2]
+  assert one.model_rewards == [r for c in spec.configs for r in [sweep.CONFIGS[c][0]] * 2]
+  params = sweep.group_params(one)
+  assert params.sensing_framework.tolist() == [0] * 8 + [1, 1, 2, 2, 3, 3]
+  assert params.reward_framework.tolist() == [0, 0, 1, 1, 2, 2, 3, 3] + [0] * 6
+
+  spec = sweep.spec_from_args(sweep.build_parser().parse_args(["--seeds", "2", "--sensing-groups", "separate"]))
+  assert not spec.shared_sensing
+  groups = sweep.make_groups(cfgs, spec.seeds, spec.shared_sensing)
+  assert [g.name for g in groups] == ["eps_delta+eps+delta+beta", "normal", "binary", "none"]
+  for g, size in zip(groups, (70, 56, 56, 7)):
+    assert g.cfg.env.sensing.layout_frameworks == () and g.cfg.env.sensing.framework == g.sensings[0]
+    assert sensing.channels(g.cfg.env.sensing).obs_size == size
+    assert set(sweep.group_params(g).sensing_framework.tolist()) == {("full", "normal", "binary", "none").index(
+        g.sensings[0])}
+  record = sweep.run_config(spec, cfgs, groups, {"n_cases": 0})
+  assert record["sensing_groups"] == "separate" and record["groups"]["none"]["sensing"] == ["none"]
+  with pytest.raises(SystemExit):
+    sweep.build_parser().parse_args(["--sensing-groups", "mixed"])

@@ -343,3 +343,125 @@ def test_env_groups_are_checked():
     rollout.split_sizes(2, 3)
   with pytest.raises(ValueError, match=r"num_envs \(5\) must equal the groups' total 4"):
     rollout.reset_envs(rollout.EnvGroups([ToyEnv(), ToyEnv()], (2, 2)), jax.random.PRNGKey(0), 5)
+
+
+def _first_kernels(params):
+  """The first-layer kernels of the actor and of each critic: (policy, [critic, ...])."""
+  p = params["params"]
+  if "MLP_0" in p:
+    return [p[k]["hidden_0"]["kernel"] for k in sorted(p)]
+  return p["hidden_0"]["kernel"]
+
+
+def test_padded_observation_trains_as_its_unpadded_network():
+  """A model that observes part of a padded observation (the toy env's variant 1 reads 0 for ``pos``) starts from the
+  networks of its own 2 inputs, its other first-layer rows stay exactly 0 through real gradient steps, and it trains
+  as the model of the unpadded 2-value observation does, to float rounding."""
+  cfg = dataclasses.replace(CFG, max_iterations=24)
+  padded, small = _toy_env(padded=True), _toy_env(observe_pos=False)
+  fns, fns_small = T.make_train(padded, cfg), T.make_train(small, cfg)
+  keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(2) + 11)
+  params = {"reward_scale": jnp.ones(2, jnp.float32), "variant": jnp.asarray([0, 1], jnp.int32)}
+  batched = T.make_batched(fns)
+  state0 = batched.init(keys, params)
+  host0 = jax.tree_util.tree_map(np.array, (state0.policy_params, state0.q_params, state0.target_q_params))
+  one = {"reward_scale": jnp.float32(1.0), "variant": jnp.int32(1)}
+  alone0 = jax.jit(fns_small.init)(keys[1], one)
+  plain0 = jax.jit(T.make_train(_toy_env(), cfg).init)(keys[0], {"reward_scale": jnp.float32(1.0)})
+  act = ToyEnv.action_size
+  for name, got in zip(("policy_params", "q_params"), host0):
+    # Variant 0 observes everything: its networks are the plain ones of the 4-value observation.
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(a[0], b), got, getattr(plain0, name))
+    # Variant 1: the very networks of the 2-value observation, their first-layer rows at the observed positions.
+    want, have = _first_kernels(getattr(alone0, name)), _first_kernels(got)
+    for w, h in (zip(want, have) if name == "q_params" else [(want, have)]):
+      h, w = h[1], np.asarray(w)
+      np.testing.assert_array_equal(h[:2], w[:2])
+      np.testing.assert_array_equal(h[2:4], 0.0)
+      np.testing.assert_array_equal(h[4:], w[2:])  # the critics' action inputs
+      assert h.shape[0] == 4 + (act if name == "q_params" else 0)
+
+  state, _ = batched.run_chunk(state0, 24, params)
+  alone, _ = jax.jit(fns_small.run_chunk, static_argnums=1)(alone0, 24, one)
+  assert int(alone.grad_steps) > 0 and int(state.grad_steps[1]) == int(alone.grad_steps)
+  assert int(state.episodes[1]) == int(alone.episodes)
+  listed = lambda k: k if isinstance(k, list) else [k]
+  for name, tree0 in zip(("policy_params", "q_params", "target_q_params"), host0):
+    tree = getattr(state, name)
+    start = listed(_first_kernels(tree0))
+    for k, k0 in zip(listed(_first_kernels(tree)), start):
+      k = np.asarray(k)
+      np.testing.assert_array_equal(k[1, 2:4], 0.0)
+      assert np.any(k[0, 2:4] != k0[0, 2:4]), "the model that observes pos learned on those rows"
+    # Variant 1 learned what the unpadded model learned (its padded rows removed).
+    small_tree = jax.tree_util.tree_map(lambda x: np.asarray(x)[1], tree)
+    ref = jax.tree_util.tree_map(np.asarray, getattr(alone, name))
+
+    def strip(s, r):
+      if s.shape == r.shape:
+        return s
+      return np.concatenate([s[:2], s[4:]])
+
+    jax.tree_util.tree_map(lambda s, r: np.testing.assert_allclose(strip(s, r), r, rtol=1e-4, atol=1e-5),
+                           small_tree, ref)
+  # Adam never moved the padded rows: their moments are 0 too.
+  for opt, rows in ((state.policy_opt_state, 4), (state.q_opt_state, 4 + act)):
+    firsts = [np.asarray(x) for x in jax.tree_util.tree_leaves(opt) if np.ndim(x) == 3 and np.shape(x)[1] == rows]
+    assert len(firsts) == (2 if rows == 4 else 4)  # mu and nu of each first-layer kernel
+    for leaf in firsts:
+      np.testing.assert_array_equal(leaf[1, 2:4], 0.0)
+
+
+def test_padded_init_keeps_each_frameworks_fan_in():
+  """brax's SAC networks draw kernels lecun-uniform, U(-sqrt(3 / fan_in), sqrt(3 / fan_in)), so a padded first layer
+  would start narrower than its model's own. A "none" model of the paper's padded layout (70 values, of which it
+  observes 7) starts from the networks of its 7 inputs, drawn from the same keys: fan-in 7 for the actor and 7 + 9 for
+  the critics, zeros in the other rows, and the same outputs on its padded observations; a "full" model keeps the
+  70-input networks."""
+  from mjx_grasp import sensing
+  from mjx_grasp.config import SensingConfig
+  from mjx_grasp.types import SENSING_FRAMEWORKS
+
+  layout = sensing.layout(SensingConfig(layout_frameworks=SENSING_FRAMEWORKS))
+
+  class Padded:
+    observation_size, action_size = layout.obs_size, 9
+    observation_maps = tuple(layout.index_map(f) for f in layout.frameworks)
+
+    def observation_variant(self, params):
+      return layout.variant(params)
+
+  sac = SACConfig()
+  fns = T.make_train(Padded(), sac)
+  k_policy = jax.random.split(jax.random.PRNGKey(3), 2)
+  k_q = jax.random.split(jax.random.PRNGKey(4), 2)
+  ids = jnp.asarray([SENSING_FRAMEWORKS.index("full"), SENSING_FRAMEWORKS.index("none")], jnp.int32)
+  policy, q = jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(fns.init_networks))(k_policy, k_q, ids))
+  small, full = T.make_networks(7, 9, sac), T.make_networks(70, 9, sac)
+  ps, qs = small.policy_network.init(k_policy[1]), small.q_network.init(k_q[1])
+  # The full model: the plain networks of 70 inputs.
+  jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(a[0], b), policy,
+                         full.policy_network.init(k_policy[0]))
+  bound = lambda fan_in: np.sqrt(3.0 / fan_in)
+  w = policy["params"]["hidden_0"]["kernel"]
+  assert bound(70) * 0.99 < np.abs(w[0]).max() <= bound(70)
+  # The none model: fan-in 7 (actor) and 16 (critics) on its rows, 0 elsewhere, the same draws as its own network.
+  assert bound(7) * 0.99 < np.abs(w[1, :7]).max() <= bound(7)
+  np.testing.assert_allclose(w[1, :7].std(), bound(7) / np.sqrt(3.0), rtol=0.05)
+  np.testing.assert_array_equal(w[1, 7:], 0.0)
+  np.testing.assert_array_equal(w[1, :7], ps["params"]["hidden_0"]["kernel"])
+  for critic in ("MLP_0", "MLP_1"):
+    wq = q["params"][critic]["hidden_0"]["kernel"][1]
+    used = np.r_[0:7, 70:79]
+    assert bound(16) * 0.99 < np.abs(wq[used]).max() <= bound(16)
+    np.testing.assert_array_equal(wq[7:70], 0.0)
+    np.testing.assert_array_equal(wq[used], qs["params"][critic]["hidden_0"]["kernel"])
+  # Outputs on padded observations (0 off the model's entries) equal the 7-input networks' on its own observation.
+  obs = np.array(jax.random.uniform(jax.random.PRNGKey(5), (16, 70)))
+  obs[:, 7:] = 0.0
+  act = np.asarray(jax.random.uniform(jax.random.PRNGKey(6), (16, 9), minval=-1.0, maxval=1.0))
+  mine = lambda tree: jax.tree_util.tree_map(lambda x: x[1], tree)
+  np.testing.assert_allclose(full.policy_network.apply(None, mine(policy), obs),
+                             small.policy_network.apply(None, ps, obs[:, :7]), rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(full.q_network.apply(None, mine(q), obs, act),
+                             small.q_network.apply(None, qs, obs[:, :7], act), rtol=1e-5, atol=1e-6)

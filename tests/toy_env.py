@@ -10,6 +10,10 @@ turns non-finite at step ``blowup_step``, to test that such transitions are disc
 Like the grasp env, an episode may begin with ``reset_steps`` non-acting steps (``acting`` False: the action is
 ignored, nothing moves, no reward), and a fraction ``invalid_prob`` of episodes ends at the end of that phase with
 ``invalid`` set (the grasp env's "knocked over on every retry").
+
+Less sensing: with ``observe_pos=False`` the observation is ``target - pos`` alone (2 values). With ``padded=True``
+it is always the 4 values, and a model whose ``params['variant']`` is 1 reads 0 for ``pos`` (the grasp env's padded
+observation of several sensing frameworks: ``observation_maps``, ``observation_variant``).
 """
 
 from __future__ import annotations
@@ -70,7 +74,7 @@ class ToyEnv:
 
   def __init__(self, uses_params: bool = True, max_steps: int = 10, hold_steps: int = 5, speed: float = 0.25,
                radius: float = 0.15, blowup_prob: float = 0.04, blowup_step: int = 3, reset_steps: int = 0,
-               invalid_prob: float = 0.0):
+               invalid_prob: float = 0.0, observe_pos: bool = True, padded: bool = False):
     self.uses_params = uses_params
     self.max_steps = max_steps
     self.hold_steps = hold_steps
@@ -80,6 +84,23 @@ class ToyEnv:
     self.blowup_step = blowup_step
     self.reset_steps = reset_steps
     self.invalid_prob = invalid_prob
+    self.observe_pos = observe_pos
+    self.padded = padded
+    if not observe_pos:
+      self.observation_size = 2
+
+  @property
+  def observation_maps(self):
+    return (jnp.arange(4), jnp.arange(2)) if self.padded else None
+
+  def observation_variant(self, params):
+    return jnp.asarray(params["variant"], jnp.int32)
+
+  def _obs(self, target, pos, params):
+    if not self.observe_pos:
+      return target - pos
+    seen = jnp.where(params["variant"] == 1, 0.0, pos) if self.padded else pos
+    return jnp.concatenate([target - pos, seen])
 
   @staticmethod
   def default_params(reward_scale: float = 1.0) -> dict:
@@ -89,12 +110,12 @@ class ToyEnv:
     return params["reward_scale"] if self.uses_params else jnp.float32(1.0)
 
   def reset(self, key: jax.Array, params: dict | None = None) -> ToyState:
-    del params  # the case distribution does not depend on the configuration here
+    # The case distribution does not depend on the configuration; only a padded observation reads params.
     # One draw for the whole case keeps the compiled reset small.
     u = jax.random.uniform(key, (7,), jnp.float32)
     pos, target = 2.0 * u[0:2] - 1.0, 2.0 * u[2:4] - 1.0
     return ToyState(
-        pos=pos, target=target, obs=jnp.concatenate([target - pos, pos]),
+        pos=pos, target=target, obs=self._obs(target, pos, params),
         reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), bool), nonfinite=jnp.zeros((), bool),
         episode_return=jnp.zeros((), jnp.float32), lift_success=jnp.zeros((), bool),
         hold_success=jnp.zeros((), bool), object_type=jnp.minimum(jnp.floor(3.0 * u[4]), 2).astype(jnp.int32),
@@ -123,7 +144,7 @@ class ToyEnv:
     episode_return = state.episode_return + reward
     done = ((acting & (reached | (step_count >= self.max_steps))) | invalid) & ~nonfinite
     return state.replace(
-        pos=pos, obs=jnp.concatenate([state.target - pos, pos]), reward=reward, done=done, nonfinite=nonfinite,
+        pos=pos, obs=self._obs(state.target, pos, params), reward=reward, done=done, nonfinite=nonfinite,
         episode_return=episode_return, lift_success=reached, hold_success=reached & (step_count <= self.hold_steps),
         step_count=step_count, reward_terms=jnp.stack([progress, bonus]) + nan,
         acting=(acting | phase_over) & ~done, invalid=invalid, phase=phase)
