@@ -7,7 +7,8 @@ acting, storing into its replay buffer, ``sac.grad_steps_per_iter`` gradient ste
 free env of the grasp env's sizes (70 observation values, 9 actions, 32 envs per model, episodes of 28 steps), so
 the time is the learner's and the buffer's, not the physics'. Every size runs twice, with the preset's gradient steps
 and with none; the difference is the gradient steps' cost, reported per iteration and per gradient step. The first
-call (which may compile) apart; best of 3 later calls of ``--iters`` iterations after the replay buffers hold their learning_starts.
+call (which may compile) apart; best of 3 later calls of ``--iters`` iterations, once the replay buffers hold their
+``learning_starts``.
 """
 
 from __future__ import annotations
