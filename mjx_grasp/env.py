@@ -290,11 +290,7 @@ class GraspEnv:
     """
     s_cfg = self.cfg.env.sensing
     sensing_framework = s_cfg.framework if sensing_framework is None else sensing_framework
-    if self.layout is not None:
-      self.layout.channels_of(sensing_framework)
-    elif sensing_framework != s_cfg.framework:
-      raise ValueError(f"sensing framework {sensing_framework!r} needs a padded observation: this env observes "
-                       f"{s_cfg.framework!r} alone (env.sensing.layout_frameworks is empty)")
+    sensing.check_observable(s_cfg, sensing_framework)
     return EnvParams(
         reward_framework=jnp.int32(rewards.framework_index(reward or self.cfg.env.reward.framework)),
         sensing_framework=jnp.int32(SENSING_FRAMEWORKS.index(sensing_framework)))

@@ -299,3 +299,14 @@ def layout(cfg: SensingConfig) -> Layout | None:
   frameworks = tuple(cfg.layout_frameworks)
   return Layout(frameworks=frameworks,
                 channels=tuple(channels(dataclasses.replace(cfg, framework=f)) for f in frameworks))
+
+
+def check_observable(cfg: SensingConfig, framework: str) -> None:
+  """Raise ValueError unless the observation of ``cfg`` holds ``framework``: one of ``cfg.layout_frameworks`` in a
+  padded layout, else ``cfg.framework`` itself."""
+  padded = layout(cfg)
+  if padded is not None:
+    padded.channels_of(framework)
+  elif framework != cfg.framework:
+    raise ValueError(f"sensing framework {framework!r} needs a padded observation: the observation holds "
+                     f"{cfg.framework!r} alone (env.sensing.layout_frameworks is empty)")

@@ -653,13 +653,11 @@ def group_params(group: Group):
   from mjx_grasp.env import EnvParams
   from mjx_grasp.types import SENSING_FRAMEWORKS
 
-  layout = sensing.layout(group.cfg.env.sensing)
   for name, s in zip(group.configs, group.sensings):
-    if layout is not None:
-      layout.channels_of(s)
-    elif s != group.cfg.env.sensing.framework:
-      raise ValueError(f"configuration {name} observes {s!r} but group {group.name} observes "
-                       f"{group.cfg.env.sensing.framework!r} alone")
+    try:
+      sensing.check_observable(group.cfg.env.sensing, s)
+    except ValueError as e:
+      raise ValueError(f"configuration {name} in group {group.name}: {e}") from e
   return EnvParams(reward_framework=jnp.asarray([rewards.framework_index(r) for r in group.model_rewards],
                                                 jnp.int32),
                    sensing_framework=jnp.asarray([SENSING_FRAMEWORKS.index(s) for s in group.model_sensings],
