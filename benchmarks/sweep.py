@@ -114,7 +114,7 @@ def floor_and_env(cfg, batch: int, repeats: int = 3) -> dict:
   from benchmarks.physics import physics_fn
   from mjx_grasp.env import GraspEnv
 
-  env = GraspEnv.create(cfg)
+  env = GraspEnv.create(cfg, worlds=batch)  # MuJoCo Warp sizes its contact buffer for the batch
   params = env.default_params()
   reset, step = batched_env_fns(env)
   state, _, env_s = time_env(reset, step, batch, params, repeats, jax.random.PRNGKey(7))
@@ -197,12 +197,13 @@ def main(argv=None) -> int:
   import os
 
   from benchmarks.physics import mujoco_c_peer
+  from mjx_grasp import _mjx_compat
 
   threads = args.peer_threads or os.cpu_count()
   # The peer's model is built for one case: take the envs holding env 0's object type.
   types = np.asarray(state.case.object_type)
   same = np.flatnonzero(types == types[0])
-  peer_c = mujoco_c_peer(env, jax.tree_util.tree_map(lambda x: x[same], state), OBJECT_TYPES[int(types[0])],
+  peer_c = mujoco_c_peer(env, _mjx_compat.map_batched(lambda x: x[same], state), OBJECT_TYPES[int(types[0])],
                          min(args.peer_batch, len(same)), fe["physics_steps_per_env_step"], threads)
   peer_c["object"] = OBJECT_TYPES[int(types[0])]
   result["peer_mujoco_c"] = peer_c
