@@ -246,7 +246,9 @@ def main(argv=None) -> int:
     env_share = sw["env_periods_total"] / fe["env_steps_per_s"]
     sw["train_env_stepping_s_est"] = env_share
     sw["train_learner_s_est"] = max(sw["train_steady_s"] - env_share, 0.0)
-    eval_rate = (sw["models"] * PAPER_TEST_EPISODES / sw["eval_s"]) if sw["eval_s"] else None
+    # Test episodes per second of this run's evaluation (its models x its test cases), compile included.
+    tested = sum(t["models"] * t["cases"] for t in sw["tested"])
+    eval_rate = (tested / sw["eval_s"]) if sw["eval_s"] else None
     ours = paper_env_steps / sw["steady_env_steps_per_s"]
     proj["ours_train_s_projection"] = ours
     if eval_rate:
