@@ -30,6 +30,9 @@ class SimConfig:
   warp_constraints_per_world: int = 160
   timestep: float = 1.0 / 480.0
   iterations: int = 4
+  # Sides of the prism that stands for the cylinder under MJX-JAX (no cylinder-box collider there); MuJoCo Warp
+  # collides a true cylinder and ignores this.
+  cylinder_sides: int = 16
   ls_iterations: int = 6
   integrator: str = "implicitfast"
   cone: str = "pyramidal"
@@ -170,6 +173,7 @@ _TUPLE_CHOICES = {
 #: Numeric fields with a bounded range (inclusive).
 _RANGES: dict[str, tuple[float, float]] = {
     "sim.warp_contacts_per_world": (1, 10_000),
+    "sim.cylinder_sides": (8, 128),
     "sim.warp_constraints_per_world": (1, 100_000),
     "env.close_tighten": (0.0, 3.55),
     "env.close_increment": (1e-3, 3.55),

@@ -150,6 +150,8 @@ def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: 
   geoms["object_box"].set("size", " ".join(map(repr, (size / 2 if t == 0 else np.full(3, tiny)).tolist())))
   geoms["object_sphere"].set("size", repr(float(size[0] if t == 2 else tiny)))
   mesh = next(m for m in root.iter("mesh") if m.get("name") == "unit_cylinder")
+  if sim.cylinder_sides != 16:
+    mesh.set("vertex", " ".join(map(repr, prism_vertices(sim.cylinder_sides).ravel().tolist())))
   cyl_scale = (size[0], size[0], size[1]) if t == 1 else (tiny, tiny, tiny)
   mesh.set("scale", " ".join(map(repr, map(float, cyl_scale))))
   if impl == "warp":
@@ -171,6 +173,14 @@ def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: 
   z = float(object_rest_height(t, jnp.asarray(size)))
   body.set("pos", f"{hand.OBJECT_XY[0]} {hand.OBJECT_XY[1]} {z}")
   return mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+
+
+def prism_vertices(sides: int) -> np.ndarray:
+  """(2 * sides, 3) vertices of the unit prism (radius 1 at the corners, length 1 along z, centred) that stands for
+  the cylinder under MJX-JAX; the scene's mesh is the one of 16 sides."""
+  a = 2 * np.pi * np.arange(sides) / sides
+  ring = np.stack([np.cos(a), np.sin(a)], axis=1)
+  return np.concatenate([np.hstack([ring, np.full((sides, 1), z)]) for z in (-0.5, 0.5)])
 
 
 def _keep_pairs_of(root: ET.Element, object_type: str) -> None:

@@ -114,6 +114,24 @@ def test_apply_case_equals_compiled_case_model():
     np.testing.assert_allclose(np.asarray(mx.geom_pos)[idx.mount_geoms], m.geom_pos[idx.mount_geoms], atol=1e-6)
 
 
+def test_cylinder_prism_sides_option():
+  """``sim.cylinder_sides`` gives MJX-JAX a finer prism, scaled per case like the default one; bad values raise."""
+  from mjx_grasp import config as config_lib
+
+  sim = SimConfig(cylinder_sides=32)
+  m = model_lib.load_mj_model("cylinder", (0.04, 0.16, 0.0), 0.2, sim=sim)
+  assert m.mesh_vertnum[model_lib.hand_index(m).cylinder_mesh] == 64
+  scene = model_lib.build(sim)
+  mx = model_lib.apply_case(scene, model_lib.case_from_object("cylinder", (0.05, 0.12, 0.0), 0.2))
+  vert = np.asarray(_mjx_compat.mesh_vertices(mx, scene.index.cylinder_mesh))
+  assert vert.shape[0] == 64
+  np.testing.assert_allclose(np.sort(np.abs(vert).max(axis=0)), [0.05, 0.05, 0.06], rtol=1e-5)
+  # Radius 1 at every corner: the 16-sided default is the scene's mesh.
+  np.testing.assert_allclose(np.linalg.norm(model_lib.prism_vertices(32)[:, :2], axis=1), 1.0, rtol=1e-12)
+  with pytest.raises(ValueError, match="sim.cylinder_sides"):
+    config_lib.apply_overrides(config_lib.default_config(), ["sim.cylinder_sides=4"])
+
+
 def _c_pad_forces(m, d):
   """Per pad: summed world force the pad applies to the object, from mj_contactForce (the oracle)."""
   idx = model_lib.hand_index(m)
