@@ -150,7 +150,7 @@ def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: 
   geoms["object_box"].set("size", " ".join(map(repr, (size / 2 if t == 0 else np.full(3, tiny)).tolist())))
   geoms["object_sphere"].set("size", repr(float(size[0] if t == 2 else tiny)))
   mesh = next(m for m in root.iter("mesh") if m.get("name") == "unit_cylinder")
-  if sim.cylinder_sides != 16:
+  if sim.cylinder_sides != len(mesh.get("vertex").split()) // 6:  # the scene's prism has 2 rings of 3-vectors
     mesh.set("vertex", " ".join(map(repr, prism_vertices(sim.cylinder_sides).ravel().tolist())))
   cyl_scale = (size[0], size[0], size[1]) if t == 1 else (tiny, tiny, tiny)
   mesh.set("scale", " ".join(map(repr, map(float, cyl_scale))))
