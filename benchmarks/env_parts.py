@@ -77,9 +77,10 @@ def main(argv=None) -> int:
   cfg = config_lib.apply_overrides(config_lib.default_config(), args.set)
   info = device_info()
   print(info, flush=True)
+  scene = GraspEnv.create(cfg, worlds=args.batch).scene  # one scene for every variant and the floor
   rows, state = {}, None
   for name, cls in VARIANTS.items():
-    env = cls(cfg=cfg, scene=GraspEnv.create(cfg, worlds=args.batch).scene)
+    env = cls(cfg=cfg, scene=scene)
     params = env.default_params()
     reset, step = batched_env_fns(env)
     st, warm, wall = time_env(reset, step, args.batch, params, args.periods, jax.random.PRNGKey(0))
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
           f"{warm:.1f} s; acting {rows[name]['acting_fraction']:.2f})", flush=True)
     write_json(args.out, "env_parts.json", {"info": info, "batch": args.batch, "overrides": args.set, "rows": rows})
     del env, reset, step, st
-  env = GraspEnv.create(cfg, worlds=args.batch)
+  env = GraspEnv(cfg=cfg, scene=scene)
   phys_s = time_physics(physics_fn(env, env.substeps * 20), state, args.periods)
   rows["physics"] = {"s_per_period": phys_s, "periods_per_s": args.batch / phys_s}
   full = rows["full"]["s_per_period"]
