@@ -172,6 +172,9 @@ def main(argv=None) -> int:
   p.add_argument("--peer-threads", type=int, default=0, help="MuJoCo C rollout threads (0: all CPU cores)")
   p.add_argument("--peer-batch", type=int, default=256)
   p.add_argument("--sb3", action="store_true", help="measure stable-baselines3 SAC gradient steps/s")
+  p.add_argument("--sb3-rate", type=float, default=None,
+                 help="without --sb3: stable-baselines3 gradient steps/s measured in an earlier run, for the peer "
+                      "projection (recorded as not measured in this run)")
   p.add_argument("--skip-sweep", action="store_true", help="only the floor and the peers (for a quick check)")
   args = p.parse_args(argv)
   out = Path(args.out)
@@ -213,10 +216,13 @@ def main(argv=None) -> int:
   paper_sac = SACConfig()  # the paper preset's learner: networks, batch size, one gradient step per policy step
   sb3 = (sb3_grad_rate(env.observation_size, env.action_size, tuple(paper_sac.hidden_layers), paper_sac.batch_size)
          if args.sb3 else None)
+  if sb3 is None and args.sb3_rate:
+    sb3 = {"grad_steps_per_s": args.sb3_rate, "measured_in_this_run": False}
   result["peer_sb3"] = sb3
   write_json(out, "sweep_benchmark.json", result)
   if sb3:
-    print(f"stable-baselines3 SAC ({sb3['device']}): {sb3['grad_steps_per_s']:,.0f} gradient steps/s", flush=True)
+    print(f"stable-baselines3 SAC ({sb3.get('device', 'earlier run, given by --sb3-rate')}): "
+          f"{sb3['grad_steps_per_s']:,.0f} gradient steps/s", flush=True)
   del env, state
   if not args.skip_sweep:
     sw = run_sweep_timed(out, sweep_args, cfg.sac.num_envs)
@@ -256,6 +262,13 @@ def main(argv=None) -> int:
     proj["ours_total_s_projection"] = ours + proj.get("ours_eval_s_projection", 0.0) + sw["compile_s_est"]
     if "peer_total_s_projection" in proj:
       result["peer_speedup_projection"] = proj["peer_total_s_projection"] / proj["ours_total_s_projection"]
+    # The sweep run here was the whole protocol (every model's budget spent, every model tested on 240 cases): its
+    # wall time is measured, not projected, and the speed-up is the peer's projection over it.
+    if (sw["models"] >= PAPER_MODELS and sw["env_steps_total"] >= paper_env_steps
+        and tested >= PAPER_MODELS * PAPER_TEST_EPISODES):
+      result["full_protocol_wall_s"] = sw["wall_s"]
+      if "peer_total_s_projection" in proj:
+        result["peer_speedup"] = proj["peer_total_s_projection"] / sw["wall_s"]
   result["projection"] = proj
   write_json(out, "sweep_benchmark.json", result)
   print("\n| quantity | value |\n|---|---|")
@@ -268,7 +281,7 @@ def main(argv=None) -> int:
       v = sw.get(k)
       print(f"| sweep {k} | {v:,.2f} |" if isinstance(v, float) else f"| sweep {k} | {v} |")
   for k in ("physics_fraction", "policy_physics_fraction", "effective_physics_steps_per_s",
-            "peer_speedup_projection"):
+            "peer_speedup_projection", "full_protocol_wall_s", "peer_speedup"):
     if k in result:
       print(f"| {k} | {result[k]:,.3f} |")
   for k, v in proj.items():

@@ -143,11 +143,12 @@ def run_keyed(env: GraspEnv, cases: GraspCase, keys: jax.Array, *, policy_params
   t0 = time.time()
   for i in range(max_periods):
     state = step(state, policy_params, env_params)
-    if i % 5 == 4 or i == max_periods - 1:
-      frac = float(jnp.mean(state.done))
-      if say is not None:
-        rate = (i + 1) * state.done.size / max(time.time() - t0, 1e-9)
-        say(f"  eval period {i + 1}: {frac:.1%} episodes done, {rate:,.0f} env-periods/s")
-      if frac == 1.0:
-        break
+    # Checked every period (a scalar read; a period of a large batch takes seconds): the batch stops as soon as its
+    # slowest episode ends.
+    frac = float(jnp.mean(state.done))
+    if say is not None and (i % 5 == 4 or i == max_periods - 1 or frac == 1.0):
+      rate = (i + 1) * state.done.size / max(time.time() - t0, 1e-9)
+      say(f"  eval period {i + 1}: {frac:.1%} episodes done, {rate:,.0f} env-periods/s")
+    if frac == 1.0:
+      break
   return state

@@ -841,11 +841,18 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     counts = dev.host(_counters(ts), m)
   t_start = time.time()
   steady_steps, steady_time, first = 0, 0.0, True
+  # The next chunk is dispatched before this chunk's checkpoint and episodes are written (from host copies), so the
+  # devices train while the host writes; ``on_chunk`` still sees chunk k only once its checkpoint is complete.
+  pending = None
   while not bool(np.all(counts["env_steps"] >= model_budget)) and chunk < max_chunks:
     offsets = counts["episodes"].copy()
     steps0, grads0 = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
-    t0 = time.time()
-    ts, log = progs.batched.run_chunk(ts, chunk_iters, params_d)  # donates the previous ts
+    if pending is None:
+      t0 = time.time()
+      ts, log = progs.batched.run_chunk(ts, chunk_iters, params_d)  # donates the previous ts
+    else:
+      ts, log, t0 = pending
+      pending = None
     jax.block_until_ready(ts)
     dt = time.time() - t0
     chunk += 1
@@ -855,6 +862,9 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     host_ts = dev.host(ts, m)
     counts = _counters(host_ts)
     done_models = counts["env_steps"] >= model_budget
+    if not bool(np.all(done_models)) and chunk < max_chunks:
+      t_next = time.time()
+      pending = (*progs.batched.run_chunk(ts, chunk_iters, params_d), t_next)
     if write:
       results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
       train.save_checkpoint(run.checkpoint_path(group.name, chunk), host_ts,
