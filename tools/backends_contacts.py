@@ -75,6 +75,25 @@ def mjx_forward_fn(env: GraspEnv):
   return jax.jit(jax.vmap(one))
 
 
+def box_mesh_model(m: mujoco.MjModel) -> mujoco.MjModel:
+  """``m`` (loaded from XML) with the object box as a convex mesh of its 8 corners (same size, mass and inertia)."""
+  import os
+  import tempfile
+
+  with tempfile.TemporaryDirectory() as tmp:
+    path = os.path.join(tmp, "scene.xml")
+    mujoco.mj_saveLastXML(path, m)
+    spec = mujoco.MjSpec.from_file(path)
+  g = spec.geom("object_box")
+  corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * np.array(g.size)
+  mesh = spec.add_mesh()
+  mesh.name = "object_box_mesh"
+  mesh.uservert = corners.ravel().tolist()
+  g.type = mujoco.mjtGeom.mjGEOM_MESH
+  g.meshname = "object_box_mesh"
+  return spec.compile()
+
+
 def main():
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--cases", required=True)
@@ -82,6 +101,9 @@ def main():
   p.add_argument("--trajectory", default="jax", choices=("jax", "warp"))
   p.add_argument("--max-periods", type=int, default=evaluate.MAX_PERIODS)
   p.add_argument("--out", default=None)
+  p.add_argument("--box-mesh", action="store_true",
+                 help="also MJX-JAX (one compile per case) with the object box collided as a convex mesh of its "
+                      "corners (backend jax_boxmesh, box cases only)")
   a = p.parse_args()
   t0 = time.time()
   all_cases = scripted.load_cases(a.cases)
@@ -95,8 +117,9 @@ def main():
   T = rec["qpos"].shape[0]
   print(f"trajectory ({a.trajectory}): {n} cases, {T} periods, {time.time() - t0:.0f} s", flush=True)
 
+  backends = BACKENDS + (("jax_boxmesh",) if a.box_mesh else ())
   out = {b: {"active": np.zeros((T, n, 7), bool), "found": np.zeros((T, n, 7)), "fn": np.zeros((T, n, 7))}
-         for b in BACKENDS}
+         for b in backends}
   for impl in ("jax", "warp"):
     fwd = mjx_forward_fn(envs[impl])
     for t in range(T):
@@ -118,11 +141,24 @@ def main():
         act, found, fn = pad_summary(envs[impl], d.sensordata.copy(), d.xmat.copy())
         b = f"c_{impl}"
         out[b]["active"][t, i], out[b]["found"][t, i], out[b]["fn"][t, i] = act, found, fn
+      if a.box_mesh and impl == "jax" and ot == "box":
+        m2 = box_mesh_model(m)
+        mx2 = mjx.put_model(m2, impl="jax")
+        d2 = mjx.make_data(mx2)
+        fwd2 = jax.jit(lambda d: mjx.forward(mx2, d))
+        for t in range(T):
+          r = fwd2(d2.replace(**{k: jnp.asarray(rec[k][t, i]) for k in FIELDS}))
+          act, found, fn = pad_summary(envs["jax"], np.asarray(r.sensordata), np.asarray(r.xmat))
+          b = "jax_boxmesh"
+          out[b]["active"][t, i], out[b]["found"][t, i], out[b]["fn"][t, i] = act, found, fn
 
   # States of an episode still running (the period's state, before done froze it) with any pad touching anywhere.
   live = np.concatenate([np.ones((1, n), bool), ~rec["done"][:-1]], axis=0)
   touching = live & np.any(np.stack([out[b]["active"].any(-1) for b in BACKENDS]), axis=0)
   pairs = [("jax", "c_jax"), ("warp", "c_warp"), ("c_jax", "c_warp"), ("jax", "warp")]
+  if a.box_mesh:
+    touching &= (types[np.asarray(ids)] == OBJECT_TYPES.index("box"))[None]
+    pairs += [("jax_boxmesh", "c_jax"), ("jax_boxmesh", "warp")]
   summary = {}
   print(f"{int(touching.sum())} states with a pad touching (of {int(live.sum())} live states)")
   print("| pair | same touching pads | same contact counts | median rel. diff. of total normal force |")
@@ -149,7 +185,7 @@ def main():
   # Contacts each backend finds on a touching pad (capped at the sensor's slots), per object type.
   counts = {}
   obj_of = np.broadcast_to(types[np.asarray(ids)][None], touching.shape)
-  for b in BACKENDS:
+  for b in backends:
     for k, name in enumerate(OBJECT_TYPES):
       sel = touching & (obj_of == k)
       if sel.any():
@@ -164,7 +200,7 @@ def main():
     res = {"cases": a.cases, "ids": ids, "trajectory": a.trajectory, "periods": T, "summary": summary, "contacts_per_touching_pad": counts,
            "hold_success": rec["hold"][-1].astype(int).tolist(),
            "wrist_case": [WRIST_CASES[int(w)] for w in np.asarray(cases.wrist_case)],
-           "per_state": {b: {k: v.tolist() for k, v in out[b].items()} for b in BACKENDS},
+           "per_state": {b: {k: v.tolist() for k, v in out[b].items()} for b in backends},
            "touching": touching.tolist(), "wall_s": time.time() - t0}
     with open(a.out, "w") as f:
       json.dump(res, f)
