@@ -841,18 +841,21 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     counts = dev.host(_counters(ts), m)
   t_start = time.time()
   steady_steps, steady_time, first = 0, 0.0, True
-  # The next chunk is dispatched before this chunk's checkpoint and episodes are written (from host copies), so the
-  # devices train while the host writes; ``on_chunk`` still sees chunk k only once its checkpoint is complete.
-  pending = None
-  while not bool(np.all(counts["env_steps"] >= model_budget)) and chunk < max_chunks:
+  # Each chunk is dispatched before the previous chunk's checkpoint and episodes are written (from host copies), so
+  # the devices train while the host writes; ``on_chunk`` still sees chunk k only once its checkpoint is complete.
+
+  def dispatch(ts):
+    """The next chunk (started; it donates ``ts``) and its start time, or None once the group is done."""
+    if bool(np.all(counts["env_steps"] >= model_budget)) or chunk >= max_chunks:
+      return None
+    t0 = time.time()
+    return (*progs.batched.run_chunk(ts, chunk_iters, params_d), t0)
+
+  pending = dispatch(ts)
+  while pending is not None:
     offsets = counts["episodes"].copy()
     steps0, grads0 = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
-    if pending is None:
-      t0 = time.time()
-      ts, log = progs.batched.run_chunk(ts, chunk_iters, params_d)  # donates the previous ts
-    else:
-      ts, log, t0 = pending
-      pending = None
+    ts, log, t0 = pending
     jax.block_until_ready(ts)
     dt = time.time() - t0
     chunk += 1
@@ -862,9 +865,7 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     host_ts = dev.host(ts, m)
     counts = _counters(host_ts)
     done_models = counts["env_steps"] >= model_budget
-    if not bool(np.all(done_models)) and chunk < max_chunks:
-      t_next = time.time()
-      pending = (*progs.batched.run_chunk(ts, chunk_iters, params_d), t_next)
+    pending = dispatch(ts)
     if write:
       results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
       train.save_checkpoint(run.checkpoint_path(group.name, chunk), host_ts,

@@ -68,7 +68,7 @@ def pad_summary(env: GraspEnv, sensordata, xmat):
 def mjx_forward_fn(env: GraspEnv):
   def one(case, fields):
     mx = model_lib.apply_case(env.scene, case)
-    d = env._initial_data(mx, case, jnp.eye(4)) if env.scene.warp_data is None else env.scene.warp_data
+    d = mjx.make_data(mx) if env.scene.warp_data is None else env.scene.warp_data
     d = d.replace(**fields)
     d = mjx.forward(mx, d)
     return d.sensordata, d.xmat
@@ -160,6 +160,7 @@ def main():
     touching &= (types[np.asarray(ids)] == OBJECT_TYPES.index("box"))[None]
     pairs += [("jax_boxmesh", "c_jax"), ("jax_boxmesh", "warp")]
   summary = {}
+  obj_of = np.broadcast_to(types[np.asarray(ids)][None], touching.shape)  # object type of every state
   print(f"{int(touching.sum())} states with a pad touching (of {int(live.sum())} live states)")
   print("| pair | same touching pads | same contact counts | median rel. diff. of total normal force |")
   print("|---|---|---|---|")
@@ -171,7 +172,7 @@ def main():
     tx, ty = out[x]["fn"][touching].sum(-1), out[y]["fn"][touching].sum(-1)
     rel = np.abs(tx - ty) / np.maximum(np.maximum(np.abs(tx), np.abs(ty)), 1e-3)
     by_obj = {}
-    obj_of_state = np.broadcast_to(types[np.asarray(ids)][None], touching.shape)[touching]
+    obj_of_state = obj_of[touching]
     for k, name in enumerate(OBJECT_TYPES):
       sel = obj_of_state == k
       if sel.any():
@@ -184,7 +185,6 @@ def main():
     print(f"| {x} vs {y} | {same_set.mean():.1%} | {same_found.mean():.1%} | {np.median(rel):.1%} |")
   # Contacts each backend finds on a touching pad (capped at the sensor's slots), per object type.
   counts = {}
-  obj_of = np.broadcast_to(types[np.asarray(ids)][None], touching.shape)
   for b in backends:
     for k, name in enumerate(OBJECT_TYPES):
       sel = touching & (obj_of == k)
