@@ -373,3 +373,87 @@ def test_stats_imports_no_jax():
   code = "import sys, mjx_grasp.stats, mjx_grasp.plots, mjx_grasp.report; " \
          "bad = [m for m in ('jax', 'mujoco', 'flax') if m in sys.modules]; assert not bad, bad"
   subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# compare_runs: two runs of one protocol
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _per_model_rates(results, configs, obj=None):
+  """Per-(config, seed) hold rates over valid grasps, computed directly (the oracle's input)."""
+  cfg, seed = np.asarray(results["config"]), np.asarray(results["seed"])
+  ok = ~np.asarray(results["nonfinite"]).astype(bool)
+  if obj is not None:
+    ok &= np.asarray(results["object_type"]) == obj
+  y = np.asarray(results["hold_success"])
+  return np.array([y[(cfg == c) & (seed == s) & ok].mean() for c in configs for s in SEEDS])
+
+
+def test_compare_runs_matches_scipy_welch_and_fisher():
+  a = make_results(seed=1, configs=("eps_delta", "beta"))
+  b = make_results(seed=2, configs=("eps_delta", "beta"))
+  r = stats.compare_runs(a, b)
+  assert [row["config"] for row in r["configs"]] == ["beta", "eps_delta"]
+  for row in r["configs"]:
+    xa, xb = _per_model_rates(a, [row["config"]]), _per_model_rates(b, [row["config"]])
+    want = scipy.stats.ttest_ind(xa, xb, equal_var=False)
+    assert row["p_welch"] == pytest.approx(want.pvalue, rel=1e-9)
+    assert row["rate_a"] == pytest.approx(xa.mean()) and row["diff"] == pytest.approx(xb.mean() - xa.mean())
+    m = lambda t: (np.asarray(t["config"]) == row["config"]) & ~np.asarray(t["nonfinite"]).astype(bool)
+    ya, yb = np.asarray(a["hold_success"])[m(a)], np.asarray(b["hold_success"])[m(b)]
+    table = [[ya.sum(), len(ya) - ya.sum()], [yb.sum(), len(yb) - yb.sum()]]
+    assert row["p_fisher"] == pytest.approx(scipy.stats.fisher_exact(table).pvalue, rel=1e-9)
+  # Holm over the two configurations: the smaller p doubled, the larger kept (or raised to it).
+  ps = sorted(row["p_welch"] for row in r["configs"])
+  holm = sorted(row["p_holm"] for row in r["configs"])
+  assert holm[0] == pytest.approx(min(1.0, 2 * ps[0]))
+  assert holm[1] == pytest.approx(max(holm[0], ps[1]))
+  # Overall: all 6 models of each run, one rate per (config, seed).
+  xa, xb = _per_model_rates(a, ["beta", "eps_delta"]), _per_model_rates(b, ["beta", "eps_delta"])
+  assert r["overall"]["models_a"] == 6
+  assert r["overall"]["p_welch"] == pytest.approx(scipy.stats.ttest_ind(xa, xb, equal_var=False).pvalue, rel=1e-9)
+  sphere = next(row for row in r["object_types"] if row["object_type"] == "sphere")
+  xa, xb = _per_model_rates(a, ["beta", "eps_delta"], "sphere"), _per_model_rates(b, ["beta", "eps_delta"], "sphere")
+  assert sphere["p_welch"] == pytest.approx(scipy.stats.ttest_ind(xa, xb, equal_var=False).pvalue, rel=1e-9)
+
+
+def test_compare_runs_verdict_same_and_shifted_physics():
+  a = make_results(seed=3, configs=("eps_delta",))
+  same = stats.compare_runs(a, make_results(seed=4, configs=("eps_delta",)))
+  assert same["indistinguishable"], same["overall"]
+  # Another run where every grasp of eps_delta drops with probability 0.5: clearly worse, detected.
+  b = make_results(seed=4, configs=("eps_delta",))
+  rng = np.random.default_rng(0)
+  b["hold_success"] = np.asarray(b["hold_success"]) * (rng.random(len(b["hold_success"])) < 0.5)
+  diff = stats.compare_runs(a, b)
+  assert not diff["indistinguishable"]
+  assert diff["overall"]["p_fisher"] < 1e-6 and diff["overall"]["diff"] < -0.2
+
+
+def test_compare_runs_excludes_nonfinite_and_reports_configs_of_one_run():
+  a = make_results(seed=5, p_nonfinite=0.1, configs=("eps_delta", "beta"))
+  b = make_results(seed=6, p_nonfinite=0.0, configs=("eps_delta", "none"))
+  r = stats.compare_runs(a, b)
+  assert [row["config"] for row in r["configs"]] == ["eps_delta"]
+  assert r["only_a"] == ["beta"] and r["only_b"] == ["none"]
+  row = r["configs"][0]
+  n_bad = int(np.asarray(a["nonfinite"])[np.asarray(a["config"]) == "eps_delta"].sum())
+  assert n_bad > 0 and row["nonfinite_a"] == n_bad and row["grasps_a"] == len(SEEDS) * N_CASES - n_bad
+  with pytest.raises(ValueError, match="not in both runs"):
+    stats.compare_runs(a, b, configs=["beta"])
+
+
+def test_compare_runs_cli(tmp_path, capsys):
+  from tools import compare_runs as cli
+  for name, seed in (("a", 7), ("b", 8)):
+    (tmp_path / name).mkdir()
+    stats.save_table(make_results(seed=seed, configs=("eps_delta",)), tmp_path / name / "test_results.csv")
+  rc = cli.main([str(tmp_path / "a"), str(tmp_path / "b"), "--json", str(tmp_path / "c.json")])
+  out = capsys.readouterr().out
+  assert rc == 0 and "verdict at alpha 0.05: indistinguishable" in out and "| eps_delta |" in out
+  assert json.loads((tmp_path / "c.json").read_text())["indistinguishable"] is True
+  assert cli.main([str(tmp_path / "a"), str(tmp_path / "b"), "--configs", "beta"]) == 2
+  assert "not in both runs" in capsys.readouterr().err
+  with pytest.raises(SystemExit, match="no test results"):
+    cli.main([str(tmp_path / "a"), str(tmp_path / "missing")])
