@@ -21,6 +21,7 @@ This module imports only numpy and scipy, so results can be analysed without jax
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import math
 import os
@@ -134,7 +135,7 @@ def load_table(path: str | os.PathLike, required: Iterable[str] = ()) -> Table:
   """Read a long-format CSV file into a columnar table.
 
   Args:
-    path: CSV file with a header row.
+    path: CSV file with a header row (gzip-compressed when the name ends in ``.gz``).
     required: column names that must be present.
 
   Returns:
@@ -143,7 +144,8 @@ def load_table(path: str | os.PathLike, required: Iterable[str] = ()) -> Table:
   Raises:
     ValueError: a required column is missing or a row has the wrong number of fields.
   """
-  with open(path, newline="") as f:
+  opener = gzip.open if str(path).endswith(".gz") else open
+  with opener(path, "rt", newline="") as f:
     reader = csv.reader(f)
     try:
       header = next(reader)

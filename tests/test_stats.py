@@ -70,6 +70,12 @@ def test_csv_round_trip(tmp_path, results):
       np.testing.assert_array_equal(loaded[k], v)
   # The wrist case column stays a string column even though a sweep could name cases by digits.
   assert loaded["wrist_case"].dtype.kind == "U"
+  # A gzip-compressed copy reads the same.
+  import gzip
+  gz = tmp_path / "test_results.csv.gz"
+  gz.write_bytes(gzip.compress(path.read_bytes()))
+  for k, v in stats.load_test_results(gz).items():
+    np.testing.assert_array_equal(v, loaded[k])
 
 
 def test_load_rejects_missing_columns(tmp_path, results):
