@@ -81,7 +81,8 @@ def run_sweep_timed(out: Path, sweep_args: list[str], envs_per_model: int) -> di
                    "compiled": bool(prog.compiled), "models": prog.num_models})
 
   t0 = time.perf_counter()
-  sweep.run_sweep(spec, out / "run", force=True, say=say, on_chunk=on_chunk, devices=args.devices)
+  sweep.run_sweep(spec, out / "run", force=True, say=say, on_chunk=on_chunk, devices=args.devices,
+                  checkpoint_every_s=args.checkpoint_every)
   wall = time.perf_counter() - t0
   steady = [c for c in chunks if not c["compiled"]]
   steady_s = sum(c["seconds"] for c in steady)

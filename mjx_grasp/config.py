@@ -129,8 +129,8 @@ class SACConfig:
   # is computed every iteration, so a small cap saves work when resets are expensive; an ended env beyond the cap
   # waits (is not stepped) until a later iteration frees a slot.
   resets_per_step: int = 0
-  # Iterations per jitted run_chunk call of a sweep; a checkpoint is written after each chunk (0: the whole run in
-  # one call, no intermediate checkpoint).
+  # Iterations per jitted run_chunk call of a sweep (0: the whole run in one call, no intermediate checkpoint); the
+  # sweep writes episodes after each chunk and a checkpoint after a chunk once its --checkpoint-every time is up.
   checkpoint_every_iters: int = 100
   # Iterations of a whole run (0: ceil(total_env_steps / num_envs), enough when every env step is a policy step).
   # Env steps spent in reset phases (state.acting False) are no policy steps, so such an env needs more; a model

@@ -19,9 +19,11 @@ never move their weights, so a model trains as it would on its own observation (
 alone or among any number of seeds.
 
 Each group trains in chunks of ``sac.checkpoint_every_iters`` iterations (one compiled call each) until every model
-has spent its budget of policy steps, with a checkpoint and the chunk's training episodes written after each chunk;
-``--resume`` continues from the last checkpoint and gives the same results as an uninterrupted run. Then every model
-of the group is tested with its deterministic policy on every test case, in one batch over models and cases.
+has spent its budget of policy steps. The chunk's training episodes are written after each chunk, a checkpoint after
+a chunk once ``--checkpoint-every`` seconds (default 300) have passed since the last one and after the group's last
+chunk; ``--resume`` continues from the last checkpoint and gives the same results as an uninterrupted run (episodes
+written after that checkpoint are dropped and trained again). Then every model of the group is tested with its
+deterministic policy on every test case, in one batch over models and cases.
 
 Devices: the model axis is partitioned over every visible device (``--devices N``: the first N) with a one-axis
 ``jax.sharding.Mesh``; each device trains and tests its own block of models and the devices exchange nothing but the
@@ -132,6 +134,10 @@ PRESETS: dict[str, Preset] = {
         description="a CPU-sized run (2 configurations x 2 seeds, 64 steps, 6 test cases, physics at 1/240 s) that "
                     "finishes in minutes"),
 }
+
+
+#: Least seconds between two checkpoints of a group (``--checkpoint-every``); see :func:`run_sweep`.
+DEFAULT_CHECKPOINT_EVERY_S = 300.0
 
 
 class UserError(ValueError):
@@ -698,6 +704,7 @@ class ChunkProgress:
     compiled: the chunk included compilation.
     models_finished: models that spent their budget.
     num_models: models in the group.
+    checkpointed: a checkpoint of the group after this chunk was written (and is complete).
   """
 
   group: str
@@ -718,6 +725,7 @@ class ChunkProgress:
   compiled: bool
   models_finished: int
   num_models: int
+  checkpointed: bool = True
 
   def line(self) -> str:
     """One progress line."""
@@ -729,7 +737,7 @@ class ChunkProgress:
             f"iter {self.iteration}: env steps {self.env_steps:,}/{self.budget:,} ({pct:.0f}%), "
             f"{env_rate:,.0f} env steps/s, {grad_rate:,.0f} grad steps/s{note}, "
             f"{self.episodes:,} episodes, {self.models_finished}/{self.num_models} models done, "
-            f"elapsed {_hms(self.elapsed)}, ETA {_hms(self.eta)}")
+            f"elapsed {_hms(self.elapsed)}, ETA {_hms(self.eta)}" + (", checkpointed" if self.checkpointed else ""))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -783,8 +791,8 @@ def _episode_table(rows: list[dict], group: Group, offsets: np.ndarray) -> list[
 
 def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, group_index: int, num_groups: int,
                 say: Callable[[str], None], on_chunk: Callable[[ChunkProgress], None] | None = None,
-                devices: Devices | None = None, write: bool = True):
-  """Train (or continue training) every model of a group; checkpoint and write episodes after each chunk.
+                devices: Devices | None = None, write: bool = True, checkpoint_every_s: float = 0.0):
+  """Train (or continue training) every model of a group; write episodes after each chunk, and checkpoints.
 
   Args:
     run: run directory.
@@ -795,9 +803,13 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     group_index: 1-based index of the group (progress lines).
     num_groups: groups in the run.
     say: receives progress lines.
-    on_chunk: called after each checkpointed chunk.
+    on_chunk: called after each chunk (once its checkpoint, if one was due, is complete).
     devices: where the models run (default: one device).
     write: write episodes and checkpoints (False on the processes other than 0 of a distributed run).
+    checkpoint_every_s: write a checkpoint after a chunk only once this many seconds have passed since the last
+      one (or since training started in this process); the group's last chunk is always checkpointed. 0: after
+      every chunk. With several processes every chunk is checkpointed (the host copy is collective, and the
+      processes' clocks need not agree).
 
   Returns:
     ``(train_state, chunks, info)``: the final model-batched TrainState (on the devices, padded to
@@ -842,15 +854,21 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
   t_start = time.time()
   steady_steps, steady_time, first = 0, 0.0, True
   # Each chunk is dispatched before the previous chunk's checkpoint and episodes are written (from host copies), so
-  # the devices train while the host writes; ``on_chunk`` still sees chunk k only once its checkpoint is complete.
+  # the devices train while the host writes; ``on_chunk`` still sees chunk k only once its checkpoint (if one was
+  # due) is complete.
+
+  def group_done() -> bool:
+    return bool(np.all(counts["env_steps"] >= model_budget)) or chunk >= max_chunks
 
   def dispatch(ts):
     """The next chunk (started; it donates ``ts``) and its start time, or None once the group is done."""
-    if bool(np.all(counts["env_steps"] >= model_budget)) or chunk >= max_chunks:
+    if group_done():
       return None
     t0 = time.time()
     return (*progs.batched.run_chunk(ts, chunk_iters, params_d), t0)
 
+  every_s = checkpoint_every_s if jax.process_count() == 1 else 0.0
+  last_checkpoint = time.time()
   pending = dispatch(ts)
   while pending is not None:
     offsets = counts["episodes"].copy()
@@ -862,15 +880,21 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     log = dev.host(log, m)
     rows = _episode_table(train.episode_rows(log, group.model_seeds, group.model_configs, EPISODE_TERMS), group,
                           offsets)
-    host_ts = dev.host(ts, m)
-    counts = _counters(host_ts)
+    counts = dev.host(_counters(ts), m)
     done_models = counts["env_steps"] >= model_budget
+    # The whole state (replay buffers included) comes to the host only for a checkpoint; it must be copied before
+    # the next chunk is dispatched, which donates it.
+    save = group_done() or every_s <= 0 or time.time() - last_checkpoint >= every_s
+    host_ts = dev.host(ts, m) if save else None
     pending = dispatch(ts)
     if write:
       results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
+    if write and save:
       train.save_checkpoint(run.checkpoint_path(group.name, chunk), host_ts,
                             _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count))
       run.prune_checkpoints(group.name)
+    if save:
+      last_checkpoint = time.time()
     del host_ts
     env_steps, grad_steps = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
     d_steps = env_steps - steps0
@@ -883,7 +907,7 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
         iteration=int(np.max(counts["iteration"])), env_steps=env_steps, budget=budget, grad_steps=grad_steps,
         episodes=int(np.sum(counts["episodes"])), chunk_env_steps=d_steps, chunk_grad_steps=grad_steps - grads0,
         chunk_seconds=dt, elapsed=time.time() - t_start, eta=(budget - env_steps) / max(rate, 1e-9),
-        compiled=first, models_finished=int(np.sum(done_models)), num_models=m)
+        compiled=first, models_finished=int(np.sum(done_models)), num_models=m, checkpointed=save)
     say(prog.line())
     first = False
     if on_chunk is not None:
@@ -1102,7 +1126,8 @@ def _barrier(name: str) -> None:
 def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, force: bool = False,
               command: Sequence[str] | None = None, say: Callable[[str], None] = print,
               on_chunk: Callable[[ChunkProgress], None] | None = None,
-              stop_after_chunks: int | None = None, devices: Devices | int | None = None) -> RunDir:
+              stop_after_chunks: int | None = None, devices: Devices | int | None = None,
+              checkpoint_every_s: float = DEFAULT_CHECKPOINT_EVERY_S) -> RunDir:
   """Run (or resume) a sweep and write every artifact into ``out``.
 
   Args:
@@ -1112,12 +1137,16 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     force: delete a run in ``out`` (finished or not) and start over.
     command: the command line, recorded in config.json.
     say: receives progress lines.
-    on_chunk: called after each checkpointed training chunk.
+    on_chunk: called after each training chunk (``ChunkProgress.checkpointed`` says whether it was checkpointed).
     stop_after_chunks: raise :class:`SweepInterrupted` after this many chunks (all groups together) have been
       checkpointed in this call, as an interruption would (for tests of resume).
     devices: a :class:`Devices`, or the number of visible devices to use (default: all; see
       :func:`select_devices`). Only process 0 of a distributed run writes files and reports progress; the others
       return once the last group is tested.
+    checkpoint_every_s: the least time between two checkpoints of a group (each group's last chunk is always
+      checkpointed; 0: after every chunk). Each checkpoint copies every model's state and replay buffer to the
+      host and writes it (4.2 GB for the paper's 280 models); an interruption loses at most this much training.
+      Results do not depend on it.
 
   Returns:
     The run directory.
@@ -1161,10 +1190,10 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
 
   def counting(prog: ChunkProgress) -> None:
     nonlocal chunks_done
-    chunks_done += 1
+    chunks_done += int(prog.checkpointed)
     if on_chunk is not None:
       on_chunk(prog)
-    if stop_after_chunks is not None and chunks_done >= stop_after_chunks:
+    if prog.checkpointed and stop_after_chunks is not None and chunks_done >= stop_after_chunks:
       raise SweepInterrupted(f"stopped after {chunks_done} chunk(s) as asked")
 
   group_info: dict[str, Any] = {}
@@ -1188,7 +1217,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
         + (f", on {dev.count} devices" if dev.count > 1 else "")
         + (f" (+{pad} padding copies of the last model, never reported)" if pad else ""))
     ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups), say=say,
-                                   on_chunk=counting, devices=dev, write=writer)
+                                   on_chunk=counting, devices=dev, write=writer,
+                                   checkpoint_every_s=checkpoint_every_s)
     cols = evaluate_group(group, progs, ts, keys, params, cases, say, devices=dev)
     del ts
     if writer:
@@ -1251,6 +1281,16 @@ def _positive(text: str) -> int:
   return v
 
 
+def _nonnegative_seconds(text: str) -> float:
+  try:
+    v = float(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}") from None
+  if not v >= 0:  # NaN fails too; inf means only each group's last chunk
+    raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text}")
+  return v
+
+
 class _Parser(argparse.ArgumentParser):
   def error(self, message: str):  # one line and exit code 2, like every other user error
     self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
@@ -1294,6 +1334,12 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--sensing-groups", choices=SENSING_GROUPINGS, default="shared",
                  help="shared (default): configurations of different sensing frameworks train in one group on a "
                       "padded observation; separate: one group per sensing framework, each on its own observation")
+  p.add_argument("--checkpoint-every", type=_nonnegative_seconds, default=DEFAULT_CHECKPOINT_EVERY_S,
+                 metavar="SECONDS",
+                 help="least time between two checkpoints of a group's training (default "
+                      f"{DEFAULT_CHECKPOINT_EVERY_S:g}; 0: after every chunk of sac.checkpoint_every_iters "
+                      "iterations; a group's last chunk is always checkpointed). An interruption loses at most this "
+                      "much training; results do not depend on it")
   p.add_argument("--resume", action="store_true",
                  help="continue the unfinished run in --out from its last checkpoints (give the original options)")
   p.add_argument("--force", action="store_true", help="overwrite a run (finished or not) in --out")
@@ -1421,7 +1467,8 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
     devices = select_devices(args.devices)
     run = run_sweep(spec, out, resume=args.resume, force=args.force,
                     command=["python", "-m", "mjx_grasp.sweep", *argv], say=say, on_chunk=on_chunk,
-                    stop_after_chunks=stop_after_chunks, devices=devices)
+                    stop_after_chunks=stop_after_chunks, devices=devices,
+                    checkpoint_every_s=args.checkpoint_every)
     if not args.no_render and jax_process_index() == 0:
       render_examples(run, say)
   except (UserError, RunExistsError, RunMismatchError) as e:

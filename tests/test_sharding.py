@@ -61,7 +61,8 @@ _SCRIPT = textwrap.dedent("""
     codes["too_many"] = sweep.main([*args, "--devices", "%(too_many)d", "--out", base + "/never"])
     shard = ["--devices", "%(sharded)d"]
     codes["sharded"] = sweep.main([*args, *shard, "--out", base + "/sharded"])
-    codes["interrupt"] = sweep.main([*args, *shard, "--out", base + "/sharded_then_single"], stop_after_chunks=1)
+    codes["interrupt"] = sweep.main([*args, *shard, "--checkpoint-every", "0", "--out", base + "/sharded_then_single"],
+                                    stop_after_chunks=1)
     print("CODES " + json.dumps(codes))
 """ % {"too_many": FORCED_DEVICES + 1, "sharded": SHARDED})
 

@@ -49,7 +49,8 @@ def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory) -> Path:
   out = tmp_path_factory.mktemp("sweep") / "full"
-  assert sweep.main([*ARGS, "--out", str(out)]) == 0
+  # No checkpoint before the group's last chunk (the resumed run below checkpoints every chunk: results must agree).
+  assert sweep.main([*ARGS, "--checkpoint-every", "1e9", "--out", str(out)]) == 0
   return out
 
 
@@ -58,7 +59,7 @@ def resumed_run(full_run, tmp_path_factory) -> dict:
   """The same sweep stopped after its first checkpointed chunk, checked for refusals, then resumed."""
   out = tmp_path_factory.mktemp("sweep") / "resumed"
   seen = []
-  code = sweep.main([*ARGS, "--out", str(out)], stop_after_chunks=1, on_chunk=seen.append)
+  code = sweep.main([*ARGS, "--checkpoint-every", "0", "--out", str(out)], stop_after_chunks=1, on_chunk=seen.append)
   run = results_lib.RunDir(out)
   state = {"interrupt_code": code, "chunks_seen": len(seen), "finished_after_interrupt": run.is_finished(),
            "checkpoints_after_interrupt": [c for c, _ in run.checkpoints(GROUP)]}
@@ -83,6 +84,9 @@ def test_artifacts(full_run):
   assert "revision" in cfg["git"]
   assert cfg["config"]["beta"]["env"]["reward"]["framework"] == "beta"
   assert cfg["config"]["eps_delta"]["sac"]["num_envs"] == 1
+  # Only the last chunk was checkpointed (--checkpoint-every 1e9), after several chunks of episodes.
+  chunks = json.loads(run.done_path.read_text())["groups"][GROUP]["chunks"]
+  assert chunks >= 2 and [c for c, _ in run.checkpoints(GROUP)] == [chunks]
   # One group for both sensing frameworks, on the padded observation of full and none.
   assert cfg["sensing_groups"] == "shared"
   assert cfg["groups"] == {GROUP: {"configs": list(CONFIGS), "num_models": len(CONFIGS) * SEEDS,
@@ -185,6 +189,11 @@ def test_user_errors(tmp_path, capsys):
   with pytest.raises(SystemExit) as e:
     sweep.main(["--experiment", "nonsense"])
   assert e.value.code == 2
+  for bad in ("-1", "soon", "nan"):
+    with pytest.raises(SystemExit) as e:
+      sweep.main(["--checkpoint-every", bad, "--out", str(tmp_path / "x")])
+    assert e.value.code == 2
+    assert "--checkpoint-every" in capsys.readouterr().err
   assert not (tmp_path / "x").exists(), "nothing is written for a user error"
 
 

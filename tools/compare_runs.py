@@ -2,10 +2,11 @@
 
     python -m tools.compare_runs RUN_A RUN_B [--metric hold_success] [--alpha 0.05] [--json OUT.json]
 
-RUN_A and RUN_B are run directories or their ``test_results.csv`` (also gzip-compressed, ``.csv.gz``). Prints, per configuration, per object type and
-for all models, both runs' rates (mean over models, +- one standard error), Welch's t-test on the per-model rates and
-Fisher's exact test on the pooled grasps (``mjx_grasp.stats.compare_runs``), then the verdict. Exit code 0 when the
-runs are statistically indistinguishable at ``--alpha``, 1 when they differ, 2 on bad input.
+RUN_A and RUN_B are run directories or their ``test_results.csv`` (also gzip-compressed, ``.csv.gz``). Prints, per
+configuration, per object type and for all models, both runs' rates (mean over models, +- one standard error),
+Welch's t-test on the per-model rates and Fisher's exact test on the pooled grasps (``mjx_grasp.stats.compare_runs``),
+then the verdict. Exit code 0 when the runs are statistically indistinguishable at ``--alpha``, 1 when they differ,
+2 on bad input.
 """
 from __future__ import annotations
 
