@@ -1145,7 +1145,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       return once the last group is tested.
     checkpoint_every_s: the least time between two checkpoints of a group (each group's last chunk is always
       checkpointed; 0: after every chunk). Each checkpoint copies every model's state and replay buffer to the
-      host and writes it (4.2 GB for the paper's 280 models); an interruption loses at most this much training.
+      host and writes it (over 5 GB for the paper's 280 models); an interruption loses at most this much training.
       Results do not depend on it.
 
   Returns:
