@@ -519,14 +519,21 @@ def _holm(pvalues: Sequence[float]) -> list[float]:
 
 
 def _compare_groups(ra: Mapping[str, Any], rb: Mapping[str, Any]) -> dict[str, Any]:
-  """Welch's t-test on per-model rates and Fisher's exact test on pooled grasps, for two :func:`_rate_row` dicts."""
+  """Welch's t-test on per-model rates, the paired t-test on the models both runs have and Fisher's exact test on
+  pooled grasps, for two :func:`_rate_row` dicts whose ``seeds`` are model ids shared by both runs."""
   xa, xb = np.asarray(ra["per_seed"]), np.asarray(rb["per_seed"])
-  if len(xa) >= 2 and len(xb) >= 2:
-    with np.errstate(invalid="ignore", divide="ignore"):
+  with np.errstate(invalid="ignore", divide="ignore"):
+    if len(xa) >= 2 and len(xb) >= 2:
       res = scipy.stats.ttest_ind(xa, xb, equal_var=False)
-    t, p_welch = float(res.statistic), float(res.pvalue)
-  else:
-    t = p_welch = math.nan
+      t, p_welch = float(res.statistic), float(res.pvalue)
+    else:
+      t = p_welch = math.nan
+    pa, pb = dict(zip(ra["seeds"], ra["per_seed"])), dict(zip(rb["seeds"], rb["per_seed"]))
+    common = sorted(set(pa) & set(pb))
+    if len(common) >= 2:
+      p_paired = float(scipy.stats.ttest_rel([pb[k] for k in common], [pa[k] for k in common]).pvalue)
+    else:
+      p_paired = math.nan
   if ra["n_valid"] and rb["n_valid"]:
     sa, sb = round(ra["pooled"] * ra["n_valid"]), round(rb["pooled"] * rb["n_valid"])
     table = [[sa, ra["n_valid"] - sa], [sb, rb["n_valid"] - sb]]
@@ -539,7 +546,8 @@ def _compare_groups(ra: Mapping[str, Any], rb: Mapping[str, Any]) -> dict[str, A
       "nonfinite_a": ra["n_nonfinite"], "invalid_a": ra["n_invalid"],
       "rate_b": rb["rate"], "se_b": rb["se"], "models_b": rb["n_seeds"], "grasps_b": rb["n_valid"],
       "nonfinite_b": rb["n_nonfinite"], "invalid_b": rb["n_invalid"],
-      "diff": rb["rate"] - ra["rate"], "t": t, "p_welch": p_welch, "odds_ratio": odds, "p_fisher": p_fisher,
+      "diff": rb["rate"] - ra["rate"], "t": t, "p_welch": p_welch, "models_paired": len(common),
+      "p_paired": p_paired, "odds_ratio": odds, "p_fisher": p_fisher,
   }
 
 
@@ -553,13 +561,16 @@ def compare_runs(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray], metri
   for all models together:
 
   * ``p_welch``: two-sided Welch's t-test on the per-model rates (``scipy.stats.ttest_ind(equal_var=False)``).
+  * ``p_paired``: two-sided paired t-test on the per-model rates of the models (config, seed) both runs have
+    (``scipy.stats.ttest_rel``). A seed starts from the same key in both runs, so where its policy's quality is
+    mostly the seed's (short runs), pairing removes that spread; NaN with fewer than 2 common models.
   * ``p_fisher``: two-sided Fisher's exact test on the pooled valid grasps (``scipy.stats.fisher_exact``); it takes
     grasps as independent, which overstates the evidence when models differ, and is reported beside.
   * ``p_holm``: the configurations' Welch p-values, Holm-Bonferroni adjusted over the configurations.
 
   Non-finite and invalid grasps are never scored (counted per run). The verdict ``indistinguishable`` holds when no
-  configuration's Holm-adjusted Welch p-value and neither the overall Welch nor the overall Fisher p-value is
-  below ``alpha``; it is a failure to find a difference at that size of run, not a proof of equality.
+  configuration's Holm-adjusted Welch p-value and none of the overall Welch, paired and Fisher p-values is below
+  ``alpha``; it is a failure to find a difference at that size of run, not a proof of equality.
 
   Args:
     a: test-results table of the first run ("before").
@@ -570,7 +581,8 @@ def compare_runs(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray], metri
 
   Returns:
     Dict with metric, alpha, configs (rows: config and the statistics of both runs: rate, se, models, grasps,
-    nonfinite, invalid; diff = rate_b - rate_a; t, p_welch, odds_ratio, p_fisher, p_holm), object_types (the same
+    nonfinite, invalid; diff = rate_b - rate_a; t, p_welch, models_paired, p_paired, odds_ratio, p_fisher,
+    p_holm), object_types (the same
     per object type over the compared configurations), overall (all compared models), only_a / only_b
     (configurations in one run only) and indistinguishable.
 
@@ -588,11 +600,16 @@ def compare_runs(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray], metri
       raise ValueError(f"compare_runs: configs {missing} are not in both runs (run a has {sorted(ca)}, "
                        f"run b has {sorted(cb)})")
 
-  def rows(table, mask):
-    # One id per model (config, seed), so a group over several configurations counts each model once.
+  def model_keys(table):
     config = np.char.add(np.asarray(table["config"]).astype(str), "/")
-    model = np.char.add(config, np.asarray(table["seed"]).astype(str))
-    model_id = np.unique(model, return_inverse=True)[1].reshape(-1)
+    return np.char.add(config, np.asarray(table["seed"]).astype(str))
+
+  # One id per model (config, seed), the same in both runs, so a group over several configurations counts each
+  # model once and the paired test matches a model of one run with the same model of the other.
+  model_index = {k: i for i, k in enumerate(sorted(set(model_keys(a)) | set(model_keys(b))))}
+
+  def rows(table, mask):
+    model_id = np.array([model_index[k] for k in model_keys(table)], dtype=np.int64)
     return _rate_row(model_id[mask], np.asarray(table[metric])[mask], _nonfinite(table)[mask],
                      _flag(table, "invalid")[mask])
 
@@ -612,7 +629,9 @@ def compare_runs(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray], metri
     if ma.any() and mb.any():
       out_objects.append({"object_type": o, **_compare_groups(rows(a, ma), rows(b, mb))})
   overall = _compare_groups(rows(a, mask(a)), rows(b, mask(b))) if configs else None
-  ps = [r["p_holm"] for r in out_configs] + ([overall["p_welch"], overall["p_fisher"]] if overall else [])
+  ps = [r["p_holm"] for r in out_configs]
+  if overall:
+    ps += [overall["p_welch"], overall["p_paired"], overall["p_fisher"]]
   return {
       "metric": metric, "alpha": alpha, "configs": out_configs, "object_types": out_objects, "overall": overall,
       "only_a": sorted(ca - cb), "only_b": sorted(cb - ca),

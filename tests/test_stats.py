@@ -419,6 +419,9 @@ def test_compare_runs_matches_scipy_welch_and_fisher():
   xa, xb = _per_model_rates(a, ["beta", "eps_delta"]), _per_model_rates(b, ["beta", "eps_delta"])
   assert r["overall"]["models_a"] == 6
   assert r["overall"]["p_welch"] == pytest.approx(scipy.stats.ttest_ind(xa, xb, equal_var=False).pvalue, rel=1e-9)
+  # Paired by model (config, seed): both runs have the same 6 models, in the same order here.
+  assert r["overall"]["models_paired"] == 6
+  assert r["overall"]["p_paired"] == pytest.approx(scipy.stats.ttest_rel(xb, xa).pvalue, rel=1e-9)
   sphere = next(row for row in r["object_types"] if row["object_type"] == "sphere")
   xa, xb = _per_model_rates(a, ["beta", "eps_delta"], "sphere"), _per_model_rates(b, ["beta", "eps_delta"], "sphere")
   assert sphere["p_welch"] == pytest.approx(scipy.stats.ttest_ind(xa, xb, equal_var=False).pvalue, rel=1e-9)
@@ -444,6 +447,7 @@ def test_compare_runs_excludes_nonfinite_and_reports_configs_of_one_run():
   assert [row["config"] for row in r["configs"]] == ["eps_delta"]
   assert r["only_a"] == ["beta"] and r["only_b"] == ["none"]
   row = r["configs"][0]
+  assert row["models_paired"] == len(SEEDS) and r["overall"]["models_paired"] == len(SEEDS)
   n_bad = int(np.asarray(a["nonfinite"])[np.asarray(a["config"]) == "eps_delta"].sum())
   assert n_bad > 0 and row["nonfinite_a"] == n_bad and row["grasps_a"] == len(SEEDS) * N_CASES - n_bad
   with pytest.raises(ValueError, match="not in both runs"):

@@ -4,9 +4,9 @@
 
 RUN_A and RUN_B are run directories or their ``test_results.csv`` (also gzip-compressed, ``.csv.gz``). Prints, per
 configuration, per object type and for all models, both runs' rates (mean over models, +- one standard error),
-Welch's t-test on the per-model rates and Fisher's exact test on the pooled grasps (``mjx_grasp.stats.compare_runs``),
-then the verdict. Exit code 0 when the runs are statistically indistinguishable at ``--alpha``, 1 when they differ,
-2 on bad input.
+Welch's t-test and the paired t-test (models both runs have) on the per-model rates and Fisher's exact test on the
+pooled grasps (``mjx_grasp.stats.compare_runs``), then the verdict. Exit code 0 when the runs are statistically
+indistinguishable at ``--alpha``, 1 when they differ, 2 on bad input.
 """
 from __future__ import annotations
 
@@ -41,13 +41,13 @@ def _p(v) -> str:
 def format_table(result: dict, label_a: str = "a", label_b: str = "b") -> str:
   """The comparison as a markdown table."""
   lines = [f"| group | {label_a} rate % (models, grasps) | {label_b} rate % (models, grasps) | diff pp | "
-           "Welch p | Holm p | Fisher p |", "|---|---|---|---|---|---|---|"]
+           "Welch p | Holm p | paired p (models) | Fisher p |", "|---|---|---|---|---|---|---|---|"]
 
   def line(name, r, holm="-"):
     lines.append(
         f"| {name} | {_pct(r['rate_a'])} +- {_pct(r['se_a'])} ({r['models_a']}, {r['grasps_a']}) | "
         f"{_pct(r['rate_b'])} +- {_pct(r['se_b'])} ({r['models_b']}, {r['grasps_b']}) | {_pct(r['diff'])} | "
-        f"{_p(r['p_welch'])} | {holm} | {_p(r['p_fisher'])} |")
+        f"{_p(r['p_welch'])} | {holm} | {_p(r['p_paired'])} ({r['models_paired']}) | {_p(r['p_fisher'])} |")
 
   for r in result["configs"]:
     line(r["config"], r, _p(r["p_holm"]))
