@@ -1,7 +1,7 @@
 """MuJoCo C replay of the scripted grasp (close until contact, settle, lift 15 cm, hold) at case A, for studying why
 a grasp holds or drops under variants of the closing rule and the physics options.
 
-    python tools/closing_study.py [--boxes 12] [--cylinders 8]
+    python tools/closing_study.py [--boxes 12] [--cylinders 8] [--spheres 0]
 
 Prints held / total per variant (docs/fidelity.md, "Known gaps"). The env itself runs on MJX; this replay follows
 its closing rule tick by tick (1/60 s ticks, +0.1 rad every 3 ticks per untouched finger).
@@ -108,17 +108,21 @@ def main():
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--boxes", type=int, default=12)
   p.add_argument("--cylinders", type=int, default=8)
+  p.add_argument("--spheres", type=int, default=0, help="spheres on their mount (radius 6.5-8 cm, 0.1-0.4 kg)")
   p.add_argument("--variants", default=",".join(VARIANTS))
   a = p.parse_args()
   rng = np.random.default_rng(0)
   boxes = [((rng.uniform(.04, .1), rng.uniform(.04, .1), rng.uniform(.13, .23)), rng.uniform(.1, .4))
            for _ in range(a.boxes)]
   cyls = [((rng.uniform(.03, .05), rng.uniform(.13, .23), 0.0), rng.uniform(.1, .4)) for _ in range(a.cylinders)]
+  spheres = [((rng.uniform(.065, .08), 0.0, 0.0), rng.uniform(.1, .4)) for _ in range(a.spheres)]
   for name in a.variants.split(","):
     kw = VARIANTS[name]
     rb = sum(bool(run("box", s, m, **kw)) for s, m in boxes)
     rc = sum(bool(run("cylinder", s, m, **kw)) for s, m in cyls)
-    print(f"{name:28s} boxes held {rb}/{len(boxes)}   cylinders held {rc}/{len(cyls)}", flush=True)
+    rs = sum(bool(run("sphere", s, m, **kw)) for s, m in spheres)
+    print(f"{name:28s} boxes held {rb}/{len(boxes)}   cylinders held {rc}/{len(cyls)}"
+          + (f"   spheres held {rs}/{len(spheres)}" if spheres else ""), flush=True)
 
 
 if __name__ == "__main__":
