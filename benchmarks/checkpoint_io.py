@@ -10,7 +10,8 @@ times, best of 2 (after one untimed write):
 * ``host_copy``: ``jax.device_get`` of the whole state (what the sweep does before a checkpoint; on a GPU this is the
   copy that cannot overlap the next chunk, because the next chunk donates the state);
 * ``save_checkpoint``: ``mjx_grasp.train.save_checkpoint`` (orbax, compressed, as the sweep writes it);
-* ``orbax_uncompressed``: the same orbax write with ``use_compression=False``;
+* ``orbax_uncompressed``: an orbax ``PyTreeSave`` of the same leaves with ``use_compression=False`` (without the
+  checkpoint's JSON record);
 * ``np_save``: ``np.save`` of the leaves into one ``.npz`` without compression (a floor for the disk).
 
 Reports seconds and GB/s per method and writes DIR/checkpoint_io.json. Orbax needs several times the state's size

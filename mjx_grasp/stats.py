@@ -582,9 +582,8 @@ def compare_runs(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray], metri
   Returns:
     Dict with metric, alpha, configs (rows: config and the statistics of both runs: rate, se, models, grasps,
     nonfinite, invalid; diff = rate_b - rate_a; t, p_welch, models_paired, p_paired, odds_ratio, p_fisher,
-    p_holm), object_types (the same
-    per object type over the compared configurations), overall (all compared models), only_a / only_b
-    (configurations in one run only) and indistinguishable.
+    p_holm), object_types (the same per object type over the compared configurations), overall (all compared
+    models), only_a / only_b (configurations in one run only) and indistinguishable.
 
   Raises:
     ValueError: a missing column, or ``configs`` naming a configuration absent from either run.

@@ -877,9 +877,6 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     jax.block_until_ready(ts)
     dt = time.time() - t0
     chunk += 1
-    log = dev.host(log, m)
-    rows = _episode_table(train.episode_rows(log, group.model_seeds, group.model_configs, EPISODE_TERMS), group,
-                          offsets)
     counts = dev.host(_counters(ts), m)
     done_models = counts["env_steps"] >= model_budget
     # The whole state (replay buffers included) comes to the host only for a checkpoint; it must be copied before
@@ -887,6 +884,10 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     save = group_done() or every_s <= 0 or time.time() - last_checkpoint >= every_s
     host_ts = dev.host(ts, m) if save else None
     pending = dispatch(ts)
+    # The chunk's log is an output of its own (not donated): its episode table is built while the next chunk runs.
+    log = dev.host(log, m)
+    rows = _episode_table(train.episode_rows(log, group.model_seeds, group.model_configs, EPISODE_TERMS), group,
+                          offsets)
     if write:
       results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
     if write and save:

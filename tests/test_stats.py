@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 
@@ -71,7 +72,6 @@ def test_csv_round_trip(tmp_path, results):
   # The wrist case column stays a string column even though a sweep could name cases by digits.
   assert loaded["wrist_case"].dtype.kind == "U"
   # A gzip-compressed copy reads the same.
-  import gzip
   gz = tmp_path / "test_results.csv.gz"
   gz.write_bytes(gzip.compress(path.read_bytes()))
   for k, v in stats.load_test_results(gz).items():

@@ -16,7 +16,7 @@ import math
 import sys
 from pathlib import Path
 
-from mjx_grasp import stats
+from mjx_grasp import report, stats
 
 METRICS = ("hold_success", "lift_success")
 
@@ -34,10 +34,6 @@ def _pct(v) -> str:
   return "-" if v is None or not math.isfinite(v) else f"{100 * v:.1f}"
 
 
-def _p(v) -> str:
-  return "-" if v is None or not math.isfinite(v) else f"{v:.3g}"
-
-
 def format_table(result: dict, label_a: str = "a", label_b: str = "b") -> str:
   """The comparison as a markdown table."""
   lines = [f"| group | {label_a} rate % (models, grasps) | {label_b} rate % (models, grasps) | diff pp | "
@@ -47,10 +43,11 @@ def format_table(result: dict, label_a: str = "a", label_b: str = "b") -> str:
     lines.append(
         f"| {name} | {_pct(r['rate_a'])} +- {_pct(r['se_a'])} ({r['models_a']}, {r['grasps_a']}) | "
         f"{_pct(r['rate_b'])} +- {_pct(r['se_b'])} ({r['models_b']}, {r['grasps_b']}) | {_pct(r['diff'])} | "
-        f"{_p(r['p_welch'])} | {holm} | {_p(r['p_paired'])} ({r['models_paired']}) | {_p(r['p_fisher'])} |")
+        f"{report.format_pvalue(r['p_welch'])} | {holm} | {report.format_pvalue(r['p_paired'])} "
+        f"({r['models_paired']}) | {report.format_pvalue(r['p_fisher'])} |")
 
   for r in result["configs"]:
-    line(r["config"], r, _p(r["p_holm"]))
+    line(r["config"], r, report.format_pvalue(r["p_holm"]))
   for r in result["object_types"]:
     line(f"all configs, {r['object_type']}", r)
   if result["overall"] is not None:
