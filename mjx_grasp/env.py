@@ -34,6 +34,12 @@ APPROACH_DISTANCE = 0.05
 APPROACH_TICKS = 30
 OBS_WINDOW = 0.025
 
+#: Name scopes of the step's parts (they label its device time in profiles, ``benchmarks/profile_sweep.py``).
+SCOPE_PHYSICS = "env.physics"
+SCOPE_SENSING = "env.sensing"
+SCOPE_METRICS = "env.metrics"
+SCOPE_RETRY = "env.retry_reset"
+
 
 @struct.dataclass
 class EnvParams:
@@ -383,9 +389,11 @@ class GraspEnv:
 
     def substep(c, k):
       d, acc = c
-      d = mjx.step(mx, d)
-      w = (tick_index * self.substeps + k >= first_obs_substep).astype(jnp.float32)
-      return (d, sensing.accumulate(acc, self.contacts(d), w)), None
+      with jax.named_scope(SCOPE_PHYSICS):
+        d = mjx.step(mx, d)
+      with jax.named_scope(SCOPE_SENSING):
+        w = (tick_index * self.substeps + k >= first_obs_substep).astype(jnp.float32)
+        return (d, sensing.accumulate(acc, self.contacts(d), w)), None
 
     (d, acc), _ = jax.lax.scan(substep, (d, st["window"]), jnp.arange(self.substeps))
     c = self.contacts(d)
@@ -402,7 +410,8 @@ class GraspEnv:
     # SETTLE stays until the period ends; the env then starts refining (or retries after a knock-over).
     phase_tick = jnp.where(new_stage != stage, 0, tick_next)
     sampled = tick_index >= st["first_sample_tick"]
-    q = self.quality(c, d, st["case"])
+    with jax.named_scope(SCOPE_METRICS):
+      q = self.quality(c, d, st["case"])
     _, terms = rewards.sample_reward(params.reward_framework, q.epsilon_f, q.epsilon_tau, q.delta_cur, q.delta_task,
                                      stage == Stage.REFINE, ecfg.reward)
     return dict(st, data=d, window=acc, motor=motor, lift_z=lift_z, touched=touched,
@@ -487,7 +496,8 @@ class GraspEnv:
                                                       height=height)
     retry_case = state.case.replace(wrist_error=new_err.astype(err.dtype))
     case = jax.tree_util.tree_map(lambda a, b: jnp.where(retry, a, b), retry_case, state.case)
-    re = self._physics_reset(k_retry, retry_case, state.retries + 1)
+    with jax.named_scope(SCOPE_RETRY):
+      re = self._physics_reset(k_retry, retry_case, state.retries + 1)
 
     # Warp's flags are sticky until a reset: any dropped contact in the period's physics steps shows here.
     overflow = _mjx_compat.buffer_overflow(d)

@@ -43,6 +43,9 @@ from mjx_grasp import _mjx_compat
 
 PyTree = Any
 
+#: Name scope of the resets of ended episodes (it labels their device time in profiles).
+SCOPE_RESET = "rollout.reset"
+
 
 class EnvGroups:
   """E envs as consecutive groups, each stepped by its own env (e.g. one object type per group, each on a scene with
@@ -348,17 +351,20 @@ def step_envs(
 
   pending = pending_mask(after)
   if max_resets is None or max_resets >= num_envs:
-    fresh = reset_envs(env, key, num_envs, env_params)
-    next_states = where_envs(pending, fresh, after)
+    with jax.named_scope(SCOPE_RESET):
+      fresh = reset_envs(env, key, num_envs, env_params)
+      next_states = where_envs(pending, fresh, after)
   else:
     # Stable sort puts pending envs first, in index order; the first max_resets slots get fresh cases.
     order = jnp.argsort(~pending, stable=True)[:max_resets]
     chosen = pending[order]
-    fresh = reset_envs(env, key, max_resets, env_params)
+    with jax.named_scope(SCOPE_RESET):
+      fresh = reset_envs(env, key, max_resets, env_params)
 
     def put(new, cur):
       m = jnp.reshape(chosen, chosen.shape + (1,) * (jnp.ndim(cur) - 1))
       return cur.at[order].set(jnp.where(m, new, cur[order]))
 
-    next_states = _mjx_compat.map_batched(put, fresh, after)
+    with jax.named_scope(SCOPE_RESET):
+      next_states = _mjx_compat.map_batched(put, fresh, after)
   return next_states, transitions

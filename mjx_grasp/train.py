@@ -63,6 +63,11 @@ from mjx_grasp.types import OBJECT_TYPES
 
 PyTree = Any
 
+#: Name scopes of an iteration's learner parts (they label their device time in profiles).
+SCOPE_ACT = "train.act"
+SCOPE_REPLAY = "train.replay"
+SCOPE_LEARN = "train.learn"
+
 
 @struct.dataclass
 class TrainState:
@@ -414,7 +419,8 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     acting = rollout.acting_mask(ts.env_states)
     # A waiting env may hold a non-finite terminal observation; its action is discarded, but keep NaN out anyway.
     obs = jnp.where(active[:, None], rollout.observations(ts.env_states), 0.0)
-    policy_actions, _ = make_policy((None, ts.policy_params), deterministic=False)(obs, k_policy)
+    with jax.named_scope(SCOPE_ACT):
+      policy_actions, _ = make_policy((None, ts.policy_params), deterministic=False)(obs, k_policy)
     random_actions = jax.random.uniform(k_random, (num_envs, act_size), jnp.float32, -1.0, 1.0)
     # 1-based index of each env's policy step in this model's sequence (envs in index order within an iteration).
     env_step = ts.env_steps + jnp.cumsum(acting.astype(jnp.int32))
@@ -426,7 +432,8 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     in_budget = jnp.where(acting, env_step <= budget, ts.env_steps < budget)
     counted = acting & in_budget
     store = tr.valid & in_budget
-    buffer_state = insert(ts.buffer_state, tr, store)
+    with jax.named_scope(SCOPE_REPLAY):
+      buffer_state = insert(ts.buffer_state, tr, store)
 
     # Gradient steps are due once per num_envs policy steps (every iteration when every env acts); blocks due before
     # the buffer holds learning_starts transitions are skipped, as SB3 skips its train calls then.
@@ -436,7 +443,8 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     do_learn = due & (replay.size(buffer_state) >= learn_threshold) & (sac_cfg.grad_steps_per_iter > 0)
     carry = (ts.policy_params, ts.q_params, ts.target_q_params, ts.policy_opt_state, ts.q_opt_state, buffer_state)
     # Under the model vmap this cond becomes a select (both branches run); alone it skips the warmup's updates.
-    carry, c_loss, a_loss = jax.lax.cond(do_learn, learn, skip, carry, k_learn)
+    with jax.named_scope(SCOPE_LEARN):
+      carry, c_loss, a_loss = jax.lax.cond(do_learn, learn, skip, carry, k_learn)
     policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state = carry
 
     denom = jnp.maximum(jnp.sum(store), 1).astype(jnp.float32)

@@ -1,0 +1,304 @@
+"""Where a training iteration of the sweep spends its device time: a profile of steady iterations, in one run.
+
+    python -m benchmarks.profile_sweep --out DIR [--sweep-args "--seeds 40 --set sim.impl=warp"] [--iters 10]
+                                       [--warmup 4] [--set KEY=VALUE ...] [--variant no_learn ...]
+
+1. Builds the sweep's programs for its first group (by default the paper preset's 7 configurations x 40 seeds: 280
+   models, 8,960 envs, exactly as ``mjx_grasp.sweep`` trains them) and compiles its training chunk of ``--iters`` iterations
+   once (``jit(...).lower(...).compile()``, so the optimized HLO that labels the profile is the one that runs).
+2. Runs ``--warmup`` chunks (so episodes and reset phases reach their steady mix), then times ``--repeats`` chunks
+   without the profiler: seconds per iteration, env periods/s.
+3. Runs one more chunk under ``jax.profiler.trace`` and reads the trace back (``jax.profiler.ProfileData``): every
+   device kernel's time is attributed to the innermost of the project's name scopes on the HLO instruction that
+   launched it (``env.physics``, ``env.sensing``, ``env.metrics``, ``env.retry_reset``, ``rollout.reset``,
+   ``train.act``, ``train.replay``, ``train.learn``; instructions outside them are ``other``). Also reported: the
+   device's busy time (union of kernel intervals) against the traced wall time, so idle gaps (launch latency, host
+   synchronisation) show as ``idle``, and kernels per iteration by part.
+4. ``--variant NAME`` (repeatable) times the same chunk under other settings in the same run, each with its own
+   compile: ``no_learn`` (``sac.grad_steps_per_iter=0``: the learner's share), ``resets_cap`` (at most 4 resets per
+   model and iteration, ``sac.resets_per_step=4``: the share of computing a reset for every env in every
+   iteration), or any ``KEY=VALUE[;KEY=VALUE]`` of config overrides.
+
+Writes DIR/profile_sweep.json (the raw trace under DIR/trace, the optimized HLO in DIR/hlo.txt.gz) and prints a table. Times are device kernel time per
+iteration; they sum to the busy time, and busy plus idle is the wall time of the traced chunk.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import re
+import shlex
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from benchmarks.common import device_info, write_json
+from mjx_grasp import env as env_lib
+from mjx_grasp import rollout
+from mjx_grasp import sweep as sweep_lib
+from mjx_grasp import train as train_lib
+
+#: The project's name scopes, innermost match wins (an ``env.metrics`` op inside ``env.physics`` is metrics).
+SCOPES = (env_lib.SCOPE_PHYSICS, env_lib.SCOPE_SENSING, env_lib.SCOPE_METRICS, env_lib.SCOPE_RETRY,
+          rollout.SCOPE_RESET, train_lib.SCOPE_ACT, train_lib.SCOPE_REPLAY, train_lib.SCOPE_LEARN)
+
+_SCOPE_RE = re.compile("|".join(re.escape(x) + r"(?![\w.])" for x in SCOPES))
+
+VARIANTS = {"no_learn": ("sac.grad_steps_per_iter=0",), "resets_cap": ("sac.resets_per_step=4",)}
+
+_INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=\s*(.*)$")
+_COMP = re.compile(r"^\s*(?:ENTRY\s+)?%?([\w.\-]+)\s*\(.*\)\s*->.*\{\s*$")
+_OP_NAME = re.compile(r"metadata=\{[^}]*op_name=\"([^\"]*)\"")
+_CALLS = re.compile(r"(?:calls|body|to_apply)=%?([\w.\-]+)")
+
+
+def hlo_scopes(hlo_text: str) -> dict[str, str]:
+  """HLO instruction name -> the innermost project scope of its metadata's op_name ('other' when none).
+
+  Instructions that passes created without metadata take the scope of the computation they call (a fusion: the
+  most common scope inside it), else that of the nearest instruction before them in their computation that has
+  one (HLO text lists a computation's instructions in dependency order).
+  """
+  comps: dict[str, list[tuple[str, str | None, str | None]]] = {}
+  current = None
+  for line in hlo_text.splitlines():
+    c = _COMP.match(line)
+    if c and "=" not in line.split("(")[0]:
+      current = comps.setdefault(c.group(1), [])
+      continue
+    m = _INSTR.match(line)
+    if m and current is not None:
+      op = _OP_NAME.search(m.group(2))
+      calls = _CALLS.search(m.group(2))
+      current.append((m.group(1), scope_of(op.group(1)) if op else None, calls.group(1) if calls else None))
+  comp_scope = {}
+  for name, instrs in comps.items():
+    counts = collections.Counter(sc for _, sc, _ in instrs if sc is not None)
+    comp_scope[name] = counts.most_common(1)[0][0] if counts else None
+  out = {}
+  for instrs in comps.values():
+    last = None
+    pending = []
+    for name, sc, calls in instrs:
+      if sc is None and calls is not None:
+        sc = comp_scope.get(calls)
+      if sc is None:
+        if last is None:
+          pending.append(name)
+        else:
+          out[name] = last
+        continue
+      out[name] = last = sc
+      for p_name in pending:
+        out[p_name] = sc
+      pending = []
+    for p_name in pending:
+      out[p_name] = "other"
+  return out
+
+
+def scope_of(op_name: str) -> str:
+  """The innermost project scope in an op_name path (components may wrap it, as in ``vmap(vmap(env.physics))``)."""
+  for part in reversed(op_name.split("/")):
+    found = _SCOPE_RE.findall(part)
+    if found:
+      return found[-1]
+  return "other"
+
+
+def _stat(ev, names):
+  for k, v in ev.stats:
+    if k in names:
+      return v
+  return None
+
+
+def _union_ns(intervals: list[tuple[float, float]]) -> float:
+  busy, end = 0.0, -np.inf
+  for s, e in sorted(intervals):
+    if e <= end:
+      continue
+    busy += e - max(s, end)
+    end = e
+  return busy
+
+
+def read_trace(trace_dir: str, scopes_of: dict[str, str]) -> dict:
+  """Device time by scope (and by kernel name) of the one trace under ``trace_dir``."""
+  paths = sorted(glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True))
+  if not paths:
+    raise RuntimeError(f"no trace under {trace_dir}")
+  data = jax.profiler.ProfileData.from_file(paths[-1])
+  by_scope, count_scope = collections.Counter(), collections.Counter()
+  by_kernel, count_kernel = collections.Counter(), collections.Counter()
+  intervals, unmatched, samples = [], collections.Counter(), []
+  # Device kernels on an accelerator; on a CPU the thunks on the host's threads (hlo_op set), loops and calls apart
+  # (their events enclose their bodies').
+  device = [p for p in data.planes if p.name.startswith("/device:")]
+  host_only = not device
+  planes = []
+  for plane in device or [p for p in data.planes if p.name == "/host:CPU"]:
+    planes.append(plane.name)
+    for line in plane.lines:
+      lname = line.name or ""
+      # Aggregate lines ("XLA Ops", "XLA Modules", "Steps") repeat the kernels' time; count the streams only.
+      if lname in ("XLA Ops", "XLA Modules", "Steps", "Framework Ops", "Framework Name Scope", "Source code",
+                   "Launch Stats", "XLA TraceMe"):
+        continue
+      for ev in line.events:
+        dur = float(ev.duration_ns)
+        if dur <= 0:
+          continue
+        hlo_op = _stat(ev, ("hlo_op",))
+        if host_only and (hlo_op is None or re.match(r"(while|conditional|call)\b", str(hlo_op))):
+          continue
+        scope = scopes_of.get(str(hlo_op), None) if hlo_op is not None else None
+        if scope is None:
+          unmatched[str(hlo_op)] += dur
+          scope = "unattributed"
+        if len(samples) < 20:
+          samples.append({"line": lname, "name": ev.name, "dur_ns": dur, "stats": {k: str(v) for k, v in ev.stats}})
+        by_scope[scope] += dur
+        count_scope[scope] += 1
+        by_kernel[ev.name] += dur
+        count_kernel[ev.name] += 1
+        intervals.append((float(ev.start_ns), float(ev.start_ns) + dur))
+  if not intervals:
+    raise RuntimeError(f"the trace {paths[-1]} holds no device events (planes: {[p.name for p in data.planes]})")
+  span = max(e for _, e in intervals) - min(s for s, _ in intervals)
+  return {"trace": paths[-1], "planes": planes, "host_only": host_only, "span_ns": span, "busy_ns": _union_ns(intervals),
+          "kernel_ns_by_scope": dict(by_scope), "kernels_by_scope": dict(count_scope),
+          "top_kernels": [{"name": k, "ns": v, "count": count_kernel[k]} for k, v in by_kernel.most_common(40)],
+          "unmatched_hlo_ops": [{"hlo_op": k, "ns": v} for k, v in unmatched.most_common(20)],
+          "event_samples": samples}
+
+
+class Chunk:
+  """The compiled training chunk (``iters`` iterations) of a sweep's first group, and a state to run it on.
+
+  Args:
+    sweep_argv: ``mjx_grasp.sweep`` options; the group, its models' keys and parameters are the sweep's own.
+    overrides: more ``KEY=VALUE`` config overrides, applied after the sweep's.
+    iters: iterations per chunk.
+  """
+
+  def __init__(self, sweep_argv, overrides, iters):
+    spec = sweep_lib.spec_from_args(sweep_lib.build_parser().parse_args(list(sweep_argv)))
+    overrides = (*spec.overrides, *overrides)
+    cfgs = {n: sweep_lib.build_config(n, overrides) for n in spec.configs}
+    self.group = g = sweep_lib.make_groups(cfgs, spec.seeds, spec.shared_sensing)[0]
+    progs = sweep_lib.programs(g.cfg, None, num_models=g.num_models, num_cases=None)
+    self.keys = sweep_lib.model_keys(spec.base_seed, g.model_seeds)
+    self.params = sweep_lib.group_params(g)
+    self.iters = iters
+    self.num_envs = g.num_models * g.cfg.sac.num_envs
+    self.physics_steps_per_period = env_lib.TICKS_PER_STEP * progs.env.substeps
+    t0 = time.perf_counter()
+    self.state = jax.block_until_ready(progs.batched.init(self.keys, self.params))
+    self.init_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    self.compiled = progs.batched.run_chunk.lower(self.state, iters, self.params).compile()
+    self.compile_s = time.perf_counter() - t0
+
+  def run(self):
+    """One chunk; returns (seconds, iterations run, policy steps)."""
+    steps0 = int(np.sum(np.asarray(self.state.env_steps)))
+    t0 = time.perf_counter()
+    self.state, log = self.compiled(self.state, self.params)
+    jax.block_until_ready(self.state)
+    wall = time.perf_counter() - t0
+    ran = int(np.sum(np.any(np.asarray(log.active), axis=(0, 2))))
+    return wall, ran, int(np.sum(np.asarray(self.state.env_steps))) - steps0
+
+
+def timed_chunks(chunk: Chunk, warmup: int, repeats: int, say) -> dict:
+  for i in range(warmup):
+    wall, ran, _ = chunk.run()
+    say(f"  warm-up chunk {i + 1}/{warmup}: {wall:.2f} s for {ran} iterations")
+  walls, iters, steps = [], 0, 0
+  for _ in range(repeats):
+    wall, ran, s = chunk.run()
+    walls.append(wall / max(ran, 1))
+    iters += ran
+    steps += s
+  per_iter = float(np.median(walls))
+  return {"s_per_iteration": per_iter, "s_per_iteration_all": walls,
+          "env_periods_per_s": chunk.num_envs / per_iter,
+          "physics_steps_per_s": chunk.num_envs * chunk.physics_steps_per_period / per_iter,
+          "acting_fraction": steps / max(iters * chunk.num_envs, 1),
+          "compile_s": chunk.compile_s}
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--out", required=True)
+  p.add_argument("--sweep-args", default="--seeds 40",
+                 help="mjx_grasp.sweep options that choose the group (its first group is profiled)")
+  p.add_argument("--iters", type=int, default=10, help="iterations per chunk (timed and traced)")
+  p.add_argument("--warmup", type=int, default=4, help="chunks run before timing")
+  p.add_argument("--repeats", type=int, default=2, help="timed chunks")
+  p.add_argument("--set", action="append", default=[], help="KEY=VALUE config overrides, e.g. sim.impl=warp")
+  p.add_argument("--variant", action="append", default=[],
+                 help=f"also time: {', '.join(VARIANTS)}, or 'KEY=VALUE[;KEY=VALUE]' overrides (repeatable)")
+  args = p.parse_args(argv)
+  sweep_argv = shlex.split(args.sweep_args)
+  info = device_info()
+  print(info, flush=True)
+  say = lambda s: print(s, flush=True)
+  out = {"info": info, "sweep_args": args.sweep_args, "iters": args.iters, "overrides": args.set}
+
+  chunk = Chunk(sweep_argv, args.set, args.iters)
+  out.update(models=chunk.group.num_models, envs=chunk.num_envs, init_s=chunk.init_s,
+             physics_steps_per_period=chunk.physics_steps_per_period)
+  say(f"{chunk.group.num_models} models, {chunk.num_envs} envs; compile {chunk.compile_s:.1f} s")
+  out["timing"] = timed_chunks(chunk, args.warmup, args.repeats, say)
+  t = out["timing"]
+  say(f"steady: {t['s_per_iteration'] * 1e3:.1f} ms per iteration, {t['env_periods_per_s']:,.0f} env periods/s, "
+      f"acting fraction {t['acting_fraction']:.2f}")
+  write_json(args.out, "profile_sweep.json", out)
+
+  hlo_text = chunk.compiled.as_text()
+  with gzip.open(Path(args.out) / "hlo.txt.gz", "wt") as f:
+    f.write(hlo_text)
+  scopes_of = hlo_scopes(hlo_text)
+  trace_dir = str(Path(args.out) / "trace")
+  with jax.profiler.trace(trace_dir):
+    wall, ran, _ = chunk.run()
+  prof = read_trace(trace_dir, scopes_of)
+  prof.update(traced_wall_s=wall, traced_iterations=ran, hlo_instructions=len(scopes_of))
+  out["profile"] = prof
+  write_json(args.out, "profile_sweep.json", out)
+
+  n = max(ran, 1)
+  rows = sorted(prof["kernel_ns_by_scope"].items(), key=lambda kv: -kv[1])
+  span = prof["span_ns"]
+  say(f"\ntraced chunk: {wall:.2f} s wall for {ran} iterations ({wall / n * 1e3:.1f} ms each under the profiler); "
+      f"device span {span / n / 1e6:.1f} ms, busy {prof['busy_ns'] / n / 1e6:.1f} ms per iteration")
+  say("| part | device ms per iteration | share of span | kernels per iteration |\n|---|---|---|---|")
+  for k, v in rows:
+    say(f"| {k} | {v / n / 1e6:.2f} | {v / span:.1%} | {prof['kernels_by_scope'][k] / n:,.0f} |")
+  say(f"| idle (span - busy) | {(span - prof['busy_ns']) / n / 1e6:.2f} | {(span - prof['busy_ns']) / span:.1%} | |")
+  say("top kernels: " + "; ".join(f"{k['name'][:60]} {k['ns'] / n / 1e6:.2f} ms x{k['count'] / n:.0f}"
+                                  for k in prof["top_kernels"][:12]))
+
+  out["variants"] = {}
+  del chunk
+  for v in args.variant:
+    overrides = list(VARIANTS.get(v, tuple(s for s in v.split(";") if s)))
+    c = Chunk(sweep_argv, args.set + overrides, args.iters)
+    out["variants"][v] = {"overrides": overrides, **timed_chunks(c, args.warmup, args.repeats, say)}
+    r = out["variants"][v]
+    say(f"variant {v} ({'; '.join(overrides)}): {r['s_per_iteration'] * 1e3:.1f} ms per iteration "
+        f"(full: {t['s_per_iteration'] * 1e3:.1f}), compile {r['compile_s']:.1f} s")
+    write_json(args.out, "profile_sweep.json", out)
+    del c
+  return 0
+
+
+if __name__ == "__main__":
+  raise SystemExit(main())
