@@ -39,7 +39,7 @@ from mjx_grasp.env import GraspEnv
 class NoMetricsEnv(GraspEnv):
   """The grasp metrics of every reward sample are zeros."""
 
-  def quality(self, c, d, case):
+  def quality(self, c, center, case):
     z, n, f = jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32), jnp.zeros((), bool)
     return metrics.GraspQuality(epsilon_f=z, epsilon_tau=z, delta_cur=z, delta_task=z, num_contacts=n,
                                 enough_contacts=f, force_origin_inside=f, torque_origin_inside=f, finite_input=f)

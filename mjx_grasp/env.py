@@ -358,15 +358,37 @@ class GraspEnv:
     """The object touches the ground or the mount."""
     return jnp.any(d.sensordata[self.scene.index.support_found_adr] > 0)
 
-  def quality(self, c: Contacts, d: mjx.Data, case: GraspCase) -> metrics.GraspQuality:
+  def object_center(self, d: mjx.Data) -> jax.Array:
+    """(3,) position of the object body (its centre of mass)."""
+    return d.xpos[self.scene.index.object_body]
+
+  def quality(self, c: Contacts, center: jax.Array, case: GraspCase) -> metrics.GraspQuality:
+    """Grasp metrics of contacts ``c`` on ``case``'s object with its centre at ``center`` (3,)."""
     r = self.cfg.env.reward
-    center = d.xpos[self.scene.index.object_body]
     return metrics.grasp_quality(c.pos, c.normal, c.force, c.active, center, metrics.gravity_wrench(case.mass),
                                  mu=r.mu, num_edges=r.num_edges)
 
+  def reward_samples(self, samples: dict, case: GraspCase, params: EnvParams) -> jax.Array:
+    """(T, len(TERM_NAMES)) reward terms of T samples taken in one period, computed together.
+
+    Args:
+      samples: the ticks' records from ``_tick`` (contacts, object centre and stage, leading (T,) axis).
+      case: the episode's case.
+      params: the model's EnvParams.
+    """
+    def one(sample):
+      q = self.quality(sample["contacts"], sample["center"], case)
+      _, terms = rewards.sample_reward(params.reward_framework, q.epsilon_f, q.epsilon_tau, q.delta_cur,
+                                       q.delta_task, sample["stage"] == Stage.REFINE, self.cfg.env.reward)
+      return terms
+
+    with jax.named_scope(SCOPE_METRICS):
+      return jax.vmap(one)(samples)
+
   # -- step -------------------------------------------------------------------------------------------------------
   def _tick(self, mx: mjx.Model, carry: dict, tick_index: jax.Array, params: EnvParams, n_obs: int):
-    """One 1/60 s tick: reset-phase logic, controls, substeps, a reward sample (last 70%) and the obs window."""
+    """One 1/60 s tick: reset-phase logic, controls, substeps and the obs window; returns the new carry and what a
+    reward sample at the tick's end needs (``reward_samples``)."""
     st = carry
     stage = st["stage"]
     ecfg = self.cfg.env
@@ -409,14 +431,12 @@ class GraspEnv:
       motor = jnp.where(close_done, jnp.clip(motor + ecfg.close_tighten, 0.0, hand.MOTOR_MAX), motor)
     # SETTLE stays until the period ends; the env then starts refining (or retries after a knock-over).
     phase_tick = jnp.where(new_stage != stage, 0, tick_next)
-    sampled = tick_index >= st["first_sample_tick"]
-    with jax.named_scope(SCOPE_METRICS):
-      q = self.quality(c, d, st["case"])
-    _, terms = rewards.sample_reward(params.reward_framework, q.epsilon_f, q.epsilon_tau, q.delta_cur, q.delta_task,
-                                     stage == Stage.REFINE, ecfg.reward)
+    # What a reward sample needs; the metrics of the sampled ticks are computed together after the period
+    # (``reward_samples``), in one batch instead of one per tick.
+    sample = dict(contacts=c, center=self.object_center(d), stage=stage)
     return dict(st, data=d, window=acc, motor=motor, lift_z=lift_z, touched=touched,
                 stage=new_stage.astype(jnp.int32), phase_tick=phase_tick.astype(jnp.int32),
-                ready=st["ready"] | settle_done, terms_sum=st["terms_sum"] + terms * sampled), None
+                ready=st["ready"] | settle_done), sample
 
   def step(self, state: EnvState, action: jax.Array, params: EnvParams | None = None) -> EnvState:
     """Advance one policy period (1/3 s). ``action`` in [-1, 1]^9 is used only when ``state.acting``."""
@@ -432,13 +452,14 @@ class GraspEnv:
     motor = jnp.clip(state.motor + a[6:9] * np.deg2rad(ecfg.max_finger_increment_deg), 0.0, hand.MOTOR_MAX)
     carry = dict(data=state.data, case=state.case, stage=state.stage, phase_tick=state.phase_tick,
                  approach_pose=state.approach_pose, wrist_pose=wrist_pose, motor=motor, lift_z=state.lift_z,
-                 touched=state.touched, ready=jnp.bool_(False), terms_sum=jnp.zeros(len(rewards.TERM_NAMES)))
+                 touched=state.touched, ready=jnp.bool_(False))
     n_free = TICKS_PER_STEP - int(round(ecfg.reward.window_fraction * TICKS_PER_STEP))
-    n_sampled = TICKS_PER_STEP - n_free
     n_obs = max(1, int(round(OBS_WINDOW / self.cfg.sim.timestep)))
-    carry["first_sample_tick"] = jnp.int32(n_free)
     carry["window"] = sensing.empty_window()
-    carry, _ = jax.lax.scan(lambda c, i: self._tick(mx, c, i, params, n_obs), carry, jnp.arange(TICKS_PER_STEP))
+    carry, samples = jax.lax.scan(lambda c, i: self._tick(mx, c, i, params, n_obs), carry,
+                                  jnp.arange(TICKS_PER_STEP))
+    # Reward samples: the ticks of the period's last window_fraction only.
+    sample_terms = self.reward_samples(jax.tree_util.tree_map(lambda x: x[n_free:], samples), state.case, params)
     d = carry["data"]
     idx = self.scene.index
 
@@ -455,7 +476,7 @@ class GraspEnv:
       obs = layout.observation(params.sensing_framework, joints, c_shell, k_noise)
 
     # Reward: mean of the samples; beta's terminal bonus below.
-    terms = carry["terms_sum"] / n_sampled
+    terms = jnp.mean(sample_terms, axis=0)
     reward = terms[-1]
 
     # Policy-stage bookkeeping.

@@ -443,7 +443,7 @@ def _traced_env_class():
       out, ys = super()._tick(mx, carry, tick_index, params, n_obs)
       d = out["data"]
       c = self.contacts(d)
-      q = self.quality(c, d, out["case"])
+      q = self.quality(c, self.object_center(d), out["case"])
       r, _ = rewards.sample_reward(params.reward_framework, q.epsilon_f, q.epsilon_tau, q.delta_cur, q.delta_task,
                                    carry["stage"] == Stage.REFINE, self.cfg.env.reward)
       jax.debug.callback(self.recorder, tick_index, d.qpos, d.ctrl[self.scene.index.wrist_act], carry["stage"],
