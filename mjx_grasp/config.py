@@ -123,7 +123,7 @@ class SACConfig:
   grad_steps_per_iter: int = 32
   learning_starts: int = 100
   total_env_steps: int = 25_000
-  replay_size: int = 25_024
+  replay_size: int = 25_032  # the budget plus one iteration's rows (num_envs): the queue never wraps
   reward_scaling: float = 1.0
   # Resets computed per iteration (0: every env whose episode ended is reset at once). Under vmap each reset slot
   # is computed every iteration, so a small cap saves work when resets are expensive; an ended env beyond the cap

@@ -217,7 +217,8 @@ def parse_configs(text: str) -> tuple[str, ...]:
 def build_config(name: str, overrides: Sequence[str] = ()) -> Config:
   """The Config of configuration ``name`` with ``overrides`` applied.
 
-  The replay buffer is sized to hold a model's whole budget (SPEC §7) unless ``sac.replay_size`` is overridden.
+  The replay buffer is sized to hold a model's whole budget (SPEC §7) plus one iteration's rows unless
+  ``sac.replay_size`` is overridden.
 
   Raises:
     UserError: unknown name, or an override of a field that the configuration name decides.
@@ -234,9 +235,11 @@ def build_config(name: str, overrides: Sequence[str] = ()) -> Config:
   if not any(item.split("=", 1)[0].strip() == "sac.replay_size" for item in overrides):
     from mjx_grasp import train  # heavy (jax, brax) but needed by every path that builds a config to run
 
-    budget = train.step_budget(cfg.sac)
-    if cfg.sac.replay_size < budget:
-      cfg = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, replay_size=budget))
+    # The budget plus one iteration's rows: the queue then never drops a transition (SB3's 1M buffer does not
+    # either) and an insert never has to roll it.
+    size = train.step_budget(cfg.sac) + cfg.sac.num_envs
+    if cfg.sac.replay_size < size:
+      cfg = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, replay_size=size))
   return cfg
 
 

@@ -46,6 +46,7 @@ import uuid
 from typing import Any, Callable, NamedTuple, Sequence
 
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -328,6 +329,9 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
   replay = replay_buffers.UniformSamplingQueue(
       max_replay_size=sac_cfg.replay_size, dummy_data_sample=dummy, sample_batch_size=sac_cfg.batch_size)
   learn_threshold = max(sac_cfg.learning_starts, 1)
+  # Rows are stored only within the budget, and an insert writes num_envs rows from the queue's end.
+  never_wraps = sac_cfg.replay_size >= budget + num_envs
+  flatten_rows = jax.vmap(lambda x: jax.flatten_util.ravel_pytree(x)[0])  # brax's layout of a stored row
 
   maps = rollout.observation_maps(env)
   # A padded observation's variants: the networks of each variant's unpadded observation (see init_networks).
@@ -386,6 +390,12 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
         reward=jnp.where(keep[:, 0], tr.reward[order], 0.0), discount=tr.discount[order],
         next_observation=jnp.where(keep, tr.next_obs[order], 0.0))
     num_valid = jnp.sum(store).astype(jnp.int32)
+    if never_wraps:
+      # The queue holds the whole budget plus one iteration's rows, so brax's roll of a full queue never happens;
+      # under the model vmap its cond would still compute that roll of every model's buffer in every iteration.
+      data = jax.lax.dynamic_update_slice_in_dim(buffer_state.data, flatten_rows(rows), buffer_state.insert_position,
+                                                 axis=0)
+      return buffer_state.replace(data=data, insert_position=buffer_state.insert_position + num_valid)
     out = replay.insert_internal(buffer_state, rows)
     return out.replace(insert_position=out.insert_position - (num_envs - num_valid))
 

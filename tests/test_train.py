@@ -146,6 +146,32 @@ def test_seed_alone_equals_seed_in_batch(setup, run):
   assert int(alone.buffer_state.insert_position) == int(batched.buffer_state.insert_position)
 
 
+def test_replay_insert_without_roll_equals_brax_queue(setup, run):
+  """A queue of budget + num_envs rows is written by a plain update (brax's roll of a full queue cannot happen);
+  one row smaller, brax's own insert runs, and it rolls only once the whole budget is stored, after the last
+  gradient step. Both train the same models, and store the same rows."""
+  env, _, _, keys, params = setup
+  assert CFG.replay_size >= BUDGET + CFG.num_envs  # the module's run takes the plain update
+  small = dataclasses.replace(CFG, replay_size=BUDGET + CFG.num_envs - 1)
+  batched = T.make_batched(T.make_train(env, small))
+  ts = batched.init(keys, params)
+  for _ in range(2):
+    ts, _ = batched.run_chunk(ts, CHUNK, params)
+  for name in ("policy_params", "q_params", "target_q_params"):
+    jax.tree_util.tree_map(
+        lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6),
+        getattr(ts, name), getattr(run["final"], name))
+  np.testing.assert_array_equal(np.asarray(ts.env_steps), np.asarray(run["final"].env_steps))
+  np.testing.assert_array_equal(np.asarray(ts.grad_steps), np.asarray(run["final"].grad_steps))
+  pos = np.asarray(run["final"].buffer_state.insert_position)
+  np.testing.assert_array_equal(np.asarray(ts.buffer_state.insert_position), pos)
+  fast, brax_q = np.asarray(run["final"].buffer_state.data), np.asarray(ts.buffer_state.data)
+  for k, p in enumerate(pos):
+    if p < BUDGET:  # brax's queue has not rolled: the same rows in the same places
+      np.testing.assert_array_equal(brax_q[k, :p], fast[k, :p])
+  assert np.any(pos < BUDGET)  # the comparison above ran for some model
+
+
 def test_resume_from_checkpoint_equals_uninterrupted(setup, run):
   _, _, batched, _, params = setup
   restored, meta = T.load_checkpoint(run["ckpt"], run["like"], expected_meta={"sac": CFG})
