@@ -316,8 +316,10 @@ class GraspEnv:
     z = model_lib.object_rest_height(case.object_type, case.size)
     obj = jnp.array([hand.OBJECT_XY[0], hand.OBJECT_XY[1], 0.0, 1.0, 0.0, 0.0, 0.0]).at[2].set(z)
     qpos = qpos.at[idx.object_qpos:idx.object_qpos + 7].set(obj)
-    d = d.replace(qpos=qpos, ctrl=self._ctrl(pose, jnp.zeros(3)))
-    return mjx.forward(mx, d)
+    # No mjx.forward: the first mjx.step of the episode computes every derived quantity from these inputs (qpos,
+    # qvel, ctrl, warm start), and nothing reads a derived one before it, so the episode is the one a forwarded
+    # state gives (tests/test_env.py checks it bit for bit), without a forward pass per reset slot and retry.
+    return d.replace(qpos=qpos, ctrl=self._ctrl(pose, jnp.zeros(3)))
 
   def _physics_reset(self, key: jax.Array, case: GraspCase, retries: jax.Array) -> dict:
     mx = model_lib.apply_case(self.scene, case)

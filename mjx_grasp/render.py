@@ -454,35 +454,6 @@ def _traced_env_class():
   return TracedEnv
 
 
-#: mjx.Data fields that a step reads as its input (MuJoCo's integration state, controls and warm start); the rest
-#: is derived by the step's own forward pass.
-_STEP_INPUTS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "mocap_pos", "mocap_quat", "time", "qfrc_applied",
-                "xfrc_applied")
-
-
-def _light_reset_env_class():
-  from mujoco import mjx
-
-  from mjx_grasp.env import GraspEnv
-
-  @dataclasses.dataclass(frozen=True)
-  class LightResetEnv(GraspEnv):
-    """GraspEnv whose reset keeps only the step inputs of its initial ``mjx.forward`` (the rest left as made).
-
-    The first ``step`` starts with ``mjx.step``, which recomputes every derived quantity from those inputs, and the
-    reset itself reads only qpos; so the episode is the same (checked bit for bit on a box and a sphere episode),
-    while the compiler drops the unused forward pass: the reset compiles in seconds instead of about a minute on a
-    CPU. Only its ``reset`` is used; the traced step keeps the env's own retry path.
-    """
-
-    def _initial_data(self, mx, case, pose):
-      full = super()._initial_data(mx, case, pose)
-      names = [f for f in _STEP_INPUTS if hasattr(full, f)]
-      return mjx.make_data(mx).replace(**{f: getattr(full, f) for f in names})
-
-  return LightResetEnv
-
-
 @dataclasses.dataclass
 class _Program:
   env: Any
@@ -505,12 +476,11 @@ def _program(cfg, policy_fn: Callable) -> _Program:
     scene = model_lib.build(cfg.sim)
     recorder = _Recorder()
     env = _traced_env_class()(cfg=cfg, scene=scene, recorder=recorder)
-    light = _light_reset_env_class()(cfg=cfg, scene=scene)
 
     def step(state, policy_params, env_params):
       return env.step(state, policy_fn(policy_params, state.obs), env_params)
 
-    _PROGRAMS[key] = _Program(env=env, recorder=recorder, reset=jax.jit(light.reset), step=jax.jit(step))
+    _PROGRAMS[key] = _Program(env=env, recorder=recorder, reset=jax.jit(env.reset), step=jax.jit(step))
   return _PROGRAMS[key]
 
 

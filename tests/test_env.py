@@ -7,6 +7,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import mujoco
+from mujoco import mjx
 import numpy as np
 import pytest
 
@@ -185,6 +186,26 @@ def test_whole_episode_schedule_and_success(episode):
   assert 0.0 <= float(jnp.min(last.obs)) and float(jnp.max(last.obs)) <= 1.0
   refine_rewards = np.array([float(s.reward[1]) for s in history[first_refine + 1:first_refine + 16]])
   assert (refine_rewards > 0).all()
+
+
+def test_reset_without_forward_gives_the_forwarded_episode(episode):
+  """The reset leaves the derived quantities to the episode's first mjx.step: the states of the episode equal, bit
+  for bit, those from a reset whose physics state was forwarded."""
+  env, step, _, params, cases, history = episode
+
+  class ForwardedReset(env_lib.GraspEnv):
+    def _initial_data(self, mx, case, pose):
+      return mjx.forward(mx, super()._initial_data(mx, case, pose))
+
+  fwd = ForwardedReset(cfg=env.cfg, scene=env.scene)
+  state = jax.jit(jax.vmap(fwd.reset, in_axes=(0, 0, None)))(jax.random.split(jax.random.PRNGKey(0), 2), cases,
+                                                              params)
+  # The forward did compute what the reset leaves out (so the comparison below can fail).
+  assert not np.array_equal(np.asarray(state.data.xpos), np.asarray(history[0].data.xpos))
+  for t in range(1, 7):  # through the approach and into the closing
+    state = step(state, jnp.zeros(9), params)
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), state,
+                           history[t])
 
 
 def test_no_recompile_across_stages_and_new_cases(episode):
