@@ -39,10 +39,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import hashlib
 import math
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -794,7 +796,8 @@ def _episode_table(rows: list[dict], group: Group, offsets: np.ndarray) -> list[
 
 def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, group_index: int, num_groups: int,
                 say: Callable[[str], None], on_chunk: Callable[[ChunkProgress], None] | None = None,
-                devices: Devices | None = None, write: bool = True, checkpoint_every_s: float = 0.0):
+                devices: Devices | None = None, write: bool = True, checkpoint_every_s: float = 0.0,
+                background_final: bool = False):
   """Train (or continue training) every model of a group; write episodes after each chunk, and checkpoints.
 
   Args:
@@ -813,6 +816,10 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       one (or since training started in this process); the group's last chunk is always checkpointed. 0: after
       every chunk. With several processes every chunk is checkpointed (the host copy is collective, and the
       processes' clocks need not agree).
+    background_final: write the group's last checkpoint in a thread (its host copy included) and return at once,
+      so that the evaluation runs meanwhile; ``info["finish"]()`` then waits for that write, re-raises its error
+      and calls ``on_chunk`` for the last chunk (``finish(notify=False)``: waits only). It must be called before anything that depends on the checkpoint
+      (the group's test results). Ignored with several processes.
 
   Returns:
     ``(train_state, chunks, info)``: the final model-batched TrainState (on the devices, padded to
@@ -871,6 +878,8 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     return (*progs.batched.run_chunk(ts, chunk_iters, params_d), t0)
 
   every_s = checkpoint_every_s if jax.process_count() == 1 else 0.0
+  background = background_final and jax.process_count() == 1
+  final_write, final_prog = None, None
   last_checkpoint = time.time()
   pending = dispatch(ts)
   while pending is not None:
@@ -885,7 +894,9 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     # The whole state (replay buffers included) comes to the host only for a checkpoint; it must be copied before
     # the next chunk is dispatched, which donates it.
     save = group_done() or every_s <= 0 or time.time() - last_checkpoint >= every_s
-    host_ts = dev.host(ts, m) if save else None
+    # The group's last checkpoint may go to a thread (nothing is dispatched after it that could donate the state).
+    deferred = save and background and group_done()
+    host_ts = dev.host(ts, m) if save and not deferred else None
     pending = dispatch(ts)
     # The chunk's log is an output of its own (not donated): its episode table is built while the next chunk runs.
     log = dev.host(log, m)
@@ -893,10 +904,13 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
                           offsets)
     if write:
       results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
-    if write and save:
-      train.save_checkpoint(run.checkpoint_path(group.name, chunk), host_ts,
-                            _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count))
-      run.prune_checkpoints(group.name)
+    if write and save and deferred:
+      final_write = _start_thread(functools.partial(
+          _write_checkpoint, run, group, chunk, ts, dev, m, _checkpoint_meta(group, chunk, bool(np.all(done_models)),
+                                                                             dev.count)))
+    elif write and save:
+      _write_checkpoint(run, group, chunk, host_ts, None, m,
+                        _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count))
     if save:
       last_checkpoint = time.time()
     del host_ts
@@ -914,7 +928,9 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
         compiled=first, models_finished=int(np.sum(done_models)), num_models=m, checkpointed=save)
     say(prog.line())
     first = False
-    if on_chunk is not None:
+    if deferred:
+      final_prog = prog
+    elif on_chunk is not None:
       on_chunk(prog)
   done_models = counts["env_steps"] >= model_budget
   unfinished = [f"{c}/seed{s}" for c, s, d in zip(group.model_configs, group.model_seeds, done_models) if not d]
@@ -928,7 +944,50 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
           "train_seconds_this_process": time.time() - t_start,
           "env_steps_per_s": steady_steps / steady_time if steady_time > 0 else None,
           "devices": dev.count, "models_on_devices": dev.padded(m)}
+  if background:
+    def finish(notify: bool = True) -> None:
+      """Wait for the last checkpoint (re-raising its error), then report the last chunk to ``on_chunk``."""
+      if final_write is not None:
+        final_write.join()
+      if notify and final_prog is not None and on_chunk is not None:
+        on_chunk(final_prog)
+
+    info["finish"] = finish
   return ts, chunk, info
+
+
+class _Thread(threading.Thread):
+  """A thread whose ``join`` re-raises the exception its target raised."""
+
+  def __init__(self, target: Callable[[], None]):
+    super().__init__(daemon=True)
+    self._target_fn, self._error = target, None
+
+  def run(self) -> None:
+    try:
+      self._target_fn()
+    except BaseException as e:  # noqa: BLE001 -- handed to the joining thread
+      self._error = e
+
+  def join(self, timeout: float | None = None) -> None:
+    super().join(timeout)
+    if self._error is not None:
+      raise self._error
+
+
+def _start_thread(target: Callable[[], None]) -> _Thread:
+  t = _Thread(target)
+  t.start()
+  return t
+
+
+def _write_checkpoint(run: RunDir, group: Group, chunk: int, ts, dev: Devices | None, m: int, meta: dict) -> None:
+  """Write chunk ``chunk``'s checkpoint of ``ts`` (a host copy, or on the devices of ``dev``) and prune old ones."""
+  from mjx_grasp import train
+
+  host_ts = ts if dev is None else dev.host(ts, m)
+  train.save_checkpoint(run.checkpoint_path(group.name, chunk), host_ts, meta)
+  run.prune_checkpoints(group.name)
 
 
 def _counters(ts) -> dict[str, Any]:
@@ -1222,8 +1281,17 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
         + (f" (+{pad} padding copies of the last model, never reported)" if pad else ""))
     ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups), say=say,
                                    on_chunk=counting, devices=dev, write=writer,
-                                   checkpoint_every_s=checkpoint_every_s)
-    cols = evaluate_group(group, progs, ts, keys, params, cases, say, devices=dev)
+                                   checkpoint_every_s=checkpoint_every_s, background_final=True)
+    finish = info.pop("finish", None)
+    try:
+      # The group's last checkpoint is written while its models are tested.
+      cols = evaluate_group(group, progs, ts, keys, params, cases, say, devices=dev)
+    except BaseException:
+      if finish is not None:
+        finish(notify=False)  # an interrupted evaluation still leaves the finished training resumable
+      raise
+    if finish is not None:
+      finish()
     del ts
     if writer:
       order = list(TEST_KEY_COLUMNS) + [c for c in cols if c not in TEST_KEY_COLUMNS]

@@ -315,3 +315,13 @@ def test_sensing_groups_shared_or_separate():
   assert record["sensing_groups"] == "separate" and record["groups"]["none"]["sensing"] == ["none"]
   with pytest.raises(SystemExit):
     sweep.build_parser().parse_args(["--sensing-groups", "mixed"])
+
+
+def test_background_write_reraises_its_error():
+  """The thread that writes a group's last checkpoint hands its error to whoever waits for it."""
+  done = []
+  sweep._start_thread(lambda: done.append(1)).join()
+  assert done == [1]
+  t = sweep._start_thread(lambda: 1 / 0)
+  with pytest.raises(ZeroDivisionError):
+    t.join()
