@@ -136,6 +136,7 @@ def read_trace(trace_dir: str, scopes_of: dict[str, str]) -> dict:
   data = jax.profiler.ProfileData.from_file(paths[-1])
   by_scope, count_scope = collections.Counter(), collections.Counter()
   by_kernel, count_kernel = collections.Counter(), collections.Counter()
+  by_scope_kernel, count_scope_kernel = collections.Counter(), collections.Counter()
   intervals, unmatched, samples = [], collections.Counter(), []
   # Device kernels on an accelerator; on a CPU the thunks on the host's threads (hlo_op set), loops and calls apart
   # (their events enclose their bodies').
@@ -167,6 +168,8 @@ def read_trace(trace_dir: str, scopes_of: dict[str, str]) -> dict:
         count_scope[scope] += 1
         by_kernel[ev.name] += dur
         count_kernel[ev.name] += 1
+        by_scope_kernel[(scope, ev.name)] += dur
+        count_scope_kernel[(scope, ev.name)] += 1
         intervals.append((float(ev.start_ns), float(ev.start_ns) + dur))
   if not intervals:
     raise RuntimeError(f"the trace {paths[-1]} holds no device events (planes: {[p.name for p in data.planes]})")
@@ -174,6 +177,10 @@ def read_trace(trace_dir: str, scopes_of: dict[str, str]) -> dict:
   return {"trace": paths[-1], "planes": planes, "host_only": host_only, "span_ns": span, "busy_ns": _union_ns(intervals),
           "kernel_ns_by_scope": dict(by_scope), "kernels_by_scope": dict(count_scope),
           "top_kernels": [{"name": k, "ns": v, "count": count_kernel[k]} for k, v in by_kernel.most_common(40)],
+          "top_kernels_by_scope": {
+              sc: [{"name": k, "ns": v, "count": count_scope_kernel[(sc, k)]}
+                   for (s2, k), v in by_scope_kernel.most_common() if s2 == sc][:12]
+              for sc in by_scope},
           "unmatched_hlo_ops": [{"hlo_op": k, "ns": v} for k, v in unmatched.most_common(20)],
           "event_samples": samples}
 
@@ -243,6 +250,7 @@ def main(argv=None) -> int:
   p.add_argument("--warmup", type=int, default=4, help="chunks run before timing")
   p.add_argument("--repeats", type=int, default=2, help="timed chunks")
   p.add_argument("--set", action="append", default=[], help="KEY=VALUE config overrides, e.g. sim.impl=warp")
+  p.add_argument("--no-trace", action="store_true", help="time the chunks only (no profile)")
   p.add_argument("--variant", action="append", default=[],
                  help=f"also time: {', '.join(VARIANTS)}, or 'KEY=VALUE[;KEY=VALUE]' overrides (repeatable)")
   args = p.parse_args(argv)
@@ -262,6 +270,8 @@ def main(argv=None) -> int:
       f"acting fraction {t['acting_fraction']:.2f}")
   write_json(args.out, "profile_sweep.json", out)
 
+  if args.no_trace:
+    return _variants(args, sweep_argv, chunk, out, t, say)
   hlo_text = chunk.compiled.as_text()
   with gzip.open(Path(args.out) / "hlo.txt.gz", "wt") as f:
     f.write(hlo_text)
@@ -286,6 +296,11 @@ def main(argv=None) -> int:
   say("top kernels: " + "; ".join(f"{k['name'][:60]} {k['ns'] / n / 1e6:.2f} ms x{k['count'] / n:.0f}"
                                   for k in prof["top_kernels"][:12]))
 
+  return _variants(args, sweep_argv, chunk, out, t, say)
+
+
+def _variants(args, sweep_argv, chunk, out, t, say) -> int:
+  """Time each ``--variant`` in the same process (each with its own compile)."""
   out["variants"] = {}
   del chunk
   for v in args.variant:
