@@ -1,0 +1,41 @@
+"""benchmarks.profile_sweep's attribution of a trace's kernels to the project's name scopes."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from benchmarks import profile_sweep as ps
+from mjx_grasp import env as env_lib
+from mjx_grasp import train as train_lib
+
+
+def test_scope_of_takes_the_innermost_project_scope():
+  assert ps.scope_of("jit(run_chunk)/while/body/vmap(vmap(env.retry_reset))/forward/solve/mul") == "env.retry_reset"
+  assert ps.scope_of("jit(f)/env.physics/step/vmap(env.metrics)/dot_general") == "env.metrics"
+  assert ps.scope_of("jit(f)/vmap(train.act)/tanh") == "train.act"
+  assert ps.scope_of("jit(f)/env.physics_extra/add") == "other"  # a longer name is not the scope
+  assert ps.scope_of("jit(f)/while/body/add") == "other"
+
+
+def test_trace_time_lands_in_its_scopes(tmp_path):
+  def f(x):
+    with jax.named_scope(env_lib.SCOPE_PHYSICS):
+      y = jnp.sin(x) @ x
+    with jax.named_scope(train_lib.SCOPE_LEARN):
+      z = jnp.tanh(y @ y).sum(0)
+    return z
+
+  x = jnp.ones((256, 256))
+  compiled = jax.jit(f).lower(x).compile()
+  scopes = ps.hlo_scopes(compiled.as_text())
+  assert set(scopes.values()) >= {env_lib.SCOPE_PHYSICS, train_lib.SCOPE_LEARN}
+  compiled(x).block_until_ready()
+  with jax.profiler.trace(str(tmp_path)):
+    for _ in range(3):
+      compiled(x).block_until_ready()
+  prof = ps.read_trace(str(tmp_path), scopes)
+  by = prof["kernel_ns_by_scope"]
+  assert by.get(env_lib.SCOPE_PHYSICS, 0) > 0 and by.get(train_lib.SCOPE_LEARN, 0) > 0
+  assert "unattributed" not in by
+  assert 0 < prof["busy_ns"] <= prof["span_ns"]
