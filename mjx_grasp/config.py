@@ -177,6 +177,8 @@ _RANGES: dict[str, tuple[float, float]] = {
     "sim.warp_constraints_per_world": (1, 100_000),
     "env.close_tighten": (0.0, 3.55),
     "env.close_increment": (1e-3, 3.55),
+    # At least one of a period's 20 ticks is a reward sample.
+    "env.reward.window_fraction": (0.05, 1.0),
 }
 
 

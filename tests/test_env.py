@@ -297,3 +297,8 @@ def test_padded_env_sizes_and_params():
   assert int(env.observation_variant(p)) == 2 and int(env.observation_variant(None)) == 0
   with pytest.raises(ValueError, match="not in the observation layout"):
     env.make_params(sensing_framework="binary")
+
+
+def test_reward_window_must_hold_a_sample():
+  with pytest.raises(ValueError, match=r"env.reward.window_fraction must be in \[0.05, 1.0\]"):
+    config_lib.apply_overrides(config_lib.default_config(), ["env.reward.window_fraction=0.01"])
