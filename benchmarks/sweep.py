@@ -1,7 +1,7 @@
 """The sweep against the physics floor and the CPU peer, measured in one run.
 
     python -m benchmarks.sweep --out DIR [--sweep-args "--configs eps_delta,eps,delta,beta --seeds 40 --steps 2000"]
-                               [--peer-threads 16] [--sb3]
+                               [--peer-threads 16] [--sb3] [--profile]
 
 1. Runs one sweep (``mjx_grasp.sweep``, the options of ``--sweep-args``) and times it: compilation (the first chunk
    of each group minus its steady-state time), training chunks, evaluation, analysis and I/O (the rest).
@@ -177,6 +177,9 @@ def main(argv=None) -> int:
                  help="without --sb3: stable-baselines3 gradient steps/s measured in an earlier run, for the peer "
                       "projection (recorded as not measured in this run)")
   p.add_argument("--skip-sweep", action="store_true", help="only the floor and the peers (for a quick check)")
+  p.add_argument("--profile", action="store_true",
+                 help="then profile a steady training chunk of the same group in the same process (where MuJoCo "
+                      "Warp's kernels are already built): benchmarks.profile_sweep into DIR/profile")
   args = p.parse_args(argv)
   out = Path(args.out)
   info = device_info()
@@ -287,6 +290,10 @@ def main(argv=None) -> int:
       print(f"| {k} | {result[k]:,.3f} |")
   for k, v in proj.items():
     print(f"| {k} | {v:,.0f} |")
+  if args.profile:
+    from benchmarks import profile_sweep
+
+    profile_sweep.main(["--out", str(out / "profile"), "--sweep-args", args.sweep_args, "--warmup", "3"])
   return 0
 
 
