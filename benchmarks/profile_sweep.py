@@ -220,6 +220,10 @@ class Chunk:
     jax.block_until_ready(self.state)
     wall = time.perf_counter() - t0
     ran = int(np.sum(np.any(np.asarray(log.active), axis=(0, 2))))
+    if ran < self.iters:
+      raise SystemExit(f"the models spent their budget after {ran} of a chunk's {self.iters} iterations, so the "
+                       "chunks measured are not steady; use fewer --warmup/--repeats/--iters, or more --steps in "
+                       "--sweep-args")
     return wall, ran, int(np.sum(np.asarray(self.state.env_steps))) - steps0
 
 
