@@ -275,7 +275,7 @@ def main(argv=None) -> int:
   write_json(args.out, "profile_sweep.json", out)
 
   if args.no_trace:
-    return _variants(args, sweep_argv, chunk, out, t, say)
+    return _variants(args, sweep_argv, out, t, say)
   hlo_text = chunk.compiled.as_text()
   with gzip.open(Path(args.out) / "hlo.txt.gz", "wt") as f:
     f.write(hlo_text)
@@ -300,13 +300,12 @@ def main(argv=None) -> int:
   say("top kernels: " + "; ".join(f"{k['name'][:60]} {k['ns'] / n / 1e6:.2f} ms x{k['count'] / n:.0f}"
                                   for k in prof["top_kernels"][:12]))
 
-  return _variants(args, sweep_argv, chunk, out, t, say)
+  return _variants(args, sweep_argv, out, t, say)
 
 
-def _variants(args, sweep_argv, chunk, out, t, say) -> int:
+def _variants(args, sweep_argv, out, t, say) -> int:
   """Time each ``--variant`` in the same process (each with its own compile)."""
   out["variants"] = {}
-  del chunk
   for v in args.variant:
     overrides = list(VARIANTS.get(v, tuple(s for s in v.split(";") if s)))
     c = Chunk(sweep_argv, args.set + overrides, args.iters)

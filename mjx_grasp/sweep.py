@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import hashlib
 import math
 import os
@@ -818,8 +817,8 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       processes' clocks need not agree).
     background_final: write the group's last checkpoint in a thread (its host copy included) and return at once,
       so that the evaluation runs meanwhile; ``info["finish"]()`` then waits for that write, re-raises its error
-      and calls ``on_chunk`` for the last chunk (``finish(notify=False)``: waits only). It must be called before anything that depends on the checkpoint
-      (the group's test results). Ignored with several processes.
+      and calls ``on_chunk`` for the last chunk (``finish(notify=False)``: waits only). It must be called before
+      anything that depends on the checkpoint (the group's test results). Ignored with several processes.
 
   Returns:
     ``(train_state, chunks, info)``: the final model-batched TrainState (on the devices, padded to
@@ -904,13 +903,13 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
                           offsets)
     if write:
       results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
-    if write and save and deferred:
-      final_write = _start_thread(functools.partial(
-          _write_checkpoint, run, group, chunk, ts, dev, m, _checkpoint_meta(group, chunk, bool(np.all(done_models)),
-                                                                             dev.count)))
-    elif write and save:
-      _write_checkpoint(run, group, chunk, host_ts, None, m,
-                        _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count))
+    if write and save:
+      meta = _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count)
+      if deferred:
+        final_write = _start_thread(
+            lambda ts=ts, chunk=chunk, meta=meta: _write_checkpoint(run, group, chunk, dev.host(ts, m), meta))
+      else:
+        _write_checkpoint(run, group, chunk, host_ts, meta)
     if save:
       last_checkpoint = time.time()
     del host_ts
@@ -981,11 +980,10 @@ def _start_thread(target: Callable[[], None]) -> _Thread:
   return t
 
 
-def _write_checkpoint(run: RunDir, group: Group, chunk: int, ts, dev: Devices | None, m: int, meta: dict) -> None:
-  """Write chunk ``chunk``'s checkpoint of ``ts`` (a host copy, or on the devices of ``dev``) and prune old ones."""
+def _write_checkpoint(run: RunDir, group: Group, chunk: int, host_ts, meta: dict) -> None:
+  """Write chunk ``chunk``'s checkpoint of the host copy ``host_ts`` and prune the older ones."""
   from mjx_grasp import train
 
-  host_ts = ts if dev is None else dev.host(ts, m)
   train.save_checkpoint(run.checkpoint_path(group.name, chunk), host_ts, meta)
   run.prune_checkpoints(group.name)
 
