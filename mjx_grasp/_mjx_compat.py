@@ -10,6 +10,8 @@ through ``map_batched``, which leaves the shared fields alone.
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -59,6 +61,19 @@ def where(mask: jax.Array, a, b):
     return jnp.where(m, x, y)
 
   return map_batched(sel, a, b)
+
+
+def warp_graph_mode(name: str) -> Any:
+  """MuJoCo Warp's graph-capture mode for ``sim.warp_graph_mode`` (``config.WARP_GRAPH_MODES``); None for "auto"
+  (``mjx.put_model`` then picks its default for the device)."""
+  if name == "auto":
+    return None
+  from mujoco.mjx.warp import types as warp_types  # pylint: disable=import-outside-toplevel
+
+  modes = {"warp": "WARP", "jax": "JAX", "none": "NONE"}
+  if name not in modes:
+    raise ValueError(f"sim.warp_graph_mode must be one of {('auto',) + tuple(modes)}, got {name!r}")
+  return getattr(warp_types.GraphMode, modes[name])
 
 
 def quiet_solver_limits(mx: mjx.Model) -> mjx.Model:

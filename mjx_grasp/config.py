@@ -14,6 +14,10 @@ from typing import Any
 from mjx_grasp.types import REWARD_FRAMEWORKS, SENSING_FRAMEWORKS
 
 SIM_IMPLS = ("jax", "warp", "auto")
+#: Who captures MuJoCo Warp's kernels into CUDA graphs (``sim.warp_graph_mode``): "auto" (MJX's default: Warp on a
+#: GPU, JAX on the CPU), "warp" (Warp captures and replays one graph per call, a Python callback each time), "jax"
+#: (XLA captures the calls into its own command buffers, so a captured loop replays without Python) or "none".
+WARP_GRAPH_MODES = ("auto", "warp", "jax", "none")
 OBJECT_SAMPLINGS = ("episode", "slot")
 
 
@@ -28,6 +32,8 @@ class SimConfig:
   # per world. A world that needs more is flagged as an overflow (EnvState.overflow), never silently truncated.
   warp_contacts_per_world: int = 24
   warp_constraints_per_world: int = 160
+  # Who captures MuJoCo Warp's kernels into CUDA graphs: one of WARP_GRAPH_MODES (docs/performance.md).
+  warp_graph_mode: str = "auto"
   timestep: float = 1.0 / 480.0
   iterations: int = 4
   # Sides of the prism that stands for the cylinder under MJX-JAX (no cylinder-box collider there); MuJoCo Warp
@@ -151,6 +157,7 @@ class Config:
 
 _CHOICES = {
     "sim.impl": SIM_IMPLS,
+    "sim.warp_graph_mode": WARP_GRAPH_MODES,
     "sim.integrator": ("euler", "implicitfast", "rk4"),
     "sim.cone": ("pyramidal", "elliptic"),
     "env.sensing.framework": SENSING_FRAMEWORKS,

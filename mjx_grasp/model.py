@@ -379,7 +379,8 @@ def build(sim: SimConfig | None = None, object_type: str | None = None, worlds: 
     check_sensor_slots(m, idx, _mjx_compat.contacts_per_pair(m))
     return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim, object_type=object_type)
   worlds = int(worlds or DEFAULT_WARP_WORLDS)
-  mx = _mjx_compat.quiet_solver_limits(mjx.put_model(m, impl="warp"))
+  mx = _mjx_compat.quiet_solver_limits(
+      mjx.put_model(m, impl="warp", graph_mode=_mjx_compat.warp_graph_mode(sim.warp_graph_mode)))
   data = mjx.make_data(m, impl="warp", naconmax=worlds * sim.warp_contacts_per_world,
                        njmax=sim.warp_constraints_per_world)
   return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim, object_type=object_type, impl="warp", warp_data=data)

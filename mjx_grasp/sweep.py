@@ -38,6 +38,7 @@ every device of every process and only process 0 writes the run directory, which
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import hashlib
 import math
@@ -862,9 +863,11 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     counts = dev.host(_counters(ts), m)
   t_start = time.time()
   steady_steps, steady_time, first = 0, 0.0, True
-  # Each chunk is dispatched before the previous chunk's checkpoint and episodes are written (from host copies), so
-  # the devices train while the host writes; ``on_chunk`` still sees chunk k only once its checkpoint (if one was
-  # due) is complete.
+  # The host work of chunk k (its episode table and, when due, its checkpoint) runs in a thread while chunk k+1
+  # trains; everything it needs is copied to the host before chunk k+1 is dispatched. On a GPU the dispatch itself
+  # can hold the calling thread until the chunk is nearly done (the host reads the condition of the chunk's while
+  # loop at every iteration), so work queued after it would run while the device waits. ``on_chunk`` still sees
+  # chunk k only once its host work (and checkpoint, if one was due) is complete.
 
   def group_done() -> bool:
     return bool(np.all(counts["env_steps"] >= model_budget)) or chunk >= max_chunks
@@ -876,61 +879,72 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     t0 = time.time()
     return (*progs.batched.run_chunk(ts, chunk_iters, params_d), t0)
 
-  every_s = checkpoint_every_s if jax.process_count() == 1 else 0.0
-  background = background_final and jax.process_count() == 1
-  final_write, final_prog = None, None
-  last_checkpoint = time.time()
-  pending = dispatch(ts)
-  while pending is not None:
-    offsets = counts["episodes"].copy()
-    steps0, grads0 = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
-    ts, log, t0 = pending
-    jax.block_until_ready(ts)
-    dt = time.time() - t0
-    chunk += 1
-    counts = dev.host(_counters(ts), m)
-    done_models = counts["env_steps"] >= model_budget
-    # The whole state (replay buffers included) comes to the host only for a checkpoint; it must be copied before
-    # the next chunk is dispatched, which donates it.
-    save = group_done() or every_s <= 0 or time.time() - last_checkpoint >= every_s
-    # The group's last checkpoint may go to a thread (nothing is dispatched after it that could donate the state).
-    deferred = save and background and group_done()
-    host_ts = dev.host(ts, m) if save and not deferred else None
-    pending = dispatch(ts)
-    # The chunk's log is an output of its own (not donated): its episode table is built while the next chunk runs.
-    log = dev.host(log, m)
+  def host_work(chunk: int, log, offsets: np.ndarray, host_ts, meta: dict | None) -> None:
     rows = _episode_table(train.episode_rows(log, group.model_seeds, group.model_configs, EPISODE_TERMS), group,
                           offsets)
     if write:
       results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
-    if write and save:
-      meta = _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count)
-      if deferred:
+    if write and meta is not None:
+      _write_checkpoint(run, group, chunk, host_ts, meta)
+
+  every_s = checkpoint_every_s if jax.process_count() == 1 else 0.0
+  background = background_final and jax.process_count() == 1
+  final_write, final_prog = None, None
+  last_checkpoint = time.time()
+  work = None
+  pending = dispatch(ts)
+  try:
+    while pending is not None:
+      offsets = counts["episodes"].copy()
+      steps0, grads0 = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
+      ts, log, t0 = pending
+      jax.block_until_ready(ts)
+      dt = time.time() - t0
+      chunk += 1
+      counts = dev.host(_counters(ts), m)
+      done_models = counts["env_steps"] >= model_budget
+      # The whole state (replay buffers included) comes to the host only for a checkpoint; it must be copied before
+      # the next chunk is dispatched, which donates it.
+      save = group_done() or every_s <= 0 or time.time() - last_checkpoint >= every_s
+      if save:
+        last_checkpoint = time.time()
+      # The group's last checkpoint may go to a thread (nothing is dispatched after it that could donate the state).
+      deferred = save and background and group_done()
+      host_ts = dev.host(ts, m) if save and not deferred else None
+      log = dev.host(log, m)
+      meta = _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count) if save else None
+      work = _start_thread(lambda c=chunk, lg=log, o=offsets, h=host_ts, mt=None if deferred else meta:
+                           host_work(c, lg, o, h, mt))
+      del host_ts, log
+      pending = dispatch(ts)
+      if deferred and write:
         final_write = _start_thread(
             lambda ts=ts, chunk=chunk, meta=meta: _write_checkpoint(run, group, chunk, dev.host(ts, m), meta))
-      else:
-        _write_checkpoint(run, group, chunk, host_ts, meta)
-    if save:
-      last_checkpoint = time.time()
-    del host_ts
-    env_steps, grad_steps = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
-    d_steps = env_steps - steps0
-    # The first chunk of a process includes compilation; rates and ETA use the later ones once there are any.
-    if not first:
-      steady_steps, steady_time = steady_steps + d_steps, steady_time + dt
-    rate = steady_steps / steady_time if steady_time > 0 else d_steps / max(dt, 1e-9)
-    prog = ChunkProgress(
-        group=group.name, group_index=group_index, num_groups=num_groups, chunk=chunk, max_chunks=max_chunks,
-        iteration=int(np.max(counts["iteration"])), env_steps=env_steps, budget=budget, grad_steps=grad_steps,
-        episodes=int(np.sum(counts["episodes"])), chunk_env_steps=d_steps, chunk_grad_steps=grad_steps - grads0,
-        chunk_seconds=dt, elapsed=time.time() - t_start, eta=(budget - env_steps) / max(rate, 1e-9),
-        compiled=first, models_finished=int(np.sum(done_models)), num_models=m, checkpointed=save)
-    say(prog.line())
-    first = False
-    if deferred:
-      final_prog = prog
-    elif on_chunk is not None:
-      on_chunk(prog)
+      work.join()
+      work = None
+      env_steps, grad_steps = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
+      d_steps = env_steps - steps0
+      # The first chunk of a process includes compilation; rates and ETA use the later ones once there are any.
+      if not first:
+        steady_steps, steady_time = steady_steps + d_steps, steady_time + dt
+      rate = steady_steps / steady_time if steady_time > 0 else d_steps / max(dt, 1e-9)
+      prog = ChunkProgress(
+          group=group.name, group_index=group_index, num_groups=num_groups, chunk=chunk, max_chunks=max_chunks,
+          iteration=int(np.max(counts["iteration"])), env_steps=env_steps, budget=budget, grad_steps=grad_steps,
+          episodes=int(np.sum(counts["episodes"])), chunk_env_steps=d_steps, chunk_grad_steps=grad_steps - grads0,
+          chunk_seconds=dt, elapsed=time.time() - t_start, eta=(budget - env_steps) / max(rate, 1e-9),
+          compiled=first, models_finished=int(np.sum(done_models)), num_models=m, checkpointed=save)
+      say(prog.line())
+      first = False
+      if deferred:
+        final_prog = prog
+      elif on_chunk is not None:
+        on_chunk(prog)
+  except BaseException:
+    if work is not None:  # an error or interruption in the main thread: let the last chunk's files complete first
+      with contextlib.suppress(Exception):
+        work.join()
+    raise
   done_models = counts["env_steps"] >= model_budget
   unfinished = [f"{c}/seed{s}" for c, s, d in zip(group.model_configs, group.model_seeds, done_models) if not d]
   if unfinished:

@@ -66,6 +66,20 @@ def test_sim_impl_choices_and_auto():
     assert model_lib.resolve_impl(SimConfig(impl="auto"), "box", 1024) == "jax"  # Warp is fast only on a GPU
 
 
+def test_warp_graph_mode_reaches_the_model_and_bad_values_are_refused():
+  with pytest.raises(ValueError, match="sim.warp_graph_mode must be one of"):
+    config_lib.apply_overrides(config_lib.default_config(), ["sim.warp_graph_mode=cuda"])
+  from mujoco.mjx.warp import types as warp_types
+
+  for name, mode in [("jax", warp_types.GraphMode.JAX), ("warp", warp_types.GraphMode.WARP),
+                     ("none", warp_types.GraphMode.NONE)]:
+    scene = model_lib.build(SimConfig(impl="warp", warp_graph_mode=name), worlds=2)
+    assert scene.mjx_model.opt._impl.graph_mode == mode
+  # "auto" leaves the choice to MJX: JAX capture on the CPU, Warp's own graphs on a GPU.
+  auto = model_lib.build(WARP, worlds=2).mjx_model.opt._impl.graph_mode
+  assert auto == (warp_types.GraphMode.WARP if jax.default_backend() == "gpu" else warp_types.GraphMode.JAX)
+
+
 def test_auto_picks_the_faster_measured_implementation(monkeypatch):
   table = {"rates": {"box": {"jax": {"1024": 1.0, "8192": 5.0}, "warp": {"1024": 2.0, "8192": 4.0}},
                      "all": {"jax": {"8192": 1.0}, "warp": {"8192": 3.0}}}}
