@@ -102,6 +102,32 @@ def hlo_scopes(hlo_text: str) -> dict[str, str]:
   return out
 
 
+def kernel_scopes(scopes_of: dict[str, str]) -> dict[str, str]:
+  """Kernel name -> scope, for kernels whose trace events name no instruction of their own.
+
+  Inside an XLA command buffer (a CUDA graph of several instructions) a kernel's event names the command buffer
+  (``hlo_op`` ``command_buffer_761``), not its instruction; the kernel itself is named after its instruction, with
+  the characters a symbol cannot hold (``.`` and ``-``) written as ``_`` (``loop_add_fusion.4`` runs as
+  ``loop_add_fusion_4``). Names that two instructions of different scopes would share are left out.
+  """
+  out: dict[str, str | None] = {}
+  for name, scope in scopes_of.items():
+    k = re.sub(r"[.\-]", "_", name)
+    out[k] = scope if out.get(k, scope) == scope else None
+  return {k: v for k, v in out.items() if v is not None}
+
+
+def event_scope(hlo_op: str | None, kernel: str, scopes_of: dict[str, str], by_kernel: dict[str, str]
+                ) -> tuple[str | None, bool]:
+  """(scope of a kernel event or None, whether it was found through the kernel's name): its instruction's scope,
+  else (an instruction the HLO does not list, such as a command buffer) the scope of the instruction its kernel is
+  named after."""
+  if hlo_op is not None and str(hlo_op) in scopes_of:
+    return scopes_of[str(hlo_op)], False
+  scope = by_kernel.get(kernel)
+  return scope, scope is not None
+
+
 def scope_of(op_name: str) -> str:
   """The innermost project scope in an op_name path (components may wrap it, as in ``vmap(vmap(env.physics))``)."""
   for part in reversed(op_name.split("/")):
@@ -138,6 +164,8 @@ def read_trace(trace_dir: str, scopes_of: dict[str, str]) -> dict:
   by_kernel, count_kernel = collections.Counter(), collections.Counter()
   by_scope_kernel, count_scope_kernel = collections.Counter(), collections.Counter()
   intervals, unmatched, samples = [], collections.Counter(), []
+  by_kernel_name = kernel_scopes(scopes_of)
+  via_kernel_ns = 0.0
   # Device kernels on an accelerator; on a CPU the thunks on the host's threads (hlo_op set), loops and calls apart
   # (their events enclose their bodies').
   device = [p for p in data.planes if p.name.startswith("/device:")]
@@ -158,7 +186,8 @@ def read_trace(trace_dir: str, scopes_of: dict[str, str]) -> dict:
         hlo_op = _stat(ev, ("hlo_op",))
         if host_only and (hlo_op is None or re.match(r"(while|conditional|call)\b", str(hlo_op))):
           continue
-        scope = scopes_of.get(str(hlo_op), None) if hlo_op is not None else None
+        scope, via_kernel = event_scope(hlo_op, ev.name, scopes_of, by_kernel_name)
+        via_kernel_ns += dur if via_kernel else 0.0
         if scope is None:
           unmatched[str(hlo_op)] += dur
           scope = "unattributed"
@@ -182,6 +211,7 @@ def read_trace(trace_dir: str, scopes_of: dict[str, str]) -> dict:
                    for (s2, k), v in by_scope_kernel.most_common() if s2 == sc][:12]
               for sc in by_scope},
           "unmatched_hlo_ops": [{"hlo_op": k, "ns": v} for k, v in unmatched.most_common(20)],
+          "attributed_by_kernel_name_ns": via_kernel_ns,
           "event_samples": samples}
 
 

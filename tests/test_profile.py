@@ -39,3 +39,31 @@ def test_trace_time_lands_in_its_scopes(tmp_path):
   assert by.get(env_lib.SCOPE_PHYSICS, 0) > 0 and by.get(train_lib.SCOPE_LEARN, 0) > 0
   assert "unattributed" not in by
   assert 0 < prof["busy_ns"] <= prof["span_ns"]
+
+
+HLO = """HloModule jit_run_chunk
+
+%fused_learn (p0: f32[8]) -> f32[8] {
+  %p0 = f32[8]{0} parameter(0)
+  ROOT %tanh.1 = f32[8]{0} tanh(f32[8]{0} %p0), metadata={op_name="jit(f)/while/body/vmap(train.learn)/tanh"}
+}
+
+ENTRY %main (x: f32[8]) -> f32[8] {
+  %x = f32[8]{0} parameter(0)
+  %sine.2 = f32[8]{0} sine(f32[8]{0} %x), metadata={op_name="jit(f)/while/body/vmap(env.physics)/sin"}
+  ROOT %loop_tanh_fusion.4 = f32[8]{0} fusion(f32[8]{0} %sine.2), kind=kLoop, calls=%fused_learn
+}
+"""
+
+
+def test_kernels_inside_a_command_buffer_take_their_instruction_scope():
+  scopes = ps.hlo_scopes(HLO)
+  assert scopes["loop_tanh_fusion.4"] == train_lib.SCOPE_LEARN and scopes["sine.2"] == env_lib.SCOPE_PHYSICS
+  by_kernel = ps.kernel_scopes(scopes)
+  # An event of a command buffer names the buffer; its kernel is named after the instruction ("." written "_").
+  assert ps.event_scope("command_buffer_761", "loop_tanh_fusion_4", scopes, by_kernel) == (train_lib.SCOPE_LEARN, True)
+  assert ps.event_scope("sine.2", "sine_2", scopes, by_kernel) == (env_lib.SCOPE_PHYSICS, False)
+  assert ps.event_scope("command_buffer_761", "sm90_xmma_gemm_f32", scopes, by_kernel) == (None, False)
+  # A kernel name that two instructions of different scopes would share is not guessed.
+  clash = ps.kernel_scopes({"fusion.1": env_lib.SCOPE_PHYSICS, "fusion_1": train_lib.SCOPE_LEARN})
+  assert "fusion_1" not in clash
