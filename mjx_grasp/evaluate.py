@@ -69,6 +69,46 @@ def make_batched(env: GraspEnv, policy: PolicyFn, *, over_models: bool, mesh: ja
   return jax.jit(reset_c), jax.jit(step_c, donate_argnums=0)
 
 
+class Precompiled:
+  """``make_batched``'s jitted (reset, step) compiled ahead of time for given argument shapes, so that the compile
+  can run while something else does (the sweep compiles its test programs during training).
+
+  Unpacks like the pair it wraps (``reset, step = Precompiled(...)``). A call whose arguments do not match the
+  compiled shapes (a TypeError or ValueError before anything runs) goes to the jitted function instead, and so do
+  all later calls; ``fallbacks`` counts them.
+
+  Args:
+    fns: ``make_batched(env, policy, over_models=True)``.
+    keys, cases, policy_params, env_params: the arguments ``run_keyed`` will pass, or ``jax.ShapeDtypeStruct``
+      trees of their shapes.
+  """
+
+  def __init__(self, fns, keys, cases, policy_params, env_params):
+    self._jitted = tuple(fns)
+    reset, step = self._jitted
+    self._reset = reset.lower(keys, cases, env_params).compile()
+    state = jax.eval_shape(reset, keys, cases, env_params)
+    self._step = step.lower(state, policy_params, env_params).compile()
+    self.fallbacks = 0
+
+  def _call(self, compiled, jitted, *args):
+    if self.fallbacks == 0:
+      try:
+        return compiled(*args)
+      except (TypeError, ValueError):
+        self.fallbacks += 1
+    return jitted(*args)
+
+  def reset(self, keys, cases, env_params):
+    return self._call(self._reset, self._jitted[0], keys, cases, env_params)
+
+  def step(self, state, policy_params, env_params):
+    return self._call(self._step, self._jitted[1], state, policy_params, env_params)
+
+  def __iter__(self):
+    return iter((self.reset, self.step))
+
+
 def run(env: GraspEnv, cases: GraspCase, key: jax.Array, *, policy: PolicyFn = zero_policy, policy_params=None,
         env_params: EnvParams | None = None, over_models: bool = False, fns=None, progress: bool = True,
         max_periods: int = MAX_PERIODS) -> EnvState:

@@ -1009,7 +1009,7 @@ def _counters(ts) -> dict[str, Any]:
 
 
 def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: Callable[[str], None],
-                   devices: Devices | None = None) -> dict[str, np.ndarray]:
+                   devices: Devices | None = None, fns=None) -> dict[str, np.ndarray]:
   """Test every model of a group on every case with its deterministic policy (one batch over models and cases).
 
   Args:
@@ -1021,6 +1021,7 @@ def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: 
     cases: (N,) test cases, shared by every model (replicated on every device).
     say: receives progress lines.
     devices: where the models run (default: one device).
+    fns: the test programs (``precompile_tests``; default: ``progs.eval_fns``, compiled at their first call).
 
   Returns:
     Columns of the group's test results: :data:`TEST_KEY_COLUMNS` then those of ``evaluate.records``, one row per
@@ -1033,13 +1034,12 @@ def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: 
   dev = devices or Devices(devices=(jax.devices()[0],))
   m = group.num_models
   n_cases = int(np.shape(cases.mass)[0])
-  # A model's test keys derive from its own key, so its results do not depend on the other models in the batch.
-  eval_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, _EVAL_STREAM), n_cases))(keys)
+  eval_keys = _eval_keys(keys, n_cases)
   t0 = time.time()
   if progs.typed is None:
     state = evaluate.run_keyed(progs.env, dev.replicate(cases), dev.put(eval_keys, m),
-                               policy_params=ts.policy_params, env_params=dev.put(params, m), fns=progs.eval_fns,
-                               progress=say)
+                               policy_params=ts.policy_params, env_params=dev.put(params, m),
+                               fns=fns or progs.eval_fns, progress=say)
     out = dev.host(evaluate.outcomes(state), m)  # padding dropped
   else:
     # Each object type's cases on its own scene, with the keys they have in the batch of all cases.
@@ -1061,6 +1061,41 @@ def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: 
           "sensing": rep(group.model_sensings), "seed": rep(group.model_seeds)}
   cols.update(rec)
   return cols
+
+
+def _eval_keys(keys, n_cases: int):
+  """(M, n_cases, 2) test keys. A model's test keys derive from its own key, so its results do not depend on the
+  other models in the batch."""
+  import jax
+
+  return jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, _EVAL_STREAM), n_cases))(keys)
+
+
+def precompile_tests(progs: Programs, keys, params, cases, devices: Devices | None = None):
+  """The group's test programs compiled ahead of time for its shapes (``evaluate.Precompiled``), or None where the
+  test runs otherwise (several devices, or one scene per object type). Thread-safe: the sweep calls it in a thread
+  while the group trains, so that the evaluation does not wait for its compile."""
+  import jax
+
+  from mjx_grasp import evaluate
+
+  if (devices is not None and devices.mesh is not None) or progs.typed is not None:
+    return None
+  n_cases = int(np.shape(cases.mass)[0])
+  keys_s = jax.eval_shape(lambda k: _eval_keys(k, n_cases), keys)
+  policy_s = jax.eval_shape(jax.vmap(progs.fns.init), keys, params).policy_params
+  # Like the jitted programs, a compile serves every later run of this process with the same shapes.
+  shapes = jax.tree_util.tree_map(lambda x: (np.shape(x), str(np.asarray(x).dtype) if not hasattr(x, "dtype")
+                                             else str(x.dtype)), (keys_s, cases, policy_s, params))
+  key = (id(progs.eval_fns), str(jax.tree_util.tree_structure(shapes)), str(jax.tree_util.tree_leaves(shapes)))
+  with _TESTS_AHEAD_LOCK:
+    if key not in _TESTS_AHEAD:
+      _TESTS_AHEAD[key] = evaluate.Precompiled(progs.eval_fns, keys_s, cases, policy_s, params)
+    return _TESTS_AHEAD[key]
+
+
+_TESTS_AHEAD: dict[Any, Any] = {}
+_TESTS_AHEAD_LOCK = threading.Lock()
 
 
 def _merge_case_columns(parts: Sequence[tuple[np.ndarray, Any]], n_cases: int) -> Any:
@@ -1291,13 +1326,28 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
         + f", physics {progs.impls}"
         + (f", on {dev.count} devices" if dev.count > 1 else "")
         + (f" (+{pad} padding copies of the last model, never reported)" if pad else ""))
-    ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups), say=say,
-                                   on_chunk=counting, devices=dev, write=writer,
-                                   checkpoint_every_s=checkpoint_every_s, background_final=True)
+    # The test programs compile in a thread while the group trains (first while its training chunk compiles).
+    tests_ahead: dict[str, Any] = {}
+    ahead = _start_thread(lambda p=progs, k=keys, q=params: tests_ahead.update(
+        fns=precompile_tests(p, k, q, cases, dev)))
+    try:
+      ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups),
+                                     say=say, on_chunk=counting, devices=dev, write=writer,
+                                     checkpoint_every_s=checkpoint_every_s, background_final=True)
+    except BaseException:
+      with contextlib.suppress(Exception):
+        ahead.join()
+      raise
+    try:
+      ahead.join()
+    except Exception as e:  # noqa: BLE001 -- the test programs then compile at their first call, as without it
+      say(f"[{gi}/{len(groups)} {group.name}] note: compiling the test programs ahead failed "
+          f"({type(e).__name__}: {e}); they compile now")
+    test_fns = tests_ahead.get("fns")
     finish = info.pop("finish", None)
     try:
       # The group's last checkpoint is written while its models are tested.
-      cols = evaluate_group(group, progs, ts, keys, params, cases, say, devices=dev)
+      cols = evaluate_group(group, progs, ts, keys, params, cases, say, devices=dev, fns=test_fns)
     except BaseException:
       if finish is not None:
         finish(notify=False)  # an interrupted evaluation still leaves the finished training resumable
@@ -1309,6 +1359,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       order = list(TEST_KEY_COLUMNS) + [c for c in cols if c not in TEST_KEY_COLUMNS]
       results_lib.write_columns(test_path, cols, order)
     info["physics"] = progs.impls
+    info["tests_compiled_ahead"] = test_fns is not None and test_fns.fallbacks == 0
     group_info[group.name] = info
 
   _barrier("mjx_grasp.sweep.tested")

@@ -85,8 +85,11 @@ def test_artifacts(full_run):
   assert cfg["config"]["beta"]["env"]["reward"]["framework"] == "beta"
   assert cfg["config"]["eps_delta"]["sac"]["num_envs"] == 1
   # Only the last chunk was checkpointed (--checkpoint-every 1e9), after several chunks of episodes.
-  chunks = json.loads(run.done_path.read_text())["groups"][GROUP]["chunks"]
+  done = json.loads(run.done_path.read_text())["groups"][GROUP]
+  chunks = done["chunks"]
   assert chunks >= 2 and [c for c, _ in run.checkpoints(GROUP)] == [chunks]
+  # The test programs were compiled during training and ran as compiled (no call fell back to the jitted ones).
+  assert done["tests_compiled_ahead"] is True
   # One group for both sensing frameworks, on the padded observation of full and none.
   assert cfg["sensing_groups"] == "shared"
   assert cfg["groups"] == {GROUP: {"configs": list(CONFIGS), "num_models": len(CONFIGS) * SEEDS,
@@ -325,3 +328,24 @@ def test_background_write_reraises_its_error():
   t = sweep._start_thread(lambda: 1 / 0)
   with pytest.raises(ZeroDivisionError):
     t.join()
+
+
+def test_precompiled_programs_fall_back_on_other_shapes():
+  """evaluate.Precompiled runs its compiled programs for the shapes it was built for, the jitted ones otherwise."""
+  import jax
+  import jax.numpy as jnp
+  import numpy as np
+
+  from mjx_grasp import evaluate
+
+  reset = jax.jit(lambda keys, cases, params: keys * 2.0 + cases + params)
+  step = jax.jit(lambda state, policy, params: state + policy * params, donate_argnums=0)
+  x = jnp.arange(3.0)
+  pre = evaluate.Precompiled((reset, step), x, x, x, x)
+  r, s = pre
+  state = r(x, x, x)
+  np.testing.assert_allclose(np.asarray(s(state, x, x)), np.asarray(x * 4 + x * x))
+  assert pre.fallbacks == 0
+  y = jnp.arange(4.0)  # another shape: the jitted program, the same answer
+  np.testing.assert_allclose(np.asarray(r(y, y, y)), np.asarray(y * 4))
+  assert pre.fallbacks == 1
