@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import math
 import os
@@ -879,12 +880,15 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     t0 = time.time()
     return (*progs.batched.run_chunk(ts, chunk_iters, params_d), t0)
 
-  def host_work(chunk: int, log, offsets: np.ndarray, host_ts, meta: dict | None) -> None:
+  def host_work(chunk: int, log, offsets: np.ndarray, snap: list, meta: dict | None) -> None:
+    """Chunk ``chunk``'s episode table and, with ``meta``, its checkpoint of ``snap[0]`` (a device copy of the
+    state, or its host copy); ``snap`` is emptied once the state is on the host, freeing the device copy."""
     rows = _episode_table(train.episode_rows(log, group.model_seeds, group.model_configs, EPISODE_TERMS), group,
                           offsets)
     if write:
       results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
     if write and meta is not None:
+      host_ts = dev.host(snap.pop(), m)
       _write_checkpoint(run, group, chunk, host_ts, meta)
 
   every_s = checkpoint_every_s if jax.process_count() == 1 else 0.0
@@ -910,12 +914,19 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
         last_checkpoint = time.time()
       # The group's last checkpoint may go to a thread (nothing is dispatched after it that could donate the state).
       deferred = save and background and group_done()
-      host_ts = dev.host(ts, m) if save and not deferred else None
+      # With one process the checkpoint's state goes to the thread as a copy on the device (made before the next
+      # chunk donates the state: milliseconds, where the transfer to the host takes seconds); with several the host
+      # copy is collective and is taken here.
+      snap = None
+      if save and not deferred and write:
+        snap = _device_copy(ts) if jax.process_count() == 1 else dev.host(ts, m)
+      elif save and not deferred and jax.process_count() > 1:
+        dev.host(ts, m)  # the other processes take part in the collective copy
       log = dev.host(log, m)
       meta = _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count) if save else None
-      work = _start_thread(lambda c=chunk, lg=log, o=offsets, h=host_ts, mt=None if deferred else meta:
+      work = _start_thread(lambda c=chunk, lg=log, o=offsets, h=[snap], mt=None if deferred else meta:
                            host_work(c, lg, o, h, mt))
-      del host_ts, log
+      del snap, log
       pending = dispatch(ts)
       if deferred and write:
         final_write = _start_thread(
@@ -992,6 +1003,19 @@ def _start_thread(target: Callable[[], None]) -> _Thread:
   t = _Thread(target)
   t.start()
   return t
+
+
+def _device_copy(tree):
+  """A copy of ``tree``'s arrays in new device buffers (a later call that donates ``tree`` leaves it intact)."""
+  return _copy_jit()(tree)
+
+
+@functools.lru_cache(maxsize=1)
+def _copy_jit():
+  import jax
+  import jax.numpy as jnp
+
+  return jax.jit(lambda t: jax.tree_util.tree_map(jnp.copy, t))
 
 
 def _write_checkpoint(run: RunDir, group: Group, chunk: int, host_ts, meta: dict) -> None:

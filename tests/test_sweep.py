@@ -349,3 +349,17 @@ def test_precompiled_programs_fall_back_on_other_shapes():
   y = jnp.arange(4.0)  # another shape: the jitted program, the same answer
   np.testing.assert_allclose(np.asarray(r(y, y, y)), np.asarray(y * 4))
   assert pre.fallbacks == 1
+
+
+def test_device_copy_survives_the_donation_of_its_source():
+  """A checkpoint's state is copied on the device before the next chunk donates the original."""
+  import jax
+  import jax.numpy as jnp
+  import numpy as np
+
+  x = {"a": jnp.arange(6.0), "b": jnp.ones((3, 2), jnp.int32)}
+  c = sweep._device_copy(x)
+  jax.jit(lambda t: jax.tree_util.tree_map(lambda v: v * 2, t), donate_argnums=0)(x)
+  assert not c["a"].is_deleted() and not c["b"].is_deleted()
+  np.testing.assert_array_equal(np.asarray(c["a"]), np.arange(6.0))
+  assert int(np.asarray(c["b"]).sum()) == 6
