@@ -865,7 +865,8 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
   t_start = time.time()
   steady_steps, steady_time, first = 0, 0.0, True
   # The host work of chunk k (its episode table and, when due, its checkpoint) runs in a thread while chunk k+1
-  # trains; everything it needs is copied to the host before chunk k+1 is dispatched. On a GPU the dispatch itself
+  # trains; everything it needs is copied before chunk k+1 is dispatched (the log to the host, the state of a
+  # checkpoint on the device or, with several processes, to the host). On a GPU the dispatch itself
   # can hold the calling thread until the chunk is nearly done (the host reads the condition of the chunk's while
   # loop at every iteration), so work queued after it would run while the device waits. ``on_chunk`` still sees
   # chunk k only once its host work (and checkpoint, if one was due) is complete.
@@ -888,7 +889,10 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     if write:
       results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
     if write and meta is not None:
-      host_ts = dev.host(snap.pop(), m)
+      state = snap.pop()
+      # A device copy comes to the host here; a host copy (several processes: a collective, taken before) is one.
+      host_ts = dev.host(state, m) if jax.process_count() == 1 else state
+      del state
       _write_checkpoint(run, group, chunk, host_ts, meta)
 
   every_s = checkpoint_every_s if jax.process_count() == 1 else 0.0
@@ -907,8 +911,8 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       chunk += 1
       counts = dev.host(_counters(ts), m)
       done_models = counts["env_steps"] >= model_budget
-      # The whole state (replay buffers included) comes to the host only for a checkpoint; it must be copied before
-      # the next chunk is dispatched, which donates it.
+      # The whole state (replay buffers included) is copied only for a checkpoint; the copy must be made before the
+      # next chunk is dispatched, which donates the state.
       save = group_done() or every_s <= 0 or time.time() - last_checkpoint >= every_s
       if save:
         last_checkpoint = time.time()
