@@ -109,6 +109,22 @@ def run_sweep_timed(out: Path, sweep_args: list[str], envs_per_model: int) -> di
           "grad_steps_total": sum(c["grad_steps"] for c in chunks)}
 
 
+def run_results(run_dir: Path) -> dict:
+  """What the sweep's models did, kept beside its timings: lift and hold success per configuration and object type
+  (all wrist-error cases; mean over seeds and its standard error) and the evaluation's excluded-episode counts,
+  from the run's stats.json (empty when the run wrote none)."""
+  path = Path(run_dir) / "stats.json"
+  if not path.is_file():
+    return {}
+  import json
+
+  stats = json.loads(path.read_text())
+  keep = ("config", "object_type", "metric", "rate", "se", "n_valid", "n_nonfinite", "n_invalid", "n_seeds")
+  rows = [{k: r[k] for k in keep if k in r} for rows in stats.get("success", {}).values() for r in rows
+          if r.get("wrist_case") == "all"]
+  return {"success": rows, "evaluation": stats.get("evaluation", {})}
+
+
 def floor_and_env(cfg, batch: int, repeats: int = 3) -> dict:
   """Raw physics and the env step alone at ``batch`` envs (grasp states, all object types)."""
   from benchmarks.env import batched_env_fns, time_env, time_physics
@@ -274,6 +290,8 @@ def main(argv=None) -> int:
       if "peer_total_s_projection" in proj:
         result["peer_speedup"] = proj["peer_total_s_projection"] / sw["wall_s"]
   result["projection"] = proj
+  if "sweep" in result:
+    result["results"] = run_results(out / "run")
   write_json(out, "sweep_benchmark.json", result)
   print("\n| quantity | value |\n|---|---|")
   if "sweep" in result:
@@ -290,6 +308,9 @@ def main(argv=None) -> int:
       print(f"| {k} | {result[k]:,.3f} |")
   for k, v in proj.items():
     print(f"| {k} | {v:,.0f} |")
+  for r in result.get("results", {}).get("success", []):
+    if r["object_type"] == "all" and r["metric"] == "hold_success":
+      print(f"| hold success {r['config']} | {100 * r['rate']:.1f} +- {100 * r['se']:.1f}% |")
   if args.profile:
     from benchmarks import profile_sweep
 
