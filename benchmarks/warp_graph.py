@@ -26,21 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import device_info, write_json
+from benchmarks.common import device_info, timed, write_json
 from mjx_grasp import config as config_lib
-
-
-def _time(fn, *args, periods: int) -> tuple[float, float]:
-  """(seconds of the first call, compile included; seconds per later call, best of ``periods`` single calls)."""
-  t0 = time.perf_counter()
-  jax.block_until_ready(fn(*args))
-  first = time.perf_counter() - t0
-  best = float("inf")
-  for _ in range(periods):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    best = min(best, time.perf_counter() - t0)
-  return first, best
 
 
 def main(argv=None) -> int:
@@ -75,7 +62,7 @@ def main(argv=None) -> int:
     jax.block_until_ready(state.obs)
     reset_s = time.perf_counter() - t0
     phys = physics_fn(env, nsteps)
-    first, per = _time(phys, state.data, state.case, periods=args.periods)
+    first, per, _ = timed(phys, state.data, state.case, repeats=args.periods)
     row = {"mode": mode, "part": "physics", "physics_steps_per_call": nsteps, "first_call_s": first,
            "s_per_call": per, "physics_steps_per_s": args.batch * nsteps / per, "reset_s": reset_s}
     result["rows"].append(row)
@@ -85,7 +72,7 @@ def main(argv=None) -> int:
     if args.env:
       step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, None)))
       act = jnp.zeros((args.batch, env.action_size))
-      first, per = _time(step, state, act, params, periods=args.periods)
+      first, per, _ = timed(step, state, act, params, repeats=args.periods)
       row = {"mode": mode, "part": "env_step", "first_call_s": first, "s_per_call": per,
              "env_periods_per_s": args.batch / per}
       result["rows"].append(row)

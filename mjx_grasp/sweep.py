@@ -922,10 +922,11 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       # chunk donates the state: milliseconds, where the transfer to the host takes seconds); with several the host
       # copy is collective and is taken here.
       snap = None
-      if save and not deferred and write:
-        snap = _device_copy(ts) if jax.process_count() == 1 else dev.host(ts, m)
-      elif save and not deferred and jax.process_count() > 1:
-        dev.host(ts, m)  # the other processes take part in the collective copy
+      if save and not deferred:
+        if jax.process_count() > 1:
+          snap = dev.host(ts, m)  # collective: every process takes part, process 0 writes it
+        elif write:
+          snap = _device_copy(ts)
       log = dev.host(log, m)
       meta = _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count) if save else None
       work = _start_thread(lambda c=chunk, lg=log, o=offsets, h=[snap], mt=None if deferred else meta:
@@ -1113,9 +1114,9 @@ def precompile_tests(progs: Programs, keys, params, cases, devices: Devices | No
   keys_s = jax.eval_shape(lambda k: _eval_keys(k, n_cases), keys)
   policy_s = jax.eval_shape(jax.vmap(progs.fns.init), keys, params).policy_params
   # Like the jitted programs, a compile serves every later run of this process with the same shapes.
-  shapes = jax.tree_util.tree_map(lambda x: (np.shape(x), str(np.asarray(x).dtype) if not hasattr(x, "dtype")
-                                             else str(x.dtype)), (keys_s, cases, policy_s, params))
-  key = (id(progs.eval_fns), str(jax.tree_util.tree_structure(shapes)), str(jax.tree_util.tree_leaves(shapes)))
+  args = (keys_s, cases, policy_s, params)
+  key = (id(progs.eval_fns), str(jax.tree_util.tree_structure(args)),
+         tuple(map(str, jax.tree_util.tree_leaves(jax.eval_shape(lambda a: a, args)))))
   with _TESTS_AHEAD_LOCK:
     if key not in _TESTS_AHEAD:
       _TESTS_AHEAD[key] = evaluate.Precompiled(progs.eval_fns, keys_s, cases, policy_s, params)
