@@ -135,6 +135,11 @@ class SACConfig:
   # is computed every iteration, so a small cap saves work when resets are expensive; an ended env beyond the cap
   # waits (is not stepped) until a later iteration frees a slot.
   resets_per_step: int = 0
+  # Share of a batch's models whose learning blocks one iteration computes when no more are due (train.learn_models):
+  # under the model vmap a cond is a select, so otherwise every model computes a block in every iteration, and only
+  # those due (about the share of env periods that are policy steps, 0.67 to 0.73 in the paper's protocol) keep it.
+  # When more are due, every model computes one, as at 1.0. Results do not depend on it (beyond float rounding).
+  learn_capacity: float = 0.8
   # Iterations per jitted run_chunk call of a sweep (0: the whole run in one call, no intermediate checkpoint); the
   # sweep writes episodes after each chunk and a checkpoint after a chunk once its --checkpoint-every time is up.
   checkpoint_every_iters: int = 100

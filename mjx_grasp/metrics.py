@@ -345,19 +345,31 @@ _WRAP_CHUNK = None
 #: times faster there) or "auto" (two_pass on CPU, one_pass elsewhere). Same results. Read at trace time.
 _SEARCH_REDUCE = "auto"
 
+#: Methods of :func:`grasp_pinv`.
+PINV_METHODS = ("svd", "qr")
+
+#: How delta_task's grasp-matrix pseudoinverse is computed (:func:`grasp_pinv`): "svd", "qr" or "auto" (see
+#: _AUTO_PINV). Same results to rounding. Read at trace time.
+_PINV_METHOD = "auto"
+
+#: What _PINV_METHOD = "auto" resolves to, (on CPU, elsewhere); see benchmarks/pinv.py and docs/performance.md.
+_AUTO_PINV = ("svd", "svd")
+
 
 class _HullSearch(NamedTuple):
   """The static choices of the hull search (part of the compile key).
 
   matmul: the triples are formed by selection matrices (see _TRIPLE_SELECT); chunk: triples per step of the chunked
   search, 0 for the all-at-once search (see _TRIPLE_SEARCH), or for the wrap search pairs per block, 0 for all in one
-  (see _WRAP_CHUNK); two_pass: how a block is reduced (see _SEARCH_REDUCE); wrap: the pair search of _search_wrap.
+  (see _WRAP_CHUNK); two_pass: how a block is reduced (see _SEARCH_REDUCE); wrap: the pair search of _search_wrap;
+  pinv: delta_task's pseudoinverse method (see _PINV_METHOD), which grasp_quality compiles with the search.
   """
 
   matmul: bool
   chunk: int
   two_pass: bool
   wrap: bool = False
+  pinv: str = "svd"
 
 
 @functools.lru_cache(maxsize=None)
@@ -429,6 +441,10 @@ def _positive_chunk(name: str, chunk: Any) -> int:
   return int(chunk)
 
 
+def _pinv_method() -> str:
+  return _resolve_option("_PINV_METHOD", _PINV_METHOD, PINV_METHODS, *_AUTO_PINV)
+
+
 def _use_two_pass_reduce() -> bool:
   return _resolve_option("_SEARCH_REDUCE", _SEARCH_REDUCE, ("one_pass", "two_pass"), "two_pass",
                          "one_pass") == "two_pass"
@@ -440,14 +456,14 @@ def _hull_search() -> _HullSearch:
   kind = _search_kind()
   on_cpu = jax.default_backend() == "cpu"
   if kind == "all":
-    return _HullSearch(matmul, 0, False)
+    return _HullSearch(matmul, 0, False, pinv=_pinv_method())
   if kind == "wrap":
     chunk = 0 if _WRAP_CHUNK is None else _positive_chunk("_WRAP_CHUNK", _WRAP_CHUNK)
-    return _HullSearch(matmul, chunk, _use_two_pass_reduce(), True)
+    return _HullSearch(matmul, chunk, _use_two_pass_reduce(), True, _pinv_method())
   chunk = _SEARCH_CHUNK
   if chunk is None:
     chunk = 64 if on_cpu else 256
-  return _HullSearch(matmul, _positive_chunk("_SEARCH_CHUNK", chunk), _use_two_pass_reduce())
+  return _HullSearch(matmul, _positive_chunk("_SEARCH_CHUNK", chunk), _use_two_pass_reduce(), pinv=_pinv_method())
 
 
 def _hull_margin(points: jax.Array, valid: jax.Array, search: _HullSearch) -> tuple[jax.Array, jax.Array]:
@@ -1147,7 +1163,50 @@ def _delta_cur(normals, forces, mask, mu):
   return jnp.where(prep.finite, d, 0)
 
 
-def _task_forces(prep: _Prepared, task_wrenches: jax.Array) -> jax.Array:
+def grasp_pinv(g: jax.Array, *, rtol: ArrayLike, method: str = "svd") -> jax.Array:
+  """Moore-Penrose pseudoinverse of a (6, m) grasp matrix, singular values below ``rtol`` times the largest cut.
+
+  Args:
+    g: (6, m) float, m >= 6.
+    rtol: relative singular-value cutoff.
+    method: "svd" (``jnp.linalg.pinv``: an SVD of the (6, m) matrix) or "qr" (G^T = QR by Householder reflections,
+      then G^+ = Q (R^T)^+, whose SVD is of the (6, 6) R: the same singular values, so the same cutoff, to rounding).
+      Both are differentiable, rank-deficient G included.
+
+  Returns:
+    (m, 6) float.
+  """
+  if method == "svd":
+    return jnp.linalg.pinv(g, rtol=rtol)
+  if method == "qr":
+    if g.ndim != 2 or g.shape[0] > g.shape[1]:
+      raise ValueError(f"grasp_pinv: method 'qr' needs a (k, m) matrix with k <= m, got shape {tuple(g.shape)}")
+    return _pinv_qr(g, rtol)
+  raise ValueError(f"grasp_pinv: method must be one of {PINV_METHODS}, got {method!r}")
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def _pinv_qr(g: jax.Array, rtol: ArrayLike) -> jax.Array:
+  # G = R^T Q^T with Q^T of orthonormal rows, so (R^T Q^T)^+ = Q (R^T)^+.
+  q, r = jnp.linalg.qr(g.T)  # (m, k), (k, k)
+  return jnp.matmul(q, jnp.linalg.pinv(r.T, rtol=rtol), precision=_HIGHEST)
+
+
+@_pinv_qr.defjvp
+def _pinv_qr_jvp(rtol, primals, tangents):
+  # The derivative of the pseudoinverse of a matrix of locally constant rank (Golub & Pereyra 1973), in terms of the
+  # pseudoinverse alone: no inverse of R, which is singular whenever G is rank-deficient (one or two contacts).
+  (a,), (da,) = primals, tangents
+  x = _pinv_qr(a, rtol)
+  mm = functools.partial(jnp.matmul, precision=_HIGHEST)
+  da_t = da.T
+  dx = (-mm(mm(x, da), x)
+        + mm(mm(x, x.T), mm(da_t, jnp.eye(a.shape[0], dtype=a.dtype) - mm(a, x)))
+        + mm(jnp.eye(a.shape[1], dtype=a.dtype) - mm(x, a), mm(da_t, mm(x.T, x))))
+  return x, dx
+
+
+def _task_forces(prep: _Prepared, task_wrenches: jax.Array, pinv: str) -> jax.Array:
   """(k, n, 3) world-frame contact forces f_add = G^+ w for each task wrench."""
   n = prep.positions.shape[0]
   r = prep.positions - prep.center[None, :]
@@ -1159,7 +1218,7 @@ def _task_forces(prep: _Prepared, task_wrenches: jax.Array) -> jax.Array:
   blocks = jnp.where(prep.active[:, None, None], blocks, 0)
   g = jnp.transpose(blocks, (1, 0, 2)).reshape(6, 3 * n)
   rtol = _PINV_ULPS * jnp.finfo(prep.dtype).eps
-  g_pinv = jnp.linalg.pinv(g, rtol=rtol)  # (3n, 6)
+  g_pinv = grasp_pinv(g, rtol=rtol, method=pinv)  # (3n, 6)
   return jnp.matmul(task_wrenches, g_pinv.T, precision=_HIGHEST).reshape(-1, n, 3)
 
 
@@ -1204,21 +1263,21 @@ def delta_task(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, mask
     >>> round(float(d), 3)  # each contact takes half the 1.962 N weight
     4.019
   """
-  return _delta_task_jit(positions, normals, forces, mask, center, task_wrenches, mu)
+  return _delta_task_jit(positions, normals, forces, mask, center, task_wrenches, mu, _pinv_method())
 
 
-@jax.jit
-def _delta_task_jit(positions, normals, forces, mask, center, task_wrenches, mu):
+@functools.partial(jax.jit, static_argnums=7)
+def _delta_task_jit(positions, normals, forces, mask, center, task_wrenches, mu, pinv):
   prep = _prepare(normals, mask, positions=positions, forces=forces, center=center,
                   extra=(mu, task_wrenches))
   mu = _mu(mu, prep.dtype)
   w = _as_task_wrenches(task_wrenches, prep.dtype)
   w = jnp.where(jnp.isfinite(w), w, 0)
-  return jnp.where(prep.finite, _delta_task(prep, w, mu), 0)
+  return jnp.where(prep.finite, _delta_task(prep, w, mu, pinv), 0)
 
 
-def _delta_task(prep: _Prepared, w: jax.Array, mu: jax.Array) -> jax.Array:
-  f_task = prep.forces[None] + _task_forces(prep, w)
+def _delta_task(prep: _Prepared, w: jax.Array, mu: jax.Array, pinv: str) -> jax.Array:
+  f_task = prep.forces[None] + _task_forces(prep, w, pinv)
   deltas = jax.vmap(lambda f: _delta(prep.unit_normals, f, prep.active, mu))(f_task)
   return jnp.min(deltas)
 
@@ -1282,7 +1341,7 @@ def _grasp_quality(positions, normals, forces, mask, center, task_wrenches, mu, 
   w = jnp.where(jnp.isfinite(w), w, 0)
   eps_f, eps_t, in_f, in_t, enough = _epsilons(prep, mu, num_edges, force=True, torque=True, search=search)
   d_cur = jnp.where(prep.finite, _delta(prep.unit_normals, prep.forces, prep.active, mu), 0)
-  d_task = jnp.where(prep.finite, _delta_task(prep, w, mu), 0)
+  d_task = jnp.where(prep.finite, _delta_task(prep, w, mu, search.pinv), 0)
   return GraspQuality(
       epsilon_f=eps_f,
       epsilon_tau=eps_t,

@@ -154,6 +154,9 @@ class TrainFns(NamedTuple):
       ``run_chunk``).
     init_networks: ``init_networks(k_policy, k_q, env_params=None) -> (policy_params, q_params)``: the initial
       networks that ``init`` draws from its keys (a model of a padded observation starts from those of its own).
+    models_iteration: ``models_iteration(train_state, env_params, capacity) -> (TrainState, EpisodeLog)``: one
+      iteration of M models (leading axis), the same as ``jax.vmap(iteration)`` but with the learning blocks
+      computed for at most ``capacity`` models when no more are due (``learn_capacity``).
   """
 
   init: Callable[..., TrainState]
@@ -166,6 +169,7 @@ class TrainFns(NamedTuple):
   sac_cfg: SACConfig
   iteration: Callable[..., tuple[TrainState, EpisodeLog]]
   init_networks: Callable[..., tuple[PyTree, PyTree]]
+  models_iteration: Callable[..., tuple[TrainState, EpisodeLog]] | None = None
 
 
 class BatchedTrainFns(NamedTuple):
@@ -201,6 +205,12 @@ def finished(train_state: TrainState, sac_cfg: SACConfig) -> jax.Array:
   return train_state.env_steps >= step_budget(sac_cfg)
 
 
+def learn_capacity(sac_cfg: SACConfig, num_models: int) -> int:
+  """Models whose learning blocks one batched iteration computes when no more are due: ``ceil(learn_capacity * M)``,
+  at least 1 (see ``SACConfig.learn_capacity``)."""
+  return max(1, min(num_models, math.ceil(sac_cfg.learn_capacity * num_models - 1e-9)))
+
+
 def _validate(sac_cfg: SACConfig) -> None:
   """Raise ValueError naming the first SACConfig field outside its allowed range."""
   rules = (
@@ -208,6 +218,7 @@ def _validate(sac_cfg: SACConfig) -> None:
       ("batch_size", sac_cfg.batch_size >= 1, ">= 1"),
       ("grad_steps_per_iter", sac_cfg.grad_steps_per_iter >= 0, ">= 0"),
       ("learning_starts", sac_cfg.learning_starts >= 0, ">= 0"),
+      ("learn_capacity", 0.0 < sac_cfg.learn_capacity <= 1.0, "in (0, 1]"),
       ("total_env_steps", sac_cfg.total_env_steps >= 1, ">= 1"),
       ("replay_size", sac_cfg.replay_size >= sac_cfg.num_envs, f">= num_envs ({sac_cfg.num_envs})"),
       ("hidden_layers", len(sac_cfg.hidden_layers) >= 1 and all(h >= 1 for h in sac_cfg.hidden_layers),
@@ -399,9 +410,19 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     out = replay.insert_internal(buffer_state, rows)
     return out.replace(insert_position=out.insert_position - (num_envs - num_valid))
 
-  def grad_step(carry, key):
+  # brax's row layout of the replay queue, and its uniform sampling (UniformSamplingQueue.sample_internal) with the
+  # rows fetched by a function: a model's own queue, or (``models_iteration``) its rows of every model's queue.
+  unflatten_rows = jax.vmap(jax.flatten_util.ravel_pytree(dummy)[1])
+
+  def sample(buffer_key, sample_position, insert_position, rows):
+    buffer_key, k_sample = jax.random.split(buffer_key)
+    idx = jax.random.randint(k_sample, (sac_cfg.batch_size,), minval=sample_position, maxval=insert_position)
+    return buffer_key, unflatten_rows(rows(idx))
+
+  def grad_step(rows, carry, key):
     policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state = carry
-    buffer_state, batch = replay.sample_internal(buffer_state)
+    buffer_key, batch = sample(buffer_state.key, buffer_state.sample_position, buffer_state.insert_position, rows)
+    buffer_state = buffer_state.replace(key=buffer_key)
     # No time-limit truncation exists in this task, so brax's truncation mask is all zeros.
     batch = batch._replace(extras={"state_extras": {"truncation": jnp.zeros_like(batch.reward)}, "policy_extras": {}})
     k_critic, k_actor = jax.random.split(key)
@@ -412,18 +433,78 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     target_q_params = jax.tree_util.tree_map(lambda t, q: t * (1.0 - tau) + q * tau, target_q_params, q_params)
     return (policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state), (c_loss, a_loss)
 
+  def learn_rows(rows, carry, key):
+    """One learning block (``grad_steps_per_iter`` gradient steps); ``carry``'s buffer state is read only for its
+    sampling key and positions, its rows come from ``rows(idx)``."""
+    keys = jax.random.split(key, sac_cfg.grad_steps_per_iter)
+    carry, (c_losses, a_losses) = jax.lax.scan(functools.partial(grad_step, rows), carry, keys)
+    return carry, jnp.mean(c_losses), jnp.mean(a_losses)
+
   def learn(carry, key):
     if sac_cfg.grad_steps_per_iter == 0:
       return skip(carry, key)
-    keys = jax.random.split(key, sac_cfg.grad_steps_per_iter)
-    carry, (c_losses, a_losses) = jax.lax.scan(grad_step, carry, keys)
-    return carry, jnp.mean(c_losses), jnp.mean(a_losses)
+    data = carry[-1].data
+    return learn_rows(lambda idx: jnp.take(data, idx, axis=0, mode="wrap"), carry, key)
 
   def skip(carry, key):
     del key
     return carry, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32)
 
-  def iteration(ts: TrainState, env_params: PyTree) -> tuple[TrainState, EpisodeLog]:
+  def learn_models(carry, do_learn, keys, capacity):
+    """The learning blocks of M models (leading axis of every leaf) where ``do_learn`` (M,) is set.
+
+    Under the model vmap a cond is a select: every model would compute a block. With ``capacity`` K < M, when at most K
+    models are due this iteration, their blocks are computed for K models only: the due ones (and, to fill K, some
+    that are not, whose results are dropped), gathered, stepped and scattered back; each reads its own rows of the
+    queues in place. When more are due, all M compute one (the select); when none is, nothing is computed. A model's
+    block is the same in every case (to float rounding): which models learn together never changes what one
+    learns.
+    """
+    m = do_learn.shape[0]
+    if capacity >= m or sac_cfg.grad_steps_per_iter == 0:
+      return jax.vmap(lambda c, d, k: jax.lax.cond(d, learn, skip, c, k))(carry, do_learn, keys)
+    # The queues' rows are only read: they stay out of the branches' operands and results (no copy of them).
+    *nets, buffer_state = carry
+    data = buffer_state.data
+    n_rows = data.shape[1]
+    carry = (*nets, buffer_state.replace(data=jnp.zeros((m,), data.dtype)))
+    zeros = jnp.zeros((m,), jnp.float32)
+
+    def rows_of(model):
+      return lambda idx: data[model, jnp.mod(idx, n_rows)]
+
+    def everyone(carry):
+      def one(c, model, d, k):
+        return jax.lax.cond(d, functools.partial(learn_rows, rows_of(model)), skip, c, k)
+
+      return jax.vmap(one)(carry, jnp.arange(m), do_learn, keys)
+
+    def some(carry):
+      *nets, rest = carry
+      sel = jnp.argsort(~do_learn, stable=True)[:capacity]  # the due models first, in model order
+      use = do_learn[sel]
+      sub = jax.tree_util.tree_map(lambda x: x[sel], (*nets, rest))
+
+      new, c_loss, a_loss = jax.vmap(lambda c, model, k: learn_rows(rows_of(model), c, k))(sub, sel, keys[sel])
+
+      def put(full, old, x):
+        keep = jnp.reshape(use, use.shape + (1,) * (x.ndim - 1))
+        return full.at[sel].set(jnp.where(keep, x, old))
+
+      out = jax.tree_util.tree_map(put, (*nets, rest), sub, new)
+      return out, zeros.at[sel].set(jnp.where(use, c_loss, 0)), zeros.at[sel].set(jnp.where(use, a_loss, 0))
+
+    def nobody(carry):
+      return carry, zeros, zeros
+
+    count = jnp.sum(do_learn)
+    branch = jnp.where(count == 0, 0, jnp.where(count <= capacity, 1, 2))
+    (*nets, rest), c_loss, a_loss = jax.lax.switch(branch, (nobody, some, everyone), carry)
+    return (*nets, rest.replace(data=data)), c_loss, a_loss
+
+  def begin(ts: TrainState, env_params: PyTree):
+    """An iteration up to its learning block: act, step the envs, store. Returns (what ``end`` needs, the learner's
+    carry, whether this model learns now, the block's key)."""
     key, k_policy, k_random, k_reset, k_learn = jax.random.split(ts.key, 5)
     active = ~rollout.pending_mask(ts.env_states)
     acting = rollout.acting_mask(ts.env_states)
@@ -452,9 +533,15 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     credit = jnp.where(due, credit - num_envs, credit)
     do_learn = due & (replay.size(buffer_state) >= learn_threshold) & (sac_cfg.grad_steps_per_iter > 0)
     carry = (ts.policy_params, ts.q_params, ts.target_q_params, ts.policy_opt_state, ts.q_opt_state, buffer_state)
-    # Under the model vmap this cond becomes a select (both branches run); alone it skips the warmup's updates.
-    with jax.named_scope(SCOPE_LEARN):
-      carry, c_loss, a_loss = jax.lax.cond(do_learn, learn, skip, carry, k_learn)
+    mid = dict(ts=ts, key=key, env_states=env_states, tr=tr, acting=acting, active=active, env_step=env_step,
+               in_budget=in_budget, counted=counted, store=store, credit=credit, do_learn=do_learn)
+    return mid, carry, do_learn, k_learn
+
+  def end(mid, carry, c_loss, a_loss) -> tuple[TrainState, EpisodeLog]:
+    """The rest of an iteration once its learning block (or none) has run: the new TrainState and its log row."""
+    ts, key, env_states, tr = mid["ts"], mid["key"], mid["env_states"], mid["tr"]
+    acting, active, env_step, in_budget = mid["acting"], mid["active"], mid["env_step"], mid["in_budget"]
+    counted, store, credit, do_learn = mid["counted"], mid["store"], mid["credit"], mid["do_learn"]
     policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state = carry
 
     denom = jnp.maximum(jnp.sum(store), 1).astype(jnp.float32)
@@ -479,6 +566,22 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
         episodes=ts.episodes + jnp.sum(done).astype(jnp.int32))
     return ts, log
 
+
+  def iteration(ts: TrainState, env_params: PyTree) -> tuple[TrainState, EpisodeLog]:
+    mid, carry, do_learn, k_learn = begin(ts, env_params)
+    # Alone this cond skips the warmup's blocks; under a model vmap it is a select (see models_iteration).
+    with jax.named_scope(SCOPE_LEARN):
+      carry, c_loss, a_loss = jax.lax.cond(do_learn, learn, skip, carry, k_learn)
+    return end(mid, carry, c_loss, a_loss)
+
+  def models_iteration(ts: TrainState, env_params: PyTree, capacity: int) -> tuple[TrainState, EpisodeLog]:
+    """``iteration`` of M models (leading axis of ``ts`` and ``env_params``), their learning blocks computed for at
+    most ``capacity`` models when no more are due (``learn_models``); the same results as ``jax.vmap(iteration)``."""
+    mid, carry, do_learn, k_learn = jax.vmap(begin)(ts, env_params)
+    with jax.named_scope(SCOPE_LEARN):
+      carry, c_loss, a_loss = learn_models(carry, do_learn, k_learn, capacity)
+    return jax.vmap(end)(mid, carry, c_loss, a_loss)
+
   def run_chunk(train_state: TrainState, num_iters: int, env_params: PyTree = None):
     """Run ``num_iters`` (static) iterations; returns the new state and the (num_iters, ...) stacked log."""
     return jax.lax.scan(lambda ts, _: iteration(ts, env_params), train_state, None, length=num_iters)
@@ -489,7 +592,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
 
   return TrainFns(init=init, run_chunk=run_chunk, train=train, policy_fn=policy_fn, total_iters=total_iters,
                   budget=budget, networks=networks, sac_cfg=sac_cfg, iteration=iteration,
-                  init_networks=init_networks)
+                  init_networks=init_networks, models_iteration=models_iteration)
 
 
 def make_batched(fns: TrainFns, mesh: jax.sharding.Mesh | None = None) -> BatchedTrainFns:
@@ -531,7 +634,11 @@ def _run_until_finished(fns: TrainFns, num_iters: int, train_state: TrainState, 
   because more of their env periods went to resets) stops there instead of running to ``num_iters``. The log is
   (M, num_iters, ...) as from a scan; the rows of iterations not run are zeros.
   """
-  step = jax.vmap(fns.iteration)
+  capacity = learn_capacity(fns.sac_cfg, train_state.env_steps.shape[0])
+  if fns.models_iteration is None:
+    step = jax.vmap(fns.iteration)
+  else:
+    step = functools.partial(fns.models_iteration, capacity=capacity)
   row = jax.eval_shape(step, train_state, env_params)[1]
   logs = jax.tree_util.tree_map(lambda s: jnp.zeros((num_iters,) + s.shape, s.dtype), row)
 

@@ -658,12 +658,56 @@ def test_delta_task_pinch_example_and_force_balance():
   assert q.delta_task == pytest.approx(5 - 0.2 * 9.81 / 2, rel=1e-5)  # each contact lifts half the weight
   # With three contacts G has full rank: the added forces produce exactly the task wrench.
   w6 = np.array([[0.3, -0.2, 2.0, 0.01, 0.02, -0.01]])
-  task_forces = jax.jit(lambda p, nn, c, w: M._task_forces(
-      M._prepare(nn, np.ones(3, bool), positions=p, forces=jnp.zeros_like(p), center=c), w))
-  with jax.enable_x64(True):
-    f_add = np.asarray(task_forces(pos, n, np.zeros(3), w6))[0]
-  wrench = np.concatenate([f_add.sum(0), np.cross(pos, f_add).sum(0)])
-  np.testing.assert_allclose(wrench, w6[0], atol=1e-12)
+  for method in M.PINV_METHODS:
+    task_forces = jax.jit(lambda p, nn, c, w: M._task_forces(
+        M._prepare(nn, np.ones(3, bool), positions=p, forces=jnp.zeros_like(p), center=c), w, method))
+    with jax.enable_x64(True):
+      f_add = np.asarray(task_forces(pos, n, np.zeros(3), w6))[0]
+    wrench = np.concatenate([f_add.sum(0), np.cross(pos, f_add).sum(0)])
+    np.testing.assert_allclose(wrench, w6[0], atol=1e-12, err_msg=method)
+
+
+@pytest.mark.parametrize("method", [m for m in M.PINV_METHODS if m != "svd"])
+def test_pinv_methods_match_numpy_and_svd_values_and_gradients(monkeypatch, method):
+  """Every pseudoinverse method gives numpy's pinv (rank 0, 3, 5 and 6 grasp matrices), delta_task's values and its
+  gradients as the SVD does, finite on rank-deficient G."""
+  rng = np.random.default_rng(61)
+  batch, n = 240, 7
+  r = rng.normal(scale=0.04, size=(batch, n, 3))
+  active = np.arange(n)[None, :] < (np.arange(batch) % (n + 1))[:, None]  # 0..7 contacts
+  skew = np.zeros((batch, n, 3, 3))
+  skew[..., 0, 1], skew[..., 0, 2], skew[..., 1, 2] = -r[..., 2], r[..., 1], -r[..., 0]
+  skew -= np.swapaxes(skew, -1, -2)
+  blocks = np.concatenate([np.broadcast_to(np.eye(3), skew.shape), skew], axis=2) * active[..., None, None]
+  g = np.transpose(blocks, (0, 2, 1, 3)).reshape(batch, 6, 3 * n)
+  ranks = np.linalg.matrix_rank(g)
+  assert set(ranks) == {0, 3, 5, 6}
+  ref = np.linalg.pinv(g, rcond=1e-10)
+  for dtype, x64, tol in ((np.float64, True, 1e-12), (np.float32, False, 2e-5)):
+    with jax.enable_x64(x64):
+      rtol = M._PINV_ULPS * float(jnp.finfo(dtype).eps)
+      got = np.asarray(jax.jit(jax.vmap(lambda x: M.grasp_pinv(x, rtol=rtol, method=method)))(g.astype(dtype)))
+    scale = np.abs(ref).max(axis=(1, 2), keepdims=True) + 1e-30
+    assert np.all(np.abs(got - ref) <= tol * scale), (dtype, np.max(np.abs(got - ref) / scale))
+  with pytest.raises(ValueError, match="method must be one of"):
+    M.grasp_pinv(jnp.zeros((6, 9)), rtol=1e-6, method="lu")
+  # delta_task through the module option: the same values and gradients as the SVD, finite everywhere.
+  grasps = random_grasps(62, 40, kmin=1, garbage=False)
+  out = {}
+  for m in ("svd", method):
+    monkeypatch.setattr(M, "_PINV_METHOD", m)
+    f = jax.jit(jax.vmap(jax.value_and_grad(
+        lambda p, nn, fr, msk, c, w: M.delta_task(p, nn, fr, msk, c, w), argnums=(0, 1, 2, 4, 5)),
+        in_axes=(0, 0, 0, 0, 0, 0)))
+    gs, b = _standardize(grasps)
+    with jax.enable_x64(True):
+      p, nn, fr, msk, c, w = as_jax(gs, np.float64)
+      val, grads = f(p, nn, fr, msk, c, w)
+    out[m] = [np.asarray(val)[:b]] + [np.asarray(x)[:b] for x in grads]
+  assert np.mean(out["svd"][0] != 0) > 0.5
+  for a, b_ in zip(out["svd"], out[method]):
+    assert np.all(np.isfinite(b_))
+    np.testing.assert_allclose(b_, a, rtol=1e-7, atol=1e-9)
 
 
 def test_gravity_wrench():
