@@ -1,7 +1,7 @@
 """The sweep against the physics floor and the CPU peer, measured in one run.
 
     python -m benchmarks.sweep --out DIR [--sweep-args "--configs eps_delta,eps,delta,beta --seeds 40 --steps 2000"]
-                               [--peer-threads 16] [--sb3] [--profile]
+                               [--peer-threads 16] [--sb3] [--profile [--profile-variant V ...]]
 
 1. Runs one sweep (``mjx_grasp.sweep``, the options of ``--sweep-args``) and times it: compilation (the first chunk
    of each group minus its steady-state time), training chunks, evaluation, analysis and I/O (the rest).
@@ -196,6 +196,9 @@ def main(argv=None) -> int:
   p.add_argument("--profile", action="store_true",
                  help="then profile a steady training chunk of the same group in the same process (where MuJoCo "
                       "Warp's kernels are already built): benchmarks.profile_sweep into DIR/profile")
+  p.add_argument("--profile-variant", action="append", default=[],
+                 help="with --profile: also time this variant of the chunk (benchmarks.profile_sweep --variant; "
+                      "repeatable)")
   args = p.parse_args(argv)
   out = Path(args.out)
   info = device_info()
@@ -314,7 +317,8 @@ def main(argv=None) -> int:
   if args.profile:
     from benchmarks import profile_sweep
 
-    profile_sweep.main(["--out", str(out / "profile"), "--sweep-args", args.sweep_args, "--warmup", "3"])
+    profile_sweep.main(["--out", str(out / "profile"), "--sweep-args", args.sweep_args, "--warmup", "3"]
+                       + [a for v in args.profile_variant for a in ("--variant", v)])
   return 0
 
 
