@@ -199,6 +199,8 @@ def main(argv=None) -> int:
   p.add_argument("--profile-variant", action="append", default=[],
                  help="with --profile: also time this variant of the chunk (benchmarks.profile_sweep --variant; "
                       "repeatable)")
+  p.add_argument("--profile-no-trace", action="store_true",
+                 help="with --profile: time the chunk and its variants only (benchmarks.profile_sweep --no-trace)")
   args = p.parse_args(argv)
   out = Path(args.out)
   info = device_info()
@@ -318,7 +320,8 @@ def main(argv=None) -> int:
     from benchmarks import profile_sweep
 
     profile_sweep.main(["--out", str(out / "profile"), "--sweep-args", args.sweep_args, "--warmup", "3"]
-                       + [a for v in args.profile_variant for a in ("--variant", v)])
+                       + [a for v in args.profile_variant for a in ("--variant", v)]
+                       + (["--no-trace"] if args.profile_no_trace else []))
   return 0
 
 
