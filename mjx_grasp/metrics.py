@@ -46,6 +46,7 @@ __all__ = [
     "epsilon_tau",
     "friction_cone_edges",
     "grasp_matrix",
+    "grasp_pinv",
     "grasp_quality",
     "gravity_wrench",
     "hull_primitive_count",
