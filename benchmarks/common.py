@@ -28,6 +28,15 @@ def device_info() -> dict:
   return info
 
 
+def choice_list(flag: str, text: str, allowed) -> list[str]:
+  """The comma-separated entries of option ``flag`` (``text``), each checked against ``allowed``."""
+  items = [x.strip() for x in text.split(",") if x.strip()]
+  for x in items:
+    if x not in allowed:
+      raise SystemExit(f"{flag}: {x!r} is not one of {tuple(allowed)}")
+  return items
+
+
 def timed(fn, *args, repeats: int = 3):
   """(first-call seconds incl. compile, best of ``repeats`` later calls, last output)."""
   t0 = time.perf_counter()

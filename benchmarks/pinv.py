@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import device_info, timed, write_json
+from benchmarks.common import choice_list, device_info, timed, write_json
 from mjx_grasp import metrics
 
 
@@ -51,10 +51,7 @@ def main(argv=None) -> int:
   p.add_argument("--methods", default=",".join(metrics.PINV_METHODS))
   p.add_argument("--repeats", type=int, default=5)
   args = p.parse_args(argv)
-  methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-  for m in methods:
-    if m not in metrics.PINV_METHODS:
-      raise SystemExit(f"--methods: {m!r} is not one of {metrics.PINV_METHODS}")
+  methods = choice_list("--methods", args.methods, metrics.PINV_METHODS)
   info = device_info()
   print(info, flush=True)
   g, w = grasp_batch(args.batch, args.contacts)

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import device_info, timed, write_json
+from benchmarks.common import choice_list, device_info, timed, write_json
 from mjx_grasp import config as config_lib
 
 
@@ -39,10 +39,7 @@ def main(argv=None) -> int:
   p.add_argument("--env", action="store_true", help="also time the env step")
   p.add_argument("--set", action="append", default=[], help="config override, e.g. sim.timestep=1/240")
   args = p.parse_args(argv)
-  modes = [m.strip() for m in args.modes.split(",") if m.strip()]
-  for m in modes:
-    if m not in config_lib.WARP_GRAPH_MODES:
-      raise SystemExit(f"--modes: {m!r} is not one of {config_lib.WARP_GRAPH_MODES}")
+  modes = choice_list("--modes", args.modes, config_lib.WARP_GRAPH_MODES)
 
   from benchmarks.physics import physics_fn
   from mjx_grasp.env import GraspEnv
