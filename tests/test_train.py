@@ -347,6 +347,10 @@ def test_env_without_params_traces():
 def test_invalid_config_names_field():
   with pytest.raises(ValueError, match="sac.replay_size"):
     T.make_train(ToyEnv(), dataclasses.replace(CFG, replay_size=2))
+  for bad in (0.0, 1.5):
+    with pytest.raises(ValueError, match=r"sac.learn_capacity must be in \(0, 1\]"):
+      T.make_train(ToyEnv(), dataclasses.replace(CFG, learn_capacity=bad))
+  assert [T.learn_capacity(dataclasses.replace(CFG, learn_capacity=c), 280) for c in (0.8, 1.0, 1e-6)] == [224, 280, 1]
 
 
 def test_env_groups_step_each_group_with_its_own_env():
