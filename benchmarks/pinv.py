@@ -27,20 +27,20 @@ from benchmarks.common import choice_list, device_info, timed, write_json
 from mjx_grasp import metrics
 
 
-def grasp_batch(batch: int, contacts: int, seed: int = 0):
-  """(batch, 6, 3n) world-frame grasp matrices with 0..n active contacts each, and (batch, 6) task wrenches."""
+def grasp_batch(batch: int, contacts: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+  """(batch, 6, 3n) float64 world-frame grasp matrices with 0..n active contacts each, and (batch, 6) task
+  wrenches (an upward force)."""
   rng = np.random.default_rng(seed)
-  r = rng.normal(scale=0.04, size=(batch, contacts, 3)).astype(np.float32)
+  r = rng.normal(scale=0.04, size=(batch, contacts, 3))
   active = np.arange(contacts)[None, :] < rng.integers(0, contacts + 1, size=(batch, 1))
-  skew = np.zeros((batch, contacts, 3, 3), np.float32)
+  skew = np.zeros((batch, contacts, 3, 3))
   skew[..., 0, 1], skew[..., 0, 2], skew[..., 1, 2] = -r[..., 2], r[..., 1], -r[..., 0]
   skew -= np.swapaxes(skew, -1, -2)
-  blocks = np.concatenate([np.broadcast_to(np.eye(3, dtype=np.float32), skew.shape), skew], axis=2)
-  blocks *= active[..., None, None]
+  blocks = np.concatenate([np.broadcast_to(np.eye(3), skew.shape), skew], axis=2) * active[..., None, None]
   g = np.transpose(blocks, (0, 2, 1, 3)).reshape(batch, 6, 3 * contacts)
-  w = np.zeros((batch, 6), np.float32)
+  w = np.zeros((batch, 6))
   w[:, 2] = -rng.uniform(0.5, 5.0, size=batch)
-  return jnp.asarray(g), jnp.asarray(w)
+  return g, w
 
 
 def main(argv=None) -> int:
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
   methods = choice_list("--methods", args.methods, metrics.PINV_METHODS)
   info = device_info()
   print(info, flush=True)
-  g, w = grasp_batch(args.batch, args.contacts)
+  g, w = (jnp.asarray(x, jnp.float32) for x in grasp_batch(args.batch, args.contacts))
   rtol = metrics._PINV_ULPS * float(jnp.finfo(g.dtype).eps)
   result = {"info": info, "batch": args.batch, "contacts": args.contacts, "rows": []}
   ref = None

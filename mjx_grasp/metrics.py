@@ -455,16 +455,17 @@ def _hull_search() -> _HullSearch:
   """The module's search options, resolved for the default backend (the wrappers pass it as a static argument)."""
   matmul = _use_matmul_select()
   kind = _search_kind()
+  pinv = _pinv_method()
   on_cpu = jax.default_backend() == "cpu"
   if kind == "all":
-    return _HullSearch(matmul, 0, False, pinv=_pinv_method())
+    return _HullSearch(matmul, 0, False, pinv=pinv)
   if kind == "wrap":
     chunk = 0 if _WRAP_CHUNK is None else _positive_chunk("_WRAP_CHUNK", _WRAP_CHUNK)
-    return _HullSearch(matmul, chunk, _use_two_pass_reduce(), True, _pinv_method())
+    return _HullSearch(matmul, chunk, _use_two_pass_reduce(), True, pinv)
   chunk = _SEARCH_CHUNK
   if chunk is None:
     chunk = 64 if on_cpu else 256
-  return _HullSearch(matmul, _positive_chunk("_SEARCH_CHUNK", chunk), _use_two_pass_reduce(), pinv=_pinv_method())
+  return _HullSearch(matmul, _positive_chunk("_SEARCH_CHUNK", chunk), _use_two_pass_reduce(), pinv=pinv)
 
 
 def _hull_margin(points: jax.Array, valid: jax.Array, search: _HullSearch) -> tuple[jax.Array, jax.Array]:

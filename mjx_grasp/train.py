@@ -169,7 +169,7 @@ class TrainFns(NamedTuple):
   sac_cfg: SACConfig
   iteration: Callable[..., tuple[TrainState, EpisodeLog]]
   init_networks: Callable[..., tuple[PyTree, PyTree]]
-  models_iteration: Callable[..., tuple[TrainState, EpisodeLog]] | None = None
+  models_iteration: Callable[..., tuple[TrainState, EpisodeLog]]
 
 
 class BatchedTrainFns(NamedTuple):
@@ -456,19 +456,19 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     Under the model vmap a cond is a select: every model would compute a block. With ``capacity`` K < M, when at most K
     models are due this iteration, their blocks are computed for K models only: the due ones (and, to fill K, some
     that are not, whose results are dropped), gathered, stepped and scattered back; each reads its own rows of the
-    queues in place. When more are due, all M compute one (the select); when none is, nothing is computed. A model's
-    block is the same in every case (to float rounding): which models learn together never changes what one
-    learns.
+    queues in place. When more are due (always, with K >= M), all M compute one (the select); when none is (and
+    K < M), nothing is computed. A model's block is the same in every case (to float rounding): which models learn
+    together never changes what one learns.
     """
     m = do_learn.shape[0]
-    if capacity >= m or sac_cfg.grad_steps_per_iter == 0:
-      return jax.vmap(lambda c, d, k: jax.lax.cond(d, learn, skip, c, k))(carry, do_learn, keys)
+    zeros = jnp.zeros((m,), jnp.float32)
+    if sac_cfg.grad_steps_per_iter == 0:
+      return carry, zeros, zeros
     # The queues' rows are only read: they stay out of the branches' operands and results (no copy of them).
     *nets, buffer_state = carry
     data = buffer_state.data
     n_rows = data.shape[1]
     carry = (*nets, buffer_state.replace(data=jnp.zeros((m,), data.dtype)))
-    zeros = jnp.zeros((m,), jnp.float32)
 
     def rows_of(model):
       return lambda idx: data[model, jnp.mod(idx, n_rows)]
@@ -497,9 +497,12 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     def nobody(carry):
       return carry, zeros, zeros
 
-    count = jnp.sum(do_learn)
-    branch = jnp.where(count == 0, 0, jnp.where(count <= capacity, 1, 2))
-    (*nets, rest), c_loss, a_loss = jax.lax.switch(branch, (nobody, some, everyone), carry)
+    if capacity >= m:
+      (*nets, rest), c_loss, a_loss = everyone(carry)
+    else:
+      count = jnp.sum(do_learn)
+      branch = jnp.where(count == 0, 0, jnp.where(count <= capacity, 1, 2))
+      (*nets, rest), c_loss, a_loss = jax.lax.switch(branch, (nobody, some, everyone), carry)
     return (*nets, rest.replace(data=data)), c_loss, a_loss
 
   def begin(ts: TrainState, env_params: PyTree):
@@ -565,7 +568,6 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
         iteration=ts.iteration + 1,
         episodes=ts.episodes + jnp.sum(done).astype(jnp.int32))
     return ts, log
-
 
   def iteration(ts: TrainState, env_params: PyTree) -> tuple[TrainState, EpisodeLog]:
     mid, carry, do_learn, k_learn = begin(ts, env_params)
@@ -634,11 +636,8 @@ def _run_until_finished(fns: TrainFns, num_iters: int, train_state: TrainState, 
   because more of their env periods went to resets) stops there instead of running to ``num_iters``. The log is
   (M, num_iters, ...) as from a scan; the rows of iterations not run are zeros.
   """
-  capacity = learn_capacity(fns.sac_cfg, train_state.env_steps.shape[0])
-  if fns.models_iteration is None:
-    step = jax.vmap(fns.iteration)
-  else:
-    step = functools.partial(fns.models_iteration, capacity=capacity)
+  step = functools.partial(fns.models_iteration,
+                           capacity=learn_capacity(fns.sac_cfg, train_state.env_steps.shape[0]))
   row = jax.eval_shape(step, train_state, env_params)[1]
   logs = jax.tree_util.tree_map(lambda s: jnp.zeros((num_iters,) + s.shape, s.dtype), row)
 

@@ -671,15 +671,9 @@ def test_delta_task_pinch_example_and_force_balance():
 def test_pinv_methods_match_numpy_and_svd_values_and_gradients(monkeypatch, method):
   """Every pseudoinverse method gives numpy's pinv (rank 0, 3, 5 and 6 grasp matrices), delta_task's values and its
   gradients as the SVD does, finite on rank-deficient G."""
-  rng = np.random.default_rng(61)
-  batch, n = 240, 7
-  r = rng.normal(scale=0.04, size=(batch, n, 3))
-  active = np.arange(n)[None, :] < (np.arange(batch) % (n + 1))[:, None]  # 0..7 contacts
-  skew = np.zeros((batch, n, 3, 3))
-  skew[..., 0, 1], skew[..., 0, 2], skew[..., 1, 2] = -r[..., 2], r[..., 1], -r[..., 0]
-  skew -= np.swapaxes(skew, -1, -2)
-  blocks = np.concatenate([np.broadcast_to(np.eye(3), skew.shape), skew], axis=2) * active[..., None, None]
-  g = np.transpose(blocks, (0, 2, 1, 3)).reshape(batch, 6, 3 * n)
+  from benchmarks.pinv import grasp_batch
+
+  g, _ = grasp_batch(240, 7, seed=61)  # 0..7 active contacts
   ranks = np.linalg.matrix_rank(g)
   assert set(ranks) == {0, 3, 5, 6}
   ref = np.linalg.pinv(g, rcond=1e-10)
