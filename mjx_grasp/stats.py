@@ -21,6 +21,7 @@ This module imports only numpy and scipy, so results can be analysed without jax
 from __future__ import annotations
 
 import csv
+import gc
 import gzip
 import json
 import math
@@ -144,6 +145,20 @@ def load_table(path: str | os.PathLike, required: Iterable[str] = ()) -> Table:
   Raises:
     ValueError: a required column is missing or a row has the wrong number of fields.
   """
+  # A protocol's table is millions of small objects without reference cycles; the cyclic collector would scan them
+  # again and again as they are made (more than half the time of reading 345,000 training episodes).
+  collecting = gc.isenabled()
+  gc.disable()
+  try:
+    table = _read_columns(path)
+  finally:
+    if collecting:
+      gc.enable()
+  _check_columns(table, required, str(path))
+  return table
+
+
+def _read_columns(path: str | os.PathLike) -> Table:
   opener = gzip.open if str(path).endswith(".gz") else open
   with opener(path, "rt", newline="") as f:
     reader = csv.reader(f)
@@ -157,9 +172,7 @@ def load_table(path: str | os.PathLike, required: Iterable[str] = ()) -> Table:
     if len(row) != len(header):
       raise ValueError(f"{path}: row {i + 2} has {len(row)} fields, header has {len(header)}")
   columns = list(zip(*rows)) if rows else [()] * len(header)
-  table = {name: _convert_column(name, list(col)) for name, col in zip(header, columns)}
-  _check_columns(table, required, str(path))
-  return table
+  return {name: _convert_column(name, list(col)) for name, col in zip(header, columns)}
 
 
 def _check_columns(table: Mapping[str, np.ndarray], required: Iterable[str], where: str) -> None:

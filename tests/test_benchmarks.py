@@ -17,3 +17,19 @@ def test_sweep_benchmark_keeps_the_models_results(tmp_path):
   assert got["evaluation"] == {"n_rows": 480}
   assert got["success"] == [{k: v for k, v in row.items() if k not in ("wrist_case", "per_seed")}]
   assert bench_sweep.run_results(tmp_path / "missing") == {}
+
+
+def test_analysis_benchmark_times_the_sweeps_tables(tmp_path):
+  from benchmarks import analysis
+
+  assert analysis.main(["--out", str(tmp_path), "--models-per-config", "2", "--cases", "6", "--train-episodes", "50",
+                        "--chunks", "3"]) == 0
+  got = json.loads((tmp_path / "analysis.json").read_text())
+  assert got["test_rows"] == 7 * 2 * 6 and got["train_episodes"] == 50
+  assert set(got["best_s"]) >= {"join_test_tables", "join_episode_files", "read_train_episodes", "statistics",
+                                "figures", "report"}
+  assert abs(got["total_s"] - sum(got["best_s"].values())) < 1e-9
+  run = tmp_path / "run"
+  assert (run / "report.md").is_file() and (run / "stats.json").is_file()
+  with open(run / "train_episodes.csv") as f:
+    assert sum(1 for _ in f) == 50 + 1

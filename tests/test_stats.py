@@ -78,6 +78,27 @@ def test_csv_round_trip(tmp_path, results):
     np.testing.assert_array_equal(v, loaded[k])
 
 
+def test_load_leaves_the_garbage_collector_as_it_was(tmp_path, results):
+  import gc
+
+  path = tmp_path / "test_results.csv"
+  stats.save_table(results, path)
+  assert gc.isenabled()
+  stats.load_test_results(path)
+  assert gc.isenabled()
+  empty = tmp_path / "empty.csv"
+  empty.write_text("")
+  with pytest.raises(ValueError, match="empty file"):
+    stats.load_table(empty)
+  assert gc.isenabled(), "an error while reading must not leave the collector off"
+  gc.disable()
+  try:
+    stats.load_test_results(path)
+    assert not gc.isenabled()
+  finally:
+    gc.enable()
+
+
 def test_load_rejects_missing_columns(tmp_path, results):
   path = tmp_path / "bad.csv"
   stats.save_table({k: v for k, v in results.items() if k != "nonfinite"}, path)

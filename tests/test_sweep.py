@@ -214,6 +214,24 @@ def test_run_dir_compatibility(tmp_path):
   assert run.latest_checkpoint("g")[0] == 3
 
 
+def test_concat_csv_joins_parts_as_written(tmp_path):
+  cols = ["config", "seed", "note", "value"]
+  a = [{"config": "eps", "seed": 0, "note": "plain", "value": 0.5}, {"config": "eps", "seed": 1, "value": 1e-300}]
+  b = [{"config": "none", "seed": 2, "note": 'a "quoted",\nmulti-line note', "value": float("nan")}]
+  parts = [tmp_path / "a.csv", tmp_path / "empty.csv", tmp_path / "b.csv"]
+  for path, rows in zip(parts, (a, [], b)):
+    results_lib.write_csv(path, rows, cols)
+  assert results_lib.concat_csv(tmp_path / "all.csv", parts, cols) == 3
+  results_lib.write_csv(tmp_path / "direct.csv", a + b, cols)
+  assert (tmp_path / "all.csv").read_bytes() == (tmp_path / "direct.csv").read_bytes()
+  header, rows = results_lib.read_csv(tmp_path / "all.csv")
+  assert header == cols and rows[2]["note"] == 'a "quoted",\nmulti-line note' and rows[1]["note"] == ""
+  (tmp_path / "other.csv").write_text("config,seed\r\neps,0\r\n")
+  with pytest.raises(ValueError, match="other.csv: header"):
+    results_lib.concat_csv(tmp_path / "bad.csv", [parts[0], tmp_path / "other.csv"], cols)
+  assert not list(tmp_path.glob("*bad.csv*")), "nothing is left of a join that failed"
+
+
 def test_slot_sampling_trains_one_env_per_object_type():
   """env.object_sampling=slot: a model's envs are three groups, each stepped on the scene of its object type alone
   (traced only: compiling three grasp envs costs minutes on CPU; tests/test_train.py runs grouped training)."""

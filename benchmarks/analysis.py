@@ -1,0 +1,142 @@
+"""The sweep's last stage on the host: tables, statistics, figures and report, at the size of the paper's protocol.
+
+    python -m benchmarks.analysis --out DIR [--models-per-config 40] [--cases 240] [--train-episodes 345037]
+                                  [--chunks 12] [--repeats 1]
+
+After the evaluation ``mjx_grasp.sweep`` joins the group's test table and the training chunks' episode files into
+``test_results.csv`` and ``train_episodes.csv``, reads them back, computes ``stats.json``, draws the figures and
+writes ``report.md`` (``sweep.write_analysis``). No device is involved, so this runs anywhere. It writes synthetic
+tables of the protocol's size with the sweep's own columns (the 7 configurations x ``--models-per-config`` seeds x
+``--cases`` test episodes; ``--train-episodes`` training episodes split into ``--chunks`` files), then times each
+step as the sweep runs it. Outcomes are random (seeded), so the statistics have the work of real ones but no meaning.
+
+Writes DIR/analysis.json and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import device_info, write_json
+
+
+def synthetic_tables(out: Path, models_per_config: int, cases: int, train_episodes: int, chunks: int,
+                     seed: int = 0) -> tuple[Path, list[Path], list[Path]]:
+  """Write one test table and ``chunks`` episode files the way the sweep writes them; returns (run dir, test
+  parts, episode parts)."""
+  from mjx_grasp import evaluate, results, sweep
+  from mjx_grasp.rewards import TERM_NAMES
+  from mjx_grasp.types import OBJECT_TYPES, WRIST_CASES
+
+  rng = np.random.default_rng(seed)
+  spec = sweep.spec_from_args(sweep.build_parser().parse_args(
+      ["--seeds", str(models_per_config), "--out", str(out)]))
+  cfgs = {c: sweep.build_config(c, spec.overrides) for c in spec.configs}
+  (group,) = sweep.make_groups(cfgs, spec.seeds, spec.shared_sensing)
+  m = group.num_models
+  n = m * cases
+  outcome = {
+      "case_id": np.tile(np.arange(cases), m), "object_type": rng.integers(0, len(OBJECT_TYPES), n),
+      "wrist_case": rng.integers(0, len(WRIST_CASES), n), "lift_success": rng.random(n) < 0.5,
+      "hold_success": rng.random(n) < 0.4, "step_count": rng.integers(1, 28, n), "nonfinite": np.zeros(n, bool),
+      "overflow": np.zeros(n, bool), "invalid": rng.random(n) < 0.01, "done": np.ones(n, bool),
+      "retries": rng.integers(0, 2, n), "reward_terms": rng.random((n, len(TERM_NAMES))).astype(np.float32)}
+  rep = lambda values: np.repeat(np.asarray(values), cases)
+  cols = {"config": rep(group.model_configs), "reward": rep(group.model_rewards),
+          "sensing": rep(group.model_sensings), "seed": rep(group.model_seeds)}
+  cols.update(evaluate.records(outcome))
+  (out / "parts").mkdir(parents=True, exist_ok=True)
+  test_part = out / "parts" / "test_group.csv"
+  order = list(sweep.TEST_KEY_COLUMNS) + [c for c in cols if c not in sweep.TEST_KEY_COLUMNS]
+  results.write_columns(test_part, cols, order)
+
+  reward_of = dict(zip(group.configs, group.rewards))
+  sensing_of = dict(zip(group.configs, group.sensings))
+  per_chunk = -(-train_episodes // chunks)
+  parts, written = [], 0
+  for k in range(chunks):
+    rows = []
+    for i in range(written, min(written + per_chunk, train_episodes)):
+      mi = i % m
+      c, s = group.model_configs[mi], group.model_seeds[mi]
+      rows.append({"config": c, "reward": reward_of[c], "sensing": sensing_of[c], "seed": s, "episode": i // m,
+                   "env_step": 20 * (i // m), "object_type": OBJECT_TYPES[i % len(OBJECT_TYPES)],
+                   "lift_success": int(rng.random() < 0.5), "hold_success": int(rng.random() < 0.4),
+                   "return": float(rng.normal()), "length": int(rng.integers(1, 28)), "nonfinite": 0, "invalid": 0,
+                   **{f"mean_{t}": float(rng.random()) for t in sweep.EPISODE_TERMS}})
+    written += len(rows)
+    path = out / "parts" / f"episodes_{k:03d}.csv"
+    results.write_csv(path, rows, sweep.TRAIN_COLUMNS)
+    parts.append(path)
+  return out, [test_part], parts
+
+
+def time_analysis(out: Path, test_parts, episode_parts, models_per_config: int) -> dict[str, float]:
+  """Seconds of each step of the sweep's analysis, in the order the sweep runs them."""
+  from mjx_grasp import plots, report, results, stats, sweep
+
+  spec = sweep.spec_from_args(sweep.build_parser().parse_args(
+      ["--seeds", str(models_per_config), "--out", str(out)]))
+  t: dict[str, float] = {}
+
+  def step(name, fn):
+    t0 = time.perf_counter()
+    value = fn()
+    t[name] = time.perf_counter() - t0
+    return value
+
+  header, _ = results.read_csv(test_parts[0])
+  step("join_test_tables", lambda: results.concat_csv(out / "test_results.csv", test_parts, header))
+  step("join_episode_files", lambda: results.concat_csv(out / "train_episodes.csv", episode_parts,
+                                                        sweep.TRAIN_COLUMNS))
+  tests = step("read_test_results", lambda: stats.load_test_results(out / "test_results.csv"))
+  episodes = step("read_train_episodes", lambda: stats.load_train_episodes(out / "train_episodes.csv"))
+  summary = step("statistics", lambda: stats.summarize(tests, episodes, experiments=sweep.experiments_of(spec)))
+  summary["evaluation"], summary["run"] = {}, {}
+  step("stats_json", lambda: stats.write_stats_json(summary, out / "stats.json"))
+  figures = step("figures", lambda: plots.make_figures(summary, out / "figures"))
+  step("report", lambda: report.write_report(out, summary, figures, {}))
+  t["figures_written"] = len(figures)
+  return t
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p.add_argument("--out", required=True)
+  p.add_argument("--models-per-config", type=int, default=40)
+  p.add_argument("--cases", type=int, default=240)
+  p.add_argument("--train-episodes", type=int, default=345037, help="Run 5 of docs/performance.md had 345,037")
+  p.add_argument("--chunks", type=int, default=12)
+  p.add_argument("--repeats", type=int, default=1, help="timed passes (best per step is kept)")
+  args = p.parse_args(argv)
+  for name in ("models_per_config", "cases", "train_episodes", "chunks", "repeats"):
+    if getattr(args, name) < 1:
+      raise SystemExit(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+  out = Path(args.out)
+  info = device_info()
+  t0 = time.perf_counter()
+  run, test_parts, episode_parts = synthetic_tables(out / "run", args.models_per_config, args.cases,
+                                                    args.train_episodes, args.chunks)
+  result = {"info": info, "models": 7 * args.models_per_config, "cases": args.cases,
+            "test_rows": 7 * args.models_per_config * args.cases, "train_episodes": args.train_episodes,
+            "chunks": args.chunks, "synthesis_s": time.perf_counter() - t0, "passes": []}
+  for _ in range(args.repeats):
+    result["passes"].append(time_analysis(run, test_parts, episode_parts, args.models_per_config))
+  steps = [k for k in result["passes"][0] if k != "figures_written"]
+  result["best_s"] = {k: min(p[k] for p in result["passes"]) for k in steps}
+  result["total_s"] = sum(result["best_s"].values())
+  write_json(out, "analysis.json", result)
+  print(f"{result['test_rows']:,} test rows, {args.train_episodes:,} training episodes in {args.chunks} files")
+  print("| step | s | share |\n|---|---|---|")
+  for k, v in result["best_s"].items():
+    print(f"| {k} | {v:.2f} | {v / result['total_s']:.1%} |")
+  print(f"| all | {result['total_s']:.2f} | |")
+  return 0
+
+
+if __name__ == "__main__":
+  raise SystemExit(main())
