@@ -9,6 +9,8 @@ writes ``report.md`` (``sweep.write_analysis``). No device is involved, so this 
 tables of the protocol's size with the sweep's own columns (the 7 configurations x ``--models-per-config`` seeds x
 ``--cases`` test episodes; ``--train-episodes`` training episodes split into ``--chunks`` files), then times each
 step as the sweep runs it. Outcomes are random (seeded), so the statistics have the work of real ones but no meaning.
+In the same run it also times the two slowest steps the plain way (the episode files parsed and rewritten instead of
+copied as text; the training table read with Python's cyclic garbage collector running) and reports the ratios.
 
 Writes DIR/analysis.json and prints a table.
 """
@@ -104,6 +106,31 @@ def time_analysis(out: Path, test_parts, episode_parts, models_per_config: int) 
   return t
 
 
+def time_alternatives(out: Path, episode_parts) -> dict[str, float]:
+  """The two slowest steps done the plain way, in the same run: the episode files parsed and rewritten row by row
+  (``read_csv`` + ``write_csv``) instead of copied as text, and the training table read with the cyclic garbage
+  collector running."""
+  from mjx_grasp import results, stats, sweep
+
+  t: dict[str, float] = {}
+
+  def rows():
+    for p in episode_parts:
+      yield from results.read_csv(p)[1]
+
+  t0 = time.perf_counter()
+  results.write_csv(out / "train_episodes_parsed.csv", rows(), sweep.TRAIN_COLUMNS)
+  t["join_episode_files_parsed"] = time.perf_counter() - t0
+  t0 = time.perf_counter()
+  stats._read_columns(out / "train_episodes.csv")
+  t["read_train_episodes_collecting"] = time.perf_counter() - t0
+  same = (out / "train_episodes_parsed.csv").read_bytes() == (out / "train_episodes.csv").read_bytes()
+  (out / "train_episodes_parsed.csv").unlink()
+  if not same:
+    raise SystemExit("the parsed join differs from concat_csv's")
+  return t
+
+
 def main(argv=None) -> int:
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   p.add_argument("--out", required=True)
@@ -126,15 +153,25 @@ def main(argv=None) -> int:
             "chunks": args.chunks, "synthesis_s": time.perf_counter() - t0, "passes": []}
   for _ in range(args.repeats):
     result["passes"].append(time_analysis(run, test_parts, episode_parts, args.models_per_config))
+    result["passes"][-1].update(time_alternatives(run, episode_parts))
   steps = [k for k in result["passes"][0] if k != "figures_written"]
-  result["best_s"] = {k: min(p[k] for p in result["passes"]) for k in steps}
-  result["total_s"] = sum(result["best_s"].values())
+  best = {k: min(p[k] for p in result["passes"]) for k in steps}
+  alternatives = {k: best.pop(k) for k in ("join_episode_files_parsed", "read_train_episodes_collecting")}
+  result["best_s"], result["alternatives_s"] = best, alternatives
+  result["total_s"] = sum(best.values())
+  result["ratios"] = {"join_episode_files": alternatives["join_episode_files_parsed"] / best["join_episode_files"],
+                      "read_train_episodes": (alternatives["read_train_episodes_collecting"]
+                                              / best["read_train_episodes"])}
   write_json(out, "analysis.json", result)
   print(f"{result['test_rows']:,} test rows, {args.train_episodes:,} training episodes in {args.chunks} files")
   print("| step | s | share |\n|---|---|---|")
   for k, v in result["best_s"].items():
     print(f"| {k} | {v:.2f} | {v / result['total_s']:.1%} |")
   print(f"| all | {result['total_s']:.2f} | |")
+  print(f"the same run, done the plain way: joining the episode files by parsing and rewriting them "
+        f"{alternatives['join_episode_files_parsed']:.2f} s ({result['ratios']['join_episode_files']:.1f}x); "
+        f"reading the training table with the garbage collector running "
+        f"{alternatives['read_train_episodes_collecting']:.2f} s ({result['ratios']['read_train_episodes']:.2f}x)")
   return 0
 
 

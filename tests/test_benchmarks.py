@@ -29,6 +29,7 @@ def test_analysis_benchmark_times_the_sweeps_tables(tmp_path):
   assert set(got["best_s"]) >= {"join_test_tables", "join_episode_files", "read_train_episodes", "statistics",
                                 "figures", "report"}
   assert abs(got["total_s"] - sum(got["best_s"].values())) < 1e-9
+  assert set(got["ratios"]) == {"join_episode_files", "read_train_episodes"} and min(got["ratios"].values()) > 0
   run = tmp_path / "run"
   assert (run / "report.md").is_file() and (run / "stats.json").is_file()
   with open(run / "train_episodes.csv") as f:
