@@ -474,10 +474,16 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
       return lambda idx: data[model, jnp.mod(idx, n_rows)]
 
     def everyone(carry):
-      def one(c, model, d, k):
-        return jax.lax.cond(d, functools.partial(learn_rows, rows_of(model)), skip, c, k)
+      # Every model computes a block and the due ones keep theirs: what a cond under the vmap would do, without its
+      # select over the branches' operands, which would broadcast the queues (closed over, unbatched) to every
+      # model: M copies of all M models' queues (1.1 TB for the paper's 280).
+      new, c_loss, a_loss = jax.vmap(lambda c, model, k: learn_rows(rows_of(model), c, k))(carry, jnp.arange(m), keys)
 
-      return jax.vmap(one)(carry, jnp.arange(m), do_learn, keys)
+      def keep(x, old):
+        return jnp.where(jnp.reshape(do_learn, do_learn.shape + (1,) * (x.ndim - 1)), x, old)
+
+      return (jax.tree_util.tree_map(keep, new, carry), jnp.where(do_learn, c_loss, 0),
+              jnp.where(do_learn, a_loss, 0))
 
     def some(carry):
       *nets, rest = carry

@@ -174,6 +174,23 @@ def test_learning_fewer_models_at_once_trains_the_same_models(setup, run, capaci
   assert (due == 0).any() and ((due >= 1) & (due <= k)).any() and (due > k).any(), np.bincount(due)
 
 
+@pytest.mark.parametrize("capacity", [1.0, 0.5])
+def test_learning_blocks_never_copy_the_queues_per_model(capacity):
+  """The compiled chunk's working memory stays below one copy of all models' replay queues, on every learning path:
+  a block that reads its model's rows from the shared queues must not see them broadcast to every model (M copies of
+  all M queues: 1.1 TB for the paper's 280 models)."""
+  models = 6
+  cfg = dataclasses.replace(CFG, replay_size=16384, learn_capacity=capacity)
+  batched = T.make_batched(T.make_train(_toy_env(), cfg))
+  keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(models))
+  params = {"reward_scale": jnp.ones((models,), jnp.float32)}
+  state = jax.eval_shape(batched.init, keys, params)
+  queues = state.buffer_state.data.size * state.buffer_state.data.dtype.itemsize
+  assert queues >= 16384 * models * 4  # the queues dominate the state of these tiny networks
+  mem = batched.run_chunk.lower(state, 2, params).compile().memory_analysis()
+  assert mem is not None and mem.temp_size_in_bytes < queues, (mem.temp_size_in_bytes, queues)
+
+
 def test_replay_insert_without_roll_equals_brax_queue(setup, run):
   """A queue of budget + num_envs rows is written by a plain update (brax's roll of a full queue cannot happen);
   one row smaller, brax's own insert runs, and it rolls only once the whole budget is stored, after the last
