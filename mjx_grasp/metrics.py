@@ -353,8 +353,10 @@ PINV_METHODS = ("svd", "qr")
 #: _AUTO_PINV). Same results to rounding. Read at trace time.
 _PINV_METHOD = "auto"
 
-#: What _PINV_METHOD = "auto" resolves to, (on CPU, elsewhere); see benchmarks/pinv.py and docs/performance.md.
-_AUTO_PINV = ("svd", "svd")
+#: What _PINV_METHOD = "auto" resolves to, (on CPU, elsewhere). benchmarks/pinv.py at the sweep's batch (125,440
+#: grasp matrices of 7 contacts): the QR route takes 0.70x the SVD's time on a 2-core CPU, 1.12x on an H100 (25.6 ms
+#: against 28.8 ms; docs/performance.md).
+_AUTO_PINV = ("svd", "qr")
 
 
 class _HullSearch(NamedTuple):
