@@ -206,8 +206,9 @@ def read_csv(path: str | os.PathLike) -> tuple[list[str], list[dict[str, str]]]:
 def concat_csv(out: str | os.PathLike, parts: Sequence[str | os.PathLike], columns: Sequence[str]) -> int:
   """Concatenate CSV files of the same header ``columns`` into ``out``; returns the number of rows.
 
-  The parts' rows are copied as text (a protocol's 345,000 training episodes in about a second, where parsing and
-  rewriting them took several); a part with a quoted field, which could hold a line break, is parsed instead.
+  The parts' rows are copied as text (a protocol's 345,000 training episodes in 0.13 s on a 2-core CPU, against 3.8 s
+  to parse and rewrite them: benchmarks/analysis.py); a part with a quoted field, which could hold a line break, is
+  parsed instead.
 
   Raises:
     ValueError: a part has a different header.
