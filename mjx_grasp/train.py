@@ -464,40 +464,34 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     zeros = jnp.zeros((m,), jnp.float32)
     if sac_cfg.grad_steps_per_iter == 0:
       return carry, zeros, zeros
-    # The queues' rows are only read: they stay out of the branches' operands and results (no copy of them).
+    # The queues' rows are only read: they stay out of the carry the branches step and return (no copy of them).
     *nets, buffer_state = carry
     data = buffer_state.data
     n_rows = data.shape[1]
     carry = (*nets, buffer_state.replace(data=jnp.zeros((m,), data.dtype)))
 
-    def rows_of(model):
-      return lambda idx: data[model, jnp.mod(idx, n_rows)]
+    # Learning blocks of a batch of models (carries, model indices, keys), each reading its own rows of the queues.
+    blocks = jax.vmap(lambda c, model, k: learn_rows(lambda idx: data[model, jnp.mod(idx, n_rows)], c, k))
+
+    def kept(mask, new, old):
+      """``new`` where the (batch,) ``mask`` is set, else ``old``, leaf by leaf."""
+      return jax.tree_util.tree_map(
+          lambda x, y: jnp.where(jnp.reshape(mask, mask.shape + (1,) * (x.ndim - 1)), x, y), new, old)
 
     def everyone(carry):
       # Every model computes a block and the due ones keep theirs: what a cond under the vmap would do, without its
       # select over the branches' operands, which would broadcast the queues (closed over, unbatched) to every
       # model: M copies of all M models' queues (1.1 TB for the paper's 280).
-      new, c_loss, a_loss = jax.vmap(lambda c, model, k: learn_rows(rows_of(model), c, k))(carry, jnp.arange(m), keys)
-
-      def keep(x, old):
-        return jnp.where(jnp.reshape(do_learn, do_learn.shape + (1,) * (x.ndim - 1)), x, old)
-
-      return (jax.tree_util.tree_map(keep, new, carry), jnp.where(do_learn, c_loss, 0),
-              jnp.where(do_learn, a_loss, 0))
+      new, c_loss, a_loss = blocks(carry, jnp.arange(m), keys)
+      return kept(do_learn, new, carry), jnp.where(do_learn, c_loss, 0), jnp.where(do_learn, a_loss, 0)
 
     def some(carry):
       *nets, rest = carry
       sel = jnp.argsort(~do_learn, stable=True)[:capacity]  # the due models first, in model order
       use = do_learn[sel]
       sub = jax.tree_util.tree_map(lambda x: x[sel], (*nets, rest))
-
-      new, c_loss, a_loss = jax.vmap(lambda c, model, k: learn_rows(rows_of(model), c, k))(sub, sel, keys[sel])
-
-      def put(full, old, x):
-        keep = jnp.reshape(use, use.shape + (1,) * (x.ndim - 1))
-        return full.at[sel].set(jnp.where(keep, x, old))
-
-      out = jax.tree_util.tree_map(put, (*nets, rest), sub, new)
+      new, c_loss, a_loss = blocks(sub, sel, keys[sel])
+      out = jax.tree_util.tree_map(lambda full, x: full.at[sel].set(x), (*nets, rest), kept(use, new, sub))
       return out, zeros.at[sel].set(jnp.where(use, c_loss, 0)), zeros.at[sel].set(jnp.where(use, a_loss, 0))
 
     def nobody(carry):
