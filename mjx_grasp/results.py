@@ -231,8 +231,10 @@ def concat_csv(out: str | os.PathLike, parts: Sequence[str | os.PathLike], colum
           w.writerows(rows)
           n += len(rows)
         elif body:
-          f.write(body if body.endswith("\n") else body + "\r\n")
-          n += body.count("\n") + (0 if body.endswith("\n") else 1)
+          if not body.endswith("\n"):
+            body += "\r\n"
+          f.write(body)
+          n += body.count("\n")
   except BaseException:
     tmp.unlink(missing_ok=True)
     raise
