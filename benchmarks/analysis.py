@@ -26,19 +26,26 @@ import numpy as np
 from benchmarks.common import device_info, write_json
 
 
-def synthetic_tables(out: Path, models_per_config: int, cases: int, train_episodes: int, chunks: int,
-                     seed: int = 0) -> tuple[Path, list[Path], list[Path]]:
-  """Write one test table and ``chunks`` episode files the way the sweep writes them; returns (run dir, test
-  parts, episode parts)."""
+def protocol_spec(out: Path, models_per_config: int):
+  """The sweep's spec for the paper preset with ``models_per_config`` seeds, and its one group."""
+  from mjx_grasp import sweep
+
+  spec = sweep.spec_from_args(sweep.build_parser().parse_args(
+      ["--seeds", str(models_per_config), "--out", str(out)]))
+  cfgs = {c: sweep.build_config(c, spec.overrides) for c in spec.configs}
+  (group,) = sweep.make_groups(cfgs, spec.seeds, spec.shared_sensing)
+  return spec, group
+
+
+def synthetic_tables(out: Path, group, cases: int, train_episodes: int, chunks: int,
+                     seed: int = 0) -> tuple[list[Path], list[Path]]:
+  """Write one test table and ``chunks`` episode files the way the sweep writes them (``evaluate.records`` and
+  ``sweep._episode_table`` shape the rows); returns (test parts, episode parts)."""
   from mjx_grasp import evaluate, results, sweep
   from mjx_grasp.rewards import TERM_NAMES
   from mjx_grasp.types import OBJECT_TYPES, WRIST_CASES
 
   rng = np.random.default_rng(seed)
-  spec = sweep.spec_from_args(sweep.build_parser().parse_args(
-      ["--seeds", str(models_per_config), "--out", str(out)]))
-  cfgs = {c: sweep.build_config(c, spec.overrides) for c in spec.configs}
-  (group,) = sweep.make_groups(cfgs, spec.seeds, spec.shared_sensing)
   m = group.num_models
   n = m * cases
   outcome = {
@@ -56,33 +63,29 @@ def synthetic_tables(out: Path, models_per_config: int, cases: int, train_episod
   order = list(sweep.TEST_KEY_COLUMNS) + [c for c in cols if c not in sweep.TEST_KEY_COLUMNS]
   results.write_columns(test_part, cols, order)
 
-  reward_of = dict(zip(group.configs, group.rewards))
-  sensing_of = dict(zip(group.configs, group.sensings))
   per_chunk = -(-train_episodes // chunks)
+  offsets = np.zeros(m, np.int64)
   parts, written = [], 0
   for k in range(chunks):
-    rows = []
+    rows = []  # as train.episode_rows gives them
     for i in range(written, min(written + per_chunk, train_episodes)):
       mi = i % m
-      c, s = group.model_configs[mi], group.model_seeds[mi]
-      rows.append({"config": c, "reward": reward_of[c], "sensing": sensing_of[c], "seed": s, "episode": i // m,
-                   "env_step": 20 * (i // m), "object_type": OBJECT_TYPES[i % len(OBJECT_TYPES)],
-                   "lift_success": int(rng.random() < 0.5), "hold_success": int(rng.random() < 0.4),
-                   "return": float(rng.normal()), "length": int(rng.integers(1, 28)), "nonfinite": 0, "invalid": 0,
-                   **{f"mean_{t}": float(rng.random()) for t in sweep.EPISODE_TERMS}})
+      rows.append({"config": group.model_configs[mi], "seed": group.model_seeds[mi], "episode": i // m,
+                   "env_step": 20 * (i // m), "object": OBJECT_TYPES[i % len(OBJECT_TYPES)],
+                   "lift_success": bool(rng.random() < 0.5), "hold_success": bool(rng.random() < 0.4),
+                   "return": float(rng.normal()), "length": int(rng.integers(1, 28)), "nonfinite": False,
+                   "invalid": False, **{f"mean_{t}": float(rng.random()) for t in sweep.EPISODE_TERMS}})
     written += len(rows)
     path = out / "parts" / f"episodes_{k:03d}.csv"
-    results.write_csv(path, rows, sweep.TRAIN_COLUMNS)
+    results.write_csv(path, sweep._episode_table(rows, group, offsets), sweep.TRAIN_COLUMNS)
     parts.append(path)
-  return out, [test_part], parts
+  return [test_part], parts
 
 
-def time_analysis(out: Path, test_parts, episode_parts, models_per_config: int) -> dict[str, float]:
+def time_analysis(out: Path, test_parts, episode_parts, spec) -> dict[str, float]:
   """Seconds of each step of the sweep's analysis, in the order the sweep runs them."""
   from mjx_grasp import plots, report, results, stats, sweep
 
-  spec = sweep.spec_from_args(sweep.build_parser().parse_args(
-      ["--seeds", str(models_per_config), "--out", str(out)]))
   t: dict[str, float] = {}
 
   def step(name, fn):
@@ -146,13 +149,14 @@ def main(argv=None) -> int:
   out = Path(args.out)
   info = device_info()
   t0 = time.perf_counter()
-  run, test_parts, episode_parts = synthetic_tables(out / "run", args.models_per_config, args.cases,
-                                                    args.train_episodes, args.chunks)
-  result = {"info": info, "models": 7 * args.models_per_config, "cases": args.cases,
-            "test_rows": 7 * args.models_per_config * args.cases, "train_episodes": args.train_episodes,
+  run = out / "run"
+  spec, group = protocol_spec(run, args.models_per_config)
+  test_parts, episode_parts = synthetic_tables(run, group, args.cases, args.train_episodes, args.chunks)
+  result = {"info": info, "models": group.num_models, "cases": args.cases,
+            "test_rows": group.num_models * args.cases, "train_episodes": args.train_episodes,
             "chunks": args.chunks, "synthesis_s": time.perf_counter() - t0, "passes": []}
   for _ in range(args.repeats):
-    result["passes"].append(time_analysis(run, test_parts, episode_parts, args.models_per_config))
+    result["passes"].append(time_analysis(run, test_parts, episode_parts, spec))
     result["passes"][-1].update(time_alternatives(run, episode_parts))
   steps = [k for k in result["passes"][0] if k != "figures_written"]
   best = {k: min(p[k] for p in result["passes"]) for k in steps}
