@@ -70,7 +70,8 @@ def warp_graph_mode(name: str) -> Any:
     return None
   from mujoco.mjx.warp import types as warp_types  # pylint: disable=import-outside-toplevel
 
-  modes = {"warp": "WARP", "jax": "JAX", "none": "NONE"}
+  modes = {"warp": "WARP", "jax": "JAX", "warp_staged": "WARP_STAGED", "warp_staged_ex": "WARP_STAGED_EX",
+           "none": "NONE"}
   if name not in modes:
     raise ValueError(f"sim.warp_graph_mode must be one of {('auto',) + tuple(modes)}, got {name!r}")
   return getattr(warp_types.GraphMode, modes[name])

@@ -16,8 +16,10 @@ from mjx_grasp.types import REWARD_FRAMEWORKS, SENSING_FRAMEWORKS
 SIM_IMPLS = ("jax", "warp", "auto")
 #: Who captures MuJoCo Warp's kernels into CUDA graphs (``sim.warp_graph_mode``): "auto" (MJX's default: Warp on a
 #: GPU, JAX on the CPU), "warp" (Warp captures and replays one graph per call, a Python callback each time), "jax"
-#: (XLA captures the calls into its own command buffers, so a captured loop replays without Python) or "none".
-WARP_GRAPH_MODES = ("auto", "warp", "jax", "none")
+#: (XLA captures the calls into its own command buffers, so a captured loop replays without Python), "warp_staged" and
+#: "warp_staged_ex" (Warp's graphs captured against staging buffers, copies inside or outside the graph, so a graph is
+#: reused whatever buffers XLA hands the call) or "none".
+WARP_GRAPH_MODES = ("auto", "warp", "jax", "warp_staged", "warp_staged_ex", "none")
 OBJECT_SAMPLINGS = ("episode", "slot")
 
 

@@ -72,7 +72,8 @@ def test_warp_graph_mode_reaches_the_model_and_bad_values_are_refused():
   from mujoco.mjx.warp import types as warp_types
 
   for name, mode in [("jax", warp_types.GraphMode.JAX), ("warp", warp_types.GraphMode.WARP),
-                     ("none", warp_types.GraphMode.NONE)]:
+                     ("warp_staged", warp_types.GraphMode.WARP_STAGED),
+                     ("warp_staged_ex", warp_types.GraphMode.WARP_STAGED_EX), ("none", warp_types.GraphMode.NONE)]:
     scene = model_lib.build(SimConfig(impl="warp", warp_graph_mode=name), worlds=2)
     assert scene.mjx_model.opt._impl.graph_mode == mode
   # "auto" leaves the choice to MJX: JAX capture on the CPU, Warp's own graphs on a GPU.
