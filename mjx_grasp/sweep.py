@@ -1321,8 +1321,6 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     raise UserError("--resume and --force exclude each other")
   import jax
 
-  from mjx_grasp import model as model_lib
-
   dev = devices if isinstance(devices, Devices) else select_devices(devices)
   writer = jax.process_index() == 0
   if not writer:
@@ -1368,8 +1366,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       say(f"[{gi}/{len(groups)} {group.name}] already trained and tested; skipped")
       group_info[group.name] = {"chunks": latest[0], "skipped": True}
       continue
-    progs = programs(group.cfg, dev.mesh, num_models=dev.padded(group.num_models) // dev.count,
-                     num_cases=int(np.shape(cases.mass)[0]))
+    per_device, n_cases = dev.padded(group.num_models) // dev.count, int(np.shape(cases.mass)[0])
+    progs = programs(group.cfg, dev.mesh, num_models=per_device, num_cases=n_cases)
     keys = model_keys(spec.base_seed, group.model_seeds)
     params = group_params(group)
     pad = dev.padded(group.num_models) - group.num_models
@@ -1380,10 +1378,9 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
         + f", physics {progs.impls}"
         + (f", on {dev.count} devices" if dev.count > 1 else "")
         + (f" (+{pad} padding copies of the last model, never reported)" if pad else ""))
-    for what, batch in (("training", dev.padded(group.num_models) // dev.count * group.cfg.sac.num_envs),
-                        ("testing", dev.padded(group.num_models) // dev.count * int(np.shape(cases.mass)[0]))):
-      warning = cpu_lapack_warning(batch, model_lib.resolve_impl(group.cfg.sim, None, batch), jax.default_backend(),
-                                   jax.lib.__version__)
+    # Off the GPU every scene of the group has the same implementation (``sim.impl`` resolves without the batch).
+    for what, batch in (("training", per_device * group.cfg.sac.num_envs), ("testing", per_device * n_cases)):
+      warning = cpu_lapack_warning(batch, progs.env.scene.impl, jax.default_backend(), jax.lib.__version__)
       if warning:
         say(f"[{gi}/{len(groups)} {group.name}] {what}: {warning}")
     # The test programs compile in a thread while the group trains (first while its training chunk compiles).

@@ -473,17 +473,12 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     # Learning blocks of a batch of models (carries, model indices, keys), each reading its own rows of the queues.
     blocks = jax.vmap(lambda c, model, k: learn_rows(lambda idx: data[model, jnp.mod(idx, n_rows)], c, k))
 
-    def kept(mask, new, old):
-      """``new`` where the (batch,) ``mask`` is set, else ``old``, leaf by leaf."""
-      return jax.tree_util.tree_map(
-          lambda x, y: jnp.where(jnp.reshape(mask, mask.shape + (1,) * (x.ndim - 1)), x, y), new, old)
-
     def everyone(carry):
       # Every model computes a block and the due ones keep theirs: what a cond under the vmap would do, without its
       # select over the branches' operands, which would broadcast the queues (closed over, unbatched) to every
       # model: M copies of all M models' queues (1.1 TB for the paper's 280).
       new, c_loss, a_loss = blocks(carry, jnp.arange(m), keys)
-      return kept(do_learn, new, carry), jnp.where(do_learn, c_loss, 0), jnp.where(do_learn, a_loss, 0)
+      return _mjx_compat.where(do_learn, new, carry), jnp.where(do_learn, c_loss, 0), jnp.where(do_learn, a_loss, 0)
 
     def some(carry):
       *nets, rest = carry
@@ -491,7 +486,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
       use = do_learn[sel]
       sub = jax.tree_util.tree_map(lambda x: x[sel], (*nets, rest))
       new, c_loss, a_loss = blocks(sub, sel, keys[sel])
-      out = jax.tree_util.tree_map(lambda full, x: full.at[sel].set(x), (*nets, rest), kept(use, new, sub))
+      out = jax.tree_util.tree_map(lambda full, x: full.at[sel].set(x), (*nets, rest), _mjx_compat.where(use, new, sub))
       return out, zeros.at[sel].set(jnp.where(use, c_loss, 0)), zeros.at[sel].set(jnp.where(use, a_loss, 0))
 
     def nobody(carry):
