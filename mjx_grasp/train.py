@@ -156,7 +156,8 @@ class TrainFns(NamedTuple):
       networks that ``init`` draws from its keys (a model of a padded observation starts from those of its own).
     models_iteration: ``models_iteration(train_state, env_params, capacity) -> (TrainState, EpisodeLog)``: one
       iteration of M models (leading axis), the same as ``jax.vmap(iteration)`` but with the learning blocks
-      computed for at most ``capacity`` models when no more are due (``learn_capacity``).
+      computed for the smallest tier of ``capacity`` (a model count, or ascending counts: ``learn_capacities``)
+      that holds the models due.
   """
 
   init: Callable[..., TrainState]
@@ -209,6 +210,23 @@ def learn_capacity(sac_cfg: SACConfig, num_models: int) -> int:
   """Models whose learning blocks one batched iteration computes when no more are due: ``ceil(learn_capacity * M)``,
   at least 1 (see ``SACConfig.learn_capacity``)."""
   return max(1, min(num_models, math.ceil(sac_cfg.learn_capacity * num_models - 1e-9)))
+
+
+#: With a capacity K below M of at least this many models, a second, smaller tier of ceil(K / SMALL_TIER_DIVISOR)
+#: models serves the iterations with that few models due: the end of a group's training, when most models have spent
+#: their budget and the last few still learn (about 100 of the paper protocol's about 1,200 iterations).
+SMALL_TIER_DIVISOR = 8
+
+
+def learn_capacities(sac_cfg: SACConfig, num_models: int) -> tuple[int, ...]:
+  """The gathered tiers of ``learn_models`` for M models, ascending (empty when K = M: every iteration computes all
+  M blocks): K = ``learn_capacity(sac_cfg, M)``, and below it ceil(K / SMALL_TIER_DIVISOR) when K is at least
+  2 * SMALL_TIER_DIVISOR."""
+  k = learn_capacity(sac_cfg, num_models)
+  if k >= num_models:
+    return ()
+  small = math.ceil(k / SMALL_TIER_DIVISOR)
+  return (small, k) if k >= 2 * SMALL_TIER_DIVISOR else (k,)
 
 
 def _validate(sac_cfg: SACConfig) -> None:
@@ -450,15 +468,16 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     del key
     return carry, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32)
 
-  def learn_models(carry, do_learn, keys, capacity):
+  def learn_models(carry, do_learn, keys, capacities):
     """The learning blocks of M models (leading axis of every leaf) where ``do_learn`` (M,) is set.
 
-    Under the model vmap a cond is a select: every model would compute a block. With ``capacity`` K < M, when at most K
-    models are due this iteration, their blocks are computed for K models only: the due ones (and, to fill K, some
-    that are not, whose results are dropped), gathered, stepped and scattered back; each reads its own rows of the
-    queues in place. When more are due (always, with K >= M), all M compute one (the select); when none is (and
-    K < M), nothing is computed. A model's block is the same in every case (to float rounding): which models learn
-    together never changes what one learns.
+    Under the model vmap a cond is a select: every model would compute a block. ``capacities`` are gathered tiers,
+    ascending model counts below M (an int: one tier). When at most K of a tier are due this iteration (the smallest
+    such K), their blocks are computed for K models only: the due ones (and, to fill K, some that are not, whose
+    results are dropped), gathered, stepped and scattered back; each reads its own rows of the queues in place. When
+    more are due than the largest tier holds (always, with no tier), all M compute one (the select); when none is
+    (and there is a tier), nothing is computed. A model's block is the same in every case (to float rounding): which
+    models learn together never changes what one learns.
     """
     m = do_learn.shape[0]
     zeros = jnp.zeros((m,), jnp.float32)
@@ -480,7 +499,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
       new, c_loss, a_loss = blocks(carry, jnp.arange(m), keys)
       return _mjx_compat.where(do_learn, new, carry), jnp.where(do_learn, c_loss, 0), jnp.where(do_learn, a_loss, 0)
 
-    def some(carry):
+    def some(capacity, carry):
       *nets, rest = carry
       sel = jnp.argsort(~do_learn, stable=True)[:capacity]  # the due models first, in model order
       use = do_learn[sel]
@@ -492,12 +511,15 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     def nobody(carry):
       return carry, zeros, zeros
 
-    if capacity >= m:
+    tiers = sorted({int(k) for k in ((capacities,) if np.ndim(capacities) == 0 else capacities) if 1 <= k < m})
+    if not tiers:
       (*nets, rest), c_loss, a_loss = everyone(carry)
     else:
       count = jnp.sum(do_learn)
-      branch = jnp.where(count == 0, 0, jnp.where(count <= capacity, 1, 2))
-      (*nets, rest), c_loss, a_loss = jax.lax.switch(branch, (nobody, some, everyone), carry)
+      # 0: none due; j + 1: the j-th tier is the smallest that holds them all; len(tiers) + 1: more than any holds.
+      branch = jnp.where(count == 0, 0, 1 + sum((count > k).astype(jnp.int32) for k in tiers))
+      branches = (nobody, *(functools.partial(some, k) for k in tiers), everyone)
+      (*nets, rest), c_loss, a_loss = jax.lax.switch(branch, branches, carry)
     return (*nets, rest.replace(data=data)), c_loss, a_loss
 
   def begin(ts: TrainState, env_params: PyTree):
@@ -571,9 +593,11 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
       carry, c_loss, a_loss = jax.lax.cond(do_learn, learn, skip, carry, k_learn)
     return end(mid, carry, c_loss, a_loss)
 
-  def models_iteration(ts: TrainState, env_params: PyTree, capacity: int) -> tuple[TrainState, EpisodeLog]:
-    """``iteration`` of M models (leading axis of ``ts`` and ``env_params``), their learning blocks computed for at
-    most ``capacity`` models when no more are due (``learn_models``); the same results as ``jax.vmap(iteration)``."""
+  def models_iteration(ts: TrainState, env_params: PyTree, capacity: int | Sequence[int]
+                       ) -> tuple[TrainState, EpisodeLog]:
+    """``iteration`` of M models (leading axis of ``ts`` and ``env_params``), their learning blocks computed for the
+    smallest tier of ``capacity`` (a model count, or ascending counts) that holds the models due (``learn_models``);
+    the same results as ``jax.vmap(iteration)``."""
     mid, carry, do_learn, k_learn = jax.vmap(begin)(ts, env_params)
     with jax.named_scope(SCOPE_LEARN):
       carry, c_loss, a_loss = learn_models(carry, do_learn, k_learn, capacity)
@@ -632,7 +656,7 @@ def _run_until_finished(fns: TrainFns, num_iters: int, train_state: TrainState, 
   (M, num_iters, ...) as from a scan; the rows of iterations not run are zeros.
   """
   step = functools.partial(fns.models_iteration,
-                           capacity=learn_capacity(fns.sac_cfg, train_state.env_steps.shape[0]))
+                           capacity=learn_capacities(fns.sac_cfg, train_state.env_steps.shape[0]))
   row = jax.eval_shape(step, train_state, env_params)[1]
   logs = jax.tree_util.tree_map(lambda s: jnp.zeros((num_iters,) + s.shape, s.dtype), row)
 

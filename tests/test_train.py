@@ -174,6 +174,35 @@ def test_learning_fewer_models_at_once_trains_the_same_models(setup, run, capaci
   assert (due == 0).any() and ((due >= 1) & (due <= k)).any() and (due > k).any(), np.bincount(due)
 
 
+def test_learning_tiers_train_the_same_models(setup, run, monkeypatch):
+  """With two gathered tiers (the sweep's small tier for the end of training below its capacity K), every iteration
+  takes the smallest tier that holds its due models, and each path trains each model as the plain select does."""
+  env, _, _, keys, params = setup
+  monkeypatch.setattr(T, "learn_capacities", lambda sac_cfg, m: (1, 2))
+  batched = T.make_batched(T.make_train(env, CFG))
+  ts, logs = batched.init(keys, params), []
+  for _ in range(2):
+    ts, log = batched.run_chunk(ts, CHUNK, params)
+    logs.append(log)
+  for name in ("policy_params", "q_params", "target_q_params", "policy_opt_state", "q_opt_state"):
+    jax.tree_util.tree_map(
+        lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6),
+        getattr(ts, name), getattr(run["final"], name))
+  np.testing.assert_array_equal(np.asarray(ts.grad_steps), np.asarray(run["final"].grad_steps))
+  for a, b in zip(logs, run["logs"]):
+    np.testing.assert_array_equal(np.asarray(a.learned), np.asarray(b.learned))
+    np.testing.assert_allclose(np.asarray(a.critic_loss), np.asarray(b.critic_loss), rtol=1e-5, atol=1e-6)
+  due = np.concatenate([np.asarray(l.learned).sum(axis=0) for l in logs])
+  assert set(np.unique(due)) == {0, 1, 2, 3}, np.bincount(due)  # nobody, each tier, everyone
+
+
+def test_learning_tiers_of_the_paper_protocol():
+  caps = lambda c, m: T.learn_capacities(dataclasses.replace(CFG, learn_capacity=c), m)
+  assert caps(0.8, 280) == (28, 224)  # 280 models: a small tier for the end of training
+  assert caps(1.0, 280) == ()  # every iteration computes all blocks
+  assert caps(0.8, 16) == (13,) and caps(0.5, 6) == (3,)  # too few models for a second tier
+
+
 @pytest.mark.parametrize("capacity", [1.0, 0.5])
 def test_learning_blocks_never_copy_the_queues_per_model(capacity):
   """The compiled chunk's working memory stays below one copy of all models' replay queues, on every learning path:
