@@ -13,7 +13,8 @@ every object type, ``--batch`` envs):
    sweep's floor;
 2. with ``--env``, the env step (``GraspEnv.step`` vmapped, zero actions), the training iteration's env work.
 
-Writes DIR/warp_graph.json after every measurement (a call cut short keeps what it measured) and prints a table.
+Writes DIR/warp_graph.json after every measurement (a call cut short keeps what it measured) and prints a table; a
+mode that fails when it runs is recorded with its error (``rows[].error``) and the others are still measured.
 Compile (the first call) is reported apart from the timed calls.
 """
 
@@ -59,11 +60,19 @@ def main(argv=None) -> int:
     jax.block_until_ready(state.obs)
     reset_s = time.perf_counter() - t0
     phys = physics_fn(env, nsteps)
-    first, per, _ = timed(phys, state.data, state.case, repeats=args.periods)
+    try:
+      first, per, _ = timed(phys, state.data, state.case, repeats=args.periods)
+    except jax.errors.JaxRuntimeError as e:
+      # A mode the stack cannot run (on an H100 with jax 0.11.2 and Warp 1.18, "jax": CUDA_ERROR_NOT_SUPPORTED
+      # creating a child graph node) is recorded and the other modes are still compared.
+      result["rows"].append({"mode": mode, "part": "physics", "error": str(e).splitlines()[0][:500]})
+      write_json(args.out, "warp_graph.json", result)
+      print(f"{mode:5s} physics: failed: {str(e).splitlines()[0][:200]}", flush=True)
+      continue
     row = {"mode": mode, "part": "physics", "physics_steps_per_call": nsteps, "first_call_s": first,
            "s_per_call": per, "physics_steps_per_s": args.batch * nsteps / per, "reset_s": reset_s}
     result["rows"].append(row)
-    write_json(args.out, "warp_graph", result)
+    write_json(args.out, "warp_graph.json", result)
     print(f"{mode:5s} physics: {per * 1e3:8.1f} ms per period of {nsteps} steps, "
           f"{row['physics_steps_per_s']:,.0f} physics steps/s (first call {first:.1f} s)", flush=True)
     if args.env:
@@ -73,15 +82,15 @@ def main(argv=None) -> int:
       row = {"mode": mode, "part": "env_step", "first_call_s": first, "s_per_call": per,
              "env_periods_per_s": args.batch / per}
       result["rows"].append(row)
-      write_json(args.out, "warp_graph", result)
+      write_json(args.out, "warp_graph.json", result)
       print(f"{mode:5s} env step: {per * 1e3:8.1f} ms per period (first call {first:.1f} s)", flush=True)
-  by = {(r["mode"], r["part"]): r["s_per_call"] for r in result["rows"]}
+  by = {(r["mode"], r["part"]): r["s_per_call"] for r in result["rows"] if "s_per_call" in r}
   if len(modes) > 1:
     ref = modes[0]
     for (mode, part), s in by.items():
       if mode != ref and (ref, part) in by:
         result.setdefault("speedup_vs_" + ref, {})[f"{mode}/{part}"] = by[(ref, part)] / s
-    write_json(args.out, "warp_graph", result)
+    write_json(args.out, "warp_graph.json", result)
   print("| mode | part | ms per period | vs " + modes[0] + " |\n|---|---|---|---|")
   for (mode, part), s in by.items():
     r0 = by.get((modes[0], part))

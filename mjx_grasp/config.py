@@ -18,7 +18,9 @@ SIM_IMPLS = ("jax", "warp", "auto")
 #: GPU, JAX on the CPU), "warp" (Warp captures and replays one graph per call, a Python callback each time), "jax"
 #: (XLA captures the calls into its own command buffers, so a captured loop replays without Python), "warp_staged" and
 #: "warp_staged_ex" (Warp's graphs captured against staging buffers, copies inside or outside the graph, so a graph is
-#: reused whatever buffers XLA hands the call) or "none".
+#: reused whatever buffers XLA hands the call) or "none". Measured on an H100 (jax 0.11.2, Warp 1.18, batch 8,960,
+#: benchmarks/warp_graph.py): "warp" fastest; "warp_staged" 1.37x and "warp_staged_ex" 1.55x its time, "none" 6.5x;
+#: "jax" failed at run time (CUDA_ERROR_NOT_SUPPORTED adding a child graph node).
 WARP_GRAPH_MODES = ("auto", "warp", "jax", "warp_staged", "warp_staged_ex", "none")
 OBJECT_SAMPLINGS = ("episode", "slot")
 
