@@ -34,3 +34,25 @@ def test_analysis_benchmark_times_the_sweeps_tables(tmp_path):
   assert (run / "report.md").is_file() and (run / "stats.json").is_file()
   with open(run / "train_episodes.csv") as f:
     assert sum(1 for _ in f) == 50 + 1
+
+
+def test_graph_mode_benchmark_records_a_failing_mode_and_goes_on(tmp_path, monkeypatch):
+  """A graph mode the stack cannot run (on an H100, "jax" fails in its first call) is recorded with its error; the
+  modes after it are still measured and compared."""
+  import jax
+
+  from benchmarks import warp_graph
+
+  real, calls = warp_graph.timed, []
+
+  def timed(fn, *args, **kw):
+    calls.append(fn)
+    if len(calls) == 2:  # the second mode's physics
+      raise jax.errors.JaxRuntimeError("INTERNAL: CUDA error: operation not supported")
+    return real(fn, *args, **kw)
+
+  monkeypatch.setattr(warp_graph, "timed", timed)
+  assert warp_graph.main(["--out", str(tmp_path), "--batch", "2", "--modes", "auto,jax,auto", "--periods", "1"]) == 0
+  rows = json.loads((tmp_path / "warp_graph.json").read_text())["rows"]
+  assert [(r["mode"], "error" in r) for r in rows] == [("auto", False), ("jax", True), ("auto", False)]
+  assert "operation not supported" in rows[1]["error"] and rows[2]["s_per_call"] > 0
