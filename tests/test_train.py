@@ -146,16 +146,9 @@ def test_seed_alone_equals_seed_in_batch(setup, run):
   assert int(alone.buffer_state.insert_position) == int(batched.buffer_state.insert_position)
 
 
-@pytest.mark.parametrize("capacity", [0.3, 0.5])
-def test_learning_fewer_models_at_once_trains_the_same_models(setup, run, capacity):
-  """With learn_capacity < 1 an iteration computes the learning blocks of at most K models when no more are due
-  (gathered, stepped, scattered back), all M when more are, none when none is: every path trains each model as the
-  plain select over all M does (the module's run, K = M = 3)."""
-  env, _, _, keys, params = setup
-  cfg = dataclasses.replace(CFG, learn_capacity=capacity)
-  k = T.learn_capacity(cfg, NUM_SEEDS)
-  assert k < NUM_SEEDS == T.learn_capacity(CFG, NUM_SEEDS)
-  batched = T.make_batched(T.make_train(env, cfg))
+def _trains_as_the_module_run(batched, keys, params, run):
+  """Two chunks of ``batched`` give the module run's networks, optimizer states, buffer keys, gradient-step counts,
+  learning flags and losses; returns the number of models due in each iteration."""
   ts, logs = batched.init(keys, params), []
   for _ in range(2):
     ts, log = batched.run_chunk(ts, CHUNK, params)
@@ -169,8 +162,21 @@ def test_learning_fewer_models_at_once_trains_the_same_models(setup, run, capaci
   for a, b in zip(logs, run["logs"]):
     np.testing.assert_array_equal(np.asarray(a.learned), np.asarray(b.learned))
     np.testing.assert_allclose(np.asarray(a.critic_loss), np.asarray(b.critic_loss), rtol=1e-5, atol=1e-6)
+  return np.concatenate([np.asarray(l.learned).sum(axis=0) for l in logs])
+
+
+@pytest.mark.parametrize("capacity", [0.3, 0.5])
+def test_learning_fewer_models_at_once_trains_the_same_models(setup, run, capacity):
+  """With learn_capacity < 1 an iteration computes the learning blocks of at most K models when no more are due
+  (gathered, stepped, scattered back), all M when more are, none when none is: every path trains each model as the
+  plain select over all M does (the module's run, K = M = 3)."""
+  env, _, _, keys, params = setup
+  cfg = dataclasses.replace(CFG, learn_capacity=capacity)
+  k = T.learn_capacity(cfg, NUM_SEEDS)
+  assert k < NUM_SEEDS == T.learn_capacity(CFG, NUM_SEEDS)
+  batched = T.make_batched(T.make_train(env, cfg))
+  due = _trains_as_the_module_run(batched, keys, params, run)
   # Every path ran: iterations with no model due, with 1..K due (gathered) and with more than K (all M).
-  due = np.concatenate([np.asarray(l.learned).sum(axis=0) for l in logs])
   assert (due == 0).any() and ((due >= 1) & (due <= k)).any() and (due > k).any(), np.bincount(due)
 
 
@@ -180,19 +186,7 @@ def test_learning_tiers_train_the_same_models(setup, run, monkeypatch):
   env, _, _, keys, params = setup
   monkeypatch.setattr(T, "learn_capacities", lambda sac_cfg, m: (1, 2))
   batched = T.make_batched(T.make_train(env, CFG))
-  ts, logs = batched.init(keys, params), []
-  for _ in range(2):
-    ts, log = batched.run_chunk(ts, CHUNK, params)
-    logs.append(log)
-  for name in ("policy_params", "q_params", "target_q_params", "policy_opt_state", "q_opt_state"):
-    jax.tree_util.tree_map(
-        lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6),
-        getattr(ts, name), getattr(run["final"], name))
-  np.testing.assert_array_equal(np.asarray(ts.grad_steps), np.asarray(run["final"].grad_steps))
-  for a, b in zip(logs, run["logs"]):
-    np.testing.assert_array_equal(np.asarray(a.learned), np.asarray(b.learned))
-    np.testing.assert_allclose(np.asarray(a.critic_loss), np.asarray(b.critic_loss), rtol=1e-5, atol=1e-6)
-  due = np.concatenate([np.asarray(l.learned).sum(axis=0) for l in logs])
+  due = _trains_as_the_module_run(batched, keys, params, run)
   assert set(np.unique(due)) == {0, 1, 2, 3}, np.bincount(due)  # nobody, each tier, everyone
 
 
