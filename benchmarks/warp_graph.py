@@ -65,9 +65,10 @@ def main(argv=None) -> int:
     except jax.errors.JaxRuntimeError as e:
       # A mode the stack cannot run (on an H100 with jax 0.11.2 and Warp 1.18, "jax": CUDA_ERROR_NOT_SUPPORTED
       # creating a child graph node) is recorded and the other modes are still compared.
-      result["rows"].append({"mode": mode, "part": "physics", "error": str(e).splitlines()[0][:500]})
+      error = str(e).splitlines()[0][:500]
+      result["rows"].append({"mode": mode, "part": "physics", "error": error})
       write_json(args.out, "warp_graph.json", result)
-      print(f"{mode:5s} physics: failed: {str(e).splitlines()[0][:200]}", flush=True)
+      print(f"{mode:5s} physics: failed: {error}", flush=True)
       continue
     row = {"mode": mode, "part": "physics", "physics_steps_per_call": nsteps, "first_call_s": first,
            "s_per_call": per, "physics_steps_per_s": args.batch * nsteps / per, "reset_s": reset_s}

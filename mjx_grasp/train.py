@@ -154,10 +154,10 @@ class TrainFns(NamedTuple):
       ``run_chunk``).
     init_networks: ``init_networks(k_policy, k_q, env_params=None) -> (policy_params, q_params)``: the initial
       networks that ``init`` draws from its keys (a model of a padded observation starts from those of its own).
-    models_iteration: ``models_iteration(train_state, env_params, capacity) -> (TrainState, EpisodeLog)``: one
+    models_iteration: ``models_iteration(train_state, env_params, capacities) -> (TrainState, EpisodeLog)``: one
       iteration of M models (leading axis), the same as ``jax.vmap(iteration)`` but with the learning blocks
-      computed for the smallest tier of ``capacity`` (a model count, or ascending counts: ``learn_capacities``)
-      that holds the models due.
+      computed for the smallest tier of ``capacities`` (model counts: ``learn_capacities``) that holds the models
+      due.
   """
 
   init: Callable[..., TrainState]
@@ -212,7 +212,7 @@ def learn_capacity(sac_cfg: SACConfig, num_models: int) -> int:
   return max(1, min(num_models, math.ceil(sac_cfg.learn_capacity * num_models - 1e-9)))
 
 
-#: With a capacity K below M of at least this many models, a second, smaller tier of ceil(K / SMALL_TIER_DIVISOR)
+#: With a capacity K below M of at least twice this many models, a second, smaller tier of ceil(K / SMALL_TIER_DIVISOR)
 #: models serves the iterations with that few models due: the end of a group's training, when most models have spent
 #: their budget and the last few still learn (about 100 of the paper protocol's about 1,200 iterations).
 SMALL_TIER_DIVISOR = 8
@@ -471,8 +471,8 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
   def learn_models(carry, do_learn, keys, capacities):
     """The learning blocks of M models (leading axis of every leaf) where ``do_learn`` (M,) is set.
 
-    Under the model vmap a cond is a select: every model would compute a block. ``capacities`` are gathered tiers,
-    ascending model counts below M (an int: one tier). When at most K of a tier are due this iteration (the smallest
+    Under the model vmap a cond is a select: every model would compute a block. ``capacities`` are the gathered
+    tiers, model counts below M (``learn_capacities``). When at most K of a tier are due this iteration (the smallest
     such K), their blocks are computed for K models only: the due ones (and, to fill K, some that are not, whose
     results are dropped), gathered, stepped and scattered back; each reads its own rows of the queues in place. When
     more are due than the largest tier holds (always, with no tier), all M compute one (the select); when none is
@@ -511,7 +511,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     def nobody(carry):
       return carry, zeros, zeros
 
-    tiers = sorted({int(k) for k in ((capacities,) if np.ndim(capacities) == 0 else capacities) if 1 <= k < m})
+    tiers = sorted({int(k) for k in capacities if 1 <= k < m})
     if not tiers:
       (*nets, rest), c_loss, a_loss = everyone(carry)
     else:
@@ -593,14 +593,14 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
       carry, c_loss, a_loss = jax.lax.cond(do_learn, learn, skip, carry, k_learn)
     return end(mid, carry, c_loss, a_loss)
 
-  def models_iteration(ts: TrainState, env_params: PyTree, capacity: int | Sequence[int]
+  def models_iteration(ts: TrainState, env_params: PyTree, capacities: Sequence[int]
                        ) -> tuple[TrainState, EpisodeLog]:
     """``iteration`` of M models (leading axis of ``ts`` and ``env_params``), their learning blocks computed for the
-    smallest tier of ``capacity`` (a model count, or ascending counts) that holds the models due (``learn_models``);
-    the same results as ``jax.vmap(iteration)``."""
+    smallest tier of ``capacities`` (model counts) that holds the models due (``learn_models``); the same results as
+    ``jax.vmap(iteration)``."""
     mid, carry, do_learn, k_learn = jax.vmap(begin)(ts, env_params)
     with jax.named_scope(SCOPE_LEARN):
-      carry, c_loss, a_loss = learn_models(carry, do_learn, k_learn, capacity)
+      carry, c_loss, a_loss = learn_models(carry, do_learn, k_learn, capacities)
     return jax.vmap(end)(mid, carry, c_loss, a_loss)
 
   def run_chunk(train_state: TrainState, num_iters: int, env_params: PyTree = None):
@@ -656,7 +656,7 @@ def _run_until_finished(fns: TrainFns, num_iters: int, train_state: TrainState, 
   (M, num_iters, ...) as from a scan; the rows of iterations not run are zeros.
   """
   step = functools.partial(fns.models_iteration,
-                           capacity=learn_capacities(fns.sac_cfg, train_state.env_steps.shape[0]))
+                           capacities=learn_capacities(fns.sac_cfg, train_state.env_steps.shape[0]))
   row = jax.eval_shape(step, train_state, env_params)[1]
   logs = jax.tree_util.tree_map(lambda s: jnp.zeros((num_iters,) + s.shape, s.dtype), row)
 
