@@ -23,6 +23,12 @@ SIM_IMPLS = ("jax", "warp", "auto")
 #: "jax" failed at run time (CUDA_ERROR_NOT_SUPPORTED adding a child graph node).
 WARP_GRAPH_MODES = ("auto", "warp", "jax", "warp_staged", "warp_staged_ex", "none")
 OBJECT_SAMPLINGS = ("episode", "slot")
+#: At which physics steps MuJoCo evaluates the scene's sensors (``sim.sensor_substeps``): "all" (every step), "read"
+#: (only the steps whose readings the env reads: the last of each 1/60 s tick, for the reward samples and the closing
+#: check, and those of the observation window; the others run with MuJoCo's sensor stage disabled, the same motion
+#: bit for bit) or "auto" ("read" under MuJoCo Warp; "all" under MJX-JAX, whose compile time grows with each
+#: differently configured step it traces).
+SENSOR_SUBSTEPS = ("auto", "all", "read")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +44,8 @@ class SimConfig:
   warp_constraints_per_world: int = 160
   # Who captures MuJoCo Warp's kernels into CUDA graphs: one of WARP_GRAPH_MODES (docs/performance.md).
   warp_graph_mode: str = "auto"
+  # At which physics steps the sensors are evaluated: one of SENSOR_SUBSTEPS.
+  sensor_substeps: str = "auto"
   timestep: float = 1.0 / 480.0
   iterations: int = 4
   # Sides of the prism that stands for the cylinder under MJX-JAX (no cylinder-box collider there); MuJoCo Warp
@@ -167,6 +175,7 @@ class Config:
 _CHOICES = {
     "sim.impl": SIM_IMPLS,
     "sim.warp_graph_mode": WARP_GRAPH_MODES,
+    "sim.sensor_substeps": SENSOR_SUBSTEPS,
     "sim.integrator": ("euler", "implicitfast", "rk4"),
     "sim.cone": ("pyramidal", "elliptic"),
     "env.sensing.framework": SENSING_FRAMEWORKS,

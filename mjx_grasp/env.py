@@ -34,6 +34,13 @@ APPROACH_DISTANCE = 0.05
 APPROACH_TICKS = 30
 OBS_WINDOW = 0.025
 
+def without_sensors(mx: mjx.Model) -> mjx.Model:
+  """``mx`` with MuJoCo's sensor stage disabled (``mjDSBL_SENSOR``): a step computes no sensor (MJX-JAX leaves
+  ``sensordata`` as it was, MuJoCo Warp zeroes it) and moves the bodies exactly as ``mx`` does (no sensor feeds back
+  into the dynamics)."""
+  return mx.tree_replace({"opt.disableflags": mx.opt.disableflags | mjx.DisableBit.SENSOR})
+
+
 #: Name scopes of the step's parts (they label its device time in profiles, ``benchmarks/profile_sweep.py``).
 SCOPE_PHYSICS = "env.physics"
 SCOPE_SENSING = "env.sensing"
@@ -284,6 +291,14 @@ class GraspEnv:
   def substeps(self) -> int:
     return int(round(TICK / self.cfg.sim.timestep))
 
+  @property
+  def sensor_substeps(self) -> str:
+    """``sim.sensor_substeps`` resolved for this scene's implementation: "all" or "read"."""
+    mode = self.cfg.sim.sensor_substeps
+    if mode == "auto":
+      return "read" if self.scene.impl == "warp" else "all"
+    return mode
+
   def default_params(self) -> EnvParams:
     return self.make_params()
 
@@ -388,9 +403,13 @@ class GraspEnv:
       return jax.vmap(one)(samples)
 
   # -- step -------------------------------------------------------------------------------------------------------
-  def _tick(self, mx: mjx.Model, carry: dict, tick_index: jax.Array, params: EnvParams, n_obs: int):
+  def _tick(self, mx: mjx.Model, mx_quiet: mjx.Model | None, carry: dict, tick_index: jax.Array, params: EnvParams,
+            n_obs: int):
     """One 1/60 s tick: reset-phase logic, controls, substeps and the obs window; returns the new carry and what a
-    reward sample at the tick's end needs (``reward_samples``)."""
+    reward sample at the tick's end needs (``reward_samples``).
+
+    ``mx_quiet``: None, or ``mx`` with MuJoCo's sensor stage disabled, which then steps every substep but the last
+    (a tick before the observation window: nothing reads their sensors)."""
     st = carry
     stage = st["stage"]
     ecfg = self.cfg.env
@@ -411,15 +430,22 @@ class GraspEnv:
     d = st["data"].replace(ctrl=self._ctrl(pose, motor))
     first_obs_substep = TICKS_PER_STEP * self.substeps - n_obs
 
-    def substep(c, k):
+    def substep(c, k, m=mx, read=True):
       d, acc = c
       with jax.named_scope(SCOPE_PHYSICS):
-        d = mjx.step(mx, d)
+        d = mjx.step(m, d)
+      if not read:
+        return (d, acc), None
       with jax.named_scope(SCOPE_SENSING):
         w = (tick_index * self.substeps + k >= first_obs_substep).astype(jnp.float32)
         return (d, sensing.accumulate(acc, self.contacts(d), w)), None
 
-    (d, acc), _ = jax.lax.scan(substep, (d, st["window"]), jnp.arange(self.substeps))
+    if mx_quiet is None:
+      (d, acc), _ = jax.lax.scan(substep, (d, st["window"]), jnp.arange(self.substeps))
+    else:
+      (d, acc), _ = jax.lax.scan(lambda c, k: substep(c, k, mx_quiet, False), (d, st["window"]),
+                                 jnp.arange(self.substeps - 1))
+      (d, acc), _ = substep((d, acc), self.substeps - 1)
     c = self.contacts(d)
     finger_touch = jnp.stack([c.active[1] | c.active[2], c.active[3] | c.active[4], c.active[5] | c.active[6]])
     touched = st["touched"] | (in_close & finger_touch)
@@ -458,8 +484,20 @@ class GraspEnv:
     n_free = TICKS_PER_STEP - int(round(ecfg.reward.window_fraction * TICKS_PER_STEP))
     n_obs = max(1, int(round(OBS_WINDOW / self.cfg.sim.timestep)))
     carry["window"] = sensing.empty_window()
-    carry, samples = jax.lax.scan(lambda c, i: self._tick(mx, c, i, params, n_obs), carry,
-                                  jnp.arange(TICKS_PER_STEP))
+    # Ticks [0, quiet_ticks) read their sensors at their last substep only; the later ones (the observation window)
+    # at every substep. With sensor_substeps "all" every tick reads every substep.
+    quiet_ticks = 0
+    mx_quiet = None
+    if self.sensor_substeps == "read" and self.substeps > 1:
+      quiet_ticks = (TICKS_PER_STEP * self.substeps - n_obs) // self.substeps
+      mx_quiet = without_sensors(mx)
+    parts = []
+    for lo, hi, quiet in ((0, quiet_ticks, mx_quiet), (quiet_ticks, TICKS_PER_STEP, None)):
+      if hi > lo:
+        carry, part = jax.lax.scan(lambda c, i, q=quiet: self._tick(mx, q, c, i, params, n_obs), carry,
+                                   jnp.arange(lo, hi))
+        parts.append(part)
+    samples = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *parts) if len(parts) > 1 else parts[0]
     # Reward samples: the ticks of the period's last window_fraction only.
     sample_terms = self.reward_samples(jax.tree_util.tree_map(lambda x: x[n_free:], samples), state.case, params)
     d = carry["data"]

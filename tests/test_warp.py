@@ -17,9 +17,11 @@ import pytest
 from mujoco import mjx
 
 from mjx_grasp import _mjx_compat, scripted
+from mjx_grasp import env as env_lib
 from mjx_grasp import config as config_lib
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import SimConfig
+from mjx_grasp.types import Stage
 
 sys.path.insert(0, os.path.dirname(__file__))
 import physics_checks  # noqa: E402
@@ -79,6 +81,64 @@ def test_warp_graph_mode_reaches_the_model_and_bad_values_are_refused():
   # "auto" leaves the choice to MJX: JAX capture on the CPU, Warp's own graphs on a GPU.
   auto = model_lib.build(WARP, worlds=2).mjx_model.opt._impl.graph_mode
   assert auto == (warp_types.GraphMode.WARP if jax.default_backend() == "gpu" else warp_types.GraphMode.JAX)
+
+
+def test_sensor_substeps_resolve_per_implementation_and_bad_values_are_refused():
+  with pytest.raises(ValueError, match="sim.sensor_substeps must be one of"):
+    config_lib.apply_overrides(config_lib.default_config(), ["sim.sensor_substeps=some"])
+  for impl, mode, want in [("warp", "auto", "read"), ("jax", "auto", "all"), ("warp", "all", "all"),
+                           ("jax", "read", "read")]:
+    cfg = config_lib.apply_overrides(config_lib.default_config(), [f"sim.impl={impl}", f"sim.sensor_substeps={mode}"])
+    assert env_lib.GraspEnv.create(cfg, object_type="box", worlds=2).sensor_substeps == want, (impl, mode)
+
+
+def test_sensors_only_where_read_give_the_same_episode():
+  """``sim.sensor_substeps = "read"`` (Warp's default) runs every substep that the env does not read with MuJoCo's
+  sensor stage disabled. Through the approach, closing, settling and into the refinement, the episode equals the one
+  with sensors at every substep: motion, sensor readings, observations and stages bit for bit; rewards to float32
+  rounding (the reward samples reach the metrics through a differently compiled program)."""
+  cases = jax.tree_util.tree_map(lambda *x: jnp.stack(x), model_lib.case_from_object(*BOX),
+                                 model_lib.case_from_object(*CYL))
+  runs = {}
+  for mode in ("all", "read"):
+    cfg = config_lib.apply_overrides(config_lib.default_config(),
+                                     ["sim.impl=warp", f"sim.sensor_substeps={mode}", "sim.timestep=1/240"])
+    env = env_lib.GraspEnv.create(cfg, worlds=2)
+    params = env.default_params()
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, None, None)))
+    state = jax.jit(jax.vmap(env.reset, in_axes=(0, 0, None)))(jax.random.split(jax.random.PRNGKey(0), 2), cases,
+                                                               params)
+    history = [state]
+    for _ in range(9):
+      history.append(step(history[-1], jnp.zeros(9), params))
+    runs[mode] = (env, history)
+  (_, full), (env, read) = runs["all"], runs["read"]
+  stages_seen = {int(s) for h in full for s in np.asarray(h.stage)}
+  assert {Stage.APPROACH, Stage.CLOSE, Stage.SETTLE, Stage.REFINE} <= stages_seen
+  assert float(np.abs(np.asarray(full[-1].reward)).max()) > 0  # refining: rewards to compare
+  for a, b in zip(full, read):
+    for name in ("data.qpos", "data.qvel", "data.sensordata", "obs", "stage", "phase_tick", "acting", "motor"):
+      x, y = a, b
+      for part in name.split("."):
+        x, y = getattr(x, part), getattr(y, part)
+      np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=name)
+    np.testing.assert_allclose(np.asarray(a.reward_terms), np.asarray(b.reward_terms), rtol=1e-6, atol=1e-6)
+
+  # The flag does act: from a state in contact, a step of the quiet model computes no sensor (MuJoCo Warp zeroes
+  # sensordata, MuJoCo C would leave it as it was), while a full step computes them (so the equality above is not
+  # that of two identical programs).
+  state = read[-1]
+
+  def one_step(s, quiet):
+    mx = model_lib.apply_case(env.scene, s.case)
+    return mjx.step(env_lib.without_sensors(mx) if quiet else mx, s.data).sensordata
+
+  quiet = jax.jit(jax.vmap(lambda s: one_step(s, True)))(state)
+  loud = jax.jit(jax.vmap(lambda s: one_step(s, False)))(state)
+  quiet, loud, before = np.asarray(quiet), np.asarray(loud), np.asarray(state.data.sensordata)
+  assert ((quiet == 0) | (quiet == before)).all()
+  assert np.count_nonzero(loud) > 2 * 7  # the pads' contact readings at least
+  assert not np.array_equal(quiet, loud)
 
 
 def test_auto_picks_the_faster_measured_implementation(monkeypatch):
