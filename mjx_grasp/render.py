@@ -439,8 +439,8 @@ def _traced_env_class():
 
     recorder: Any = dataclasses.field(default=None, compare=False, hash=False)
 
-    def _tick(self, mx, carry, tick_index, params, n_obs):
-      out, ys = super()._tick(mx, carry, tick_index, params, n_obs)
+    def _tick(self, mx, mx_quiet, carry, tick_index, params, n_obs):
+      out, ys = super()._tick(mx, mx_quiet, carry, tick_index, params, n_obs)
       d = out["data"]
       c = self.contacts(d)
       q = self.quality(c, self.object_center(d), out["case"])
