@@ -56,3 +56,20 @@ def test_graph_mode_benchmark_records_a_failing_mode_and_goes_on(tmp_path, monke
   rows = json.loads((tmp_path / "warp_graph.json").read_text())["rows"]
   assert [(r["mode"], "error" in r) for r in rows] == [("auto", False), ("jax", True), ("auto", False)]
   assert "operation not supported" in rows[1]["error"] and rows[2]["s_per_call"] > 0
+
+
+def test_sensor_substeps_benchmark_times_both_modes_on_the_same_states(tmp_path):
+  """A tiny run of the benchmark under MuJoCo Warp (on the CPU): both modes timed, alternating, with the ratio."""
+  import pytest
+
+  pytest.importorskip("warp")
+  from benchmarks import sensor_substeps
+
+  assert sensor_substeps.main(["--out", str(tmp_path), "--batch", "2", "--warm-periods", "1", "--rounds", "2",
+                               "--set", "sim.timestep=1/240"]) == 0
+  got = json.loads((tmp_path / "sensor_substeps.json").read_text())
+  assert [r["sensor_substeps"] for r in got["rows"]] == ["all", "read"]
+  assert all(len(r["calls_s"]) == 2 and r["s_per_period"] == min(r["calls_s"]) > 0 for r in got["rows"])
+  all_s, read_s = (r["s_per_period"] for r in got["rows"])
+  assert got["read_time_vs_all"] == pytest.approx(read_s / all_s)
+  assert 0.0 <= got["acting_share"] <= 1.0 and got["batch"] == 2 and got["impl"] == "warp"
