@@ -7,8 +7,9 @@
    of each group minus its steady-state time), training chunks, evaluation, analysis and I/O (the rest).
 2. The floor: ``mjx.step`` alone (``benchmarks.physics.physics_fn``) on grasp states at the sweep's total batch
    (models x envs per model of the largest group) and timestep. The sweep's effective physics rate is its steady
-   training env periods/s (every env of every model advances one policy period per iteration, acting or in a reset
-   phase) x physics steps per period; ``physics_fraction`` = effective / floor. ``policy_physics_fraction`` counts
+   training env periods/s (every env of every model a chunk steps advances one policy period per iteration, acting
+   or in a reset phase; a chunk of the tail program steps its models only) x physics steps per period;
+   ``physics_fraction`` = effective / floor. ``policy_physics_fraction`` counts
    policy steps only (``physics_fraction`` x ``acting_fraction``, the share of env periods that are policy steps).
 3. The env step alone on the same batch (``GraspEnv.step`` vmapped, no learning): training time minus the env-step
    time of its iterations estimates the learner's share (a derived split, labelled so).
@@ -77,8 +78,8 @@ def run_sweep_timed(out: Path, sweep_args: list[str], envs_per_model: int) -> di
     last_iteration[prog.group] = prog.iteration
     chunks.append({"group": prog.group, "chunk": prog.chunk, "seconds": prog.chunk_seconds,
                    "env_steps": prog.chunk_env_steps, "grad_steps": prog.chunk_grad_steps,
-                   "iterations": iters, "env_periods": iters * prog.num_models * envs_per_model,
-                   "compiled": bool(prog.compiled), "models": prog.num_models})
+                   "iterations": iters, "env_periods": iters * prog.models_stepped * envs_per_model,
+                   "compiled": bool(prog.compiled), "models": prog.num_models, "models_stepped": prog.models_stepped})
 
   t0 = time.perf_counter()
   sweep.run_sweep(spec, out / "run", force=True, say=say, on_chunk=on_chunk, devices=args.devices,

@@ -52,6 +52,23 @@ def map_batched(fn, *trees):
   return jax.tree_util.tree_map(on_node, *trees, is_leaf=lambda x: isinstance(x, mjx.Data))
 
 
+def with_shared(tree, source: mjx.Data):
+  """``tree`` with the shared fields of every MuJoCo Warp data in it (the contact buffer, its counters) taken from
+  the Warp data ``source``; everything else unchanged."""
+  from mujoco.mjx._src.types import tree_path_to_attr_str
+
+  shared = _shared_fields()
+  fields = {tree_path_to_attr_str(path): x for path, x in jax.tree_util.tree_leaves_with_path(source)
+            if tree_path_to_attr_str(path) in shared}
+
+  def on_node(node):
+    if not _is_warp(node):
+      return node
+    return jax.tree_util.tree_map_with_path(lambda path, x: fields.get(tree_path_to_attr_str(path), x), node)
+
+  return jax.tree_util.tree_map(on_node, tree, is_leaf=lambda x: isinstance(x, mjx.Data))
+
+
 def where(mask: jax.Array, a, b):
   """Per-env select of two trees (leaves with a leading env axis matching ``mask``, or ``mask`` a scalar inside a
   vmap): True takes ``a``. Shared MuJoCo Warp fields come from ``b``."""

@@ -152,6 +152,12 @@ class SACConfig:
   # those due (about the share of env periods that are policy steps, 0.67 to 0.73 in the paper's protocol) keep it.
   # When more are due, every model computes one, as at 1.0. Results do not depend on it (beyond float rounding).
   learn_capacity: float = 0.8
+  # Share of a group's models in the smaller chunk program that trains its last unfinished models (sweep.train_group):
+  # once at most ceil(tail_share * M) models have budget left at a chunk boundary, those (with finished ones up to
+  # that size) train alone, and the finished models' envs stop stepping along. 0 turns it off; it is used for
+  # groups of at least 2 / tail_share models on one device with one scene (env.object_sampling = "episode").
+  # Results do not depend on it (beyond float rounding).
+  tail_share: float = 0.125
   # Iterations per jitted run_chunk call of a sweep (0: the whole run in one call, no intermediate checkpoint); the
   # sweep writes episodes after each chunk and a checkpoint after a chunk once its --checkpoint-every time is up.
   checkpoint_every_iters: int = 100

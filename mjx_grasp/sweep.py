@@ -506,6 +506,8 @@ class Programs:
   typed: tuple[tuple[Any, Any], ...] | None = None
   #: The physics implementation of the training envs and of the test envs (``sim.impl`` resolved per scene).
   impls: str = "jax"
+  #: The GraspEnv the models train on (``env`` is the test env; under MuJoCo Warp they differ in their buffer sizes).
+  train_env: Any = None
 
 
 _PROGRAMS: dict[tuple[Any, ...], Programs] = {}
@@ -557,7 +559,7 @@ def programs(cfg: Config, mesh: Any = None, num_models: int | None = None, num_c
     _PROGRAMS[key] = Programs(
         env=test_env, fns=fns, batched=train.make_batched(fns, mesh), eval_fns=batched_eval(test_env),
         typed=None if test_typed is None else tuple((e, batched_eval(e)) for e in test_typed),
-        impls=" + ".join(used))
+        impls=" + ".join(used), train_env=env)
   return _PROGRAMS[key]
 
 
@@ -711,6 +713,8 @@ class ChunkProgress:
     models_finished: models that spent their budget.
     num_models: models in the group.
     checkpointed: a checkpoint of the group after this chunk was written (and is complete).
+    models_stepped: models whose envs the chunk stepped: ``num_models``, or the tail program's size
+      (:class:`TailProgram`) when it ran the chunk.
   """
 
   group: str
@@ -732,6 +736,11 @@ class ChunkProgress:
   models_finished: int
   num_models: int
   checkpointed: bool = True
+  models_stepped: int = 0
+
+  def __post_init__(self):
+    if not self.models_stepped:
+      self.models_stepped = self.num_models
 
   def line(self) -> str:
     """One progress line."""
@@ -739,6 +748,8 @@ class ChunkProgress:
     grad_rate = self.chunk_grad_steps / max(self.chunk_seconds, 1e-9)
     pct = 100.0 * self.env_steps / max(self.budget, 1)
     note = " (first chunk of this process: includes any compilation)" if self.compiled else ""
+    if self.models_stepped != self.num_models:
+      note += f" (tail program of {self.models_stepped} models)"
     return (f"[{self.group_index}/{self.num_groups} {self.group}] chunk {self.chunk} (cap {self.max_chunks}), "
             f"iter {self.iteration}: env steps {self.env_steps:,}/{self.budget:,} ({pct:.0f}%), "
             f"{env_rate:,.0f} env steps/s, {grad_rate:,.0f} grad steps/s{note}, "
@@ -795,10 +806,91 @@ def _episode_table(rows: list[dict], group: Group, offsets: np.ndarray) -> list[
   return out
 
 
+class TailProgram:
+  """The chunk program of a group's last unfinished models (``sac.tail_share``, ``train.tail_size``).
+
+  Near the end of a group's training most models have spent their budget, yet their envs still step with the few
+  that have not. Once at most ``size`` models are unfinished at a chunk boundary, the group's next chunks run those
+  models (with finished ones up to ``size``, which neither count, store, learn nor log) in this program of
+  ``size`` models: gathered from the group's state, stepped, and scattered back. It is compiled in a thread from the
+  moment it is made; the first chunk that can use it waits for that compile (so which program runs a chunk depends
+  on the models' progress alone, never on timing).
+
+  Args:
+    progs: the group's programs built for ``size`` models (their own MuJoCo Warp buffers).
+    size: models per call.
+    chunk_iters: iterations per chunk.
+    ts_like, params_like: the group's TrainState and EnvParams, or ``jax.ShapeDtypeStruct`` trees of them.
+  """
+
+  def __init__(self, progs: Programs, size: int, chunk_iters: int, ts_like, params_like):
+    import jax
+
+    from mjx_grasp import train
+
+    self.size, self.progs, self.chunk_iters, self.chunks = size, progs, chunk_iters, 0
+    self._shared = progs.train_env.scene.warp_data  # None under MJX-JAX
+    self._take = jax.jit(train.take_models)
+    self._put = jax.jit(train.put_models, donate_argnums=0)
+    index = np.zeros(size, np.int32)
+    ts_s = jax.eval_shape(train.take_models, ts_like, index, self._shared)
+    params_s = jax.eval_shape(train.take_models, params_like, index)
+    self._compiled, self.error = None, None
+
+    def compile_() -> None:
+      self._compiled = progs.batched.run_chunk.lower(ts_s, chunk_iters, params_s).compile()
+
+    self._thread = _start_thread(compile_)
+
+  def wait(self) -> bool:
+    """Wait for the compile; False (with ``error`` set) if it failed."""
+    if self._thread is not None:
+      try:
+        self._thread.join()
+      except Exception as e:  # noqa: BLE001 -- the group then trains to its end in its own program
+        self.error = f"{type(e).__name__}: {e}"
+      self._thread = None
+    return self._compiled is not None
+
+  def index(self, done: np.ndarray) -> np.ndarray | None:
+    """The models of the next tail chunk (the unfinished ones, then finished ones up to ``size``), or None when more
+    than ``size`` (or none) are unfinished or the program failed to compile."""
+    left = np.flatnonzero(~done)
+    if not 0 < len(left) <= self.size or not self.wait():
+      return None
+    return np.concatenate([left, np.flatnonzero(done)[:self.size - len(left)]]).astype(np.int32)
+
+  def run(self, ts, params, index: np.ndarray):
+    """One chunk of the models ``index`` of the group's state ``ts`` (donated): ``(new ts, the chunk's log of the
+    ``size`` models in ``index`` order)``."""
+    sub = self._take(ts, index, self._shared)
+    sub, log = self._compiled(sub, self._take(params, index, None))
+    self.chunks += 1
+    return self._put(ts, index, sub), log
+
+
+def tail_program(group: Group, progs: Programs, devices: Devices, ts_like, params_like) -> TailProgram | None:
+  """The group's :class:`TailProgram` (its compile started), or None where none serves: ``sac.tail_share`` off or
+  the group too small for it, several devices or processes, one scene per object type, or a tail whose physics would
+  resolve to another implementation than the group's (``sim.impl = "auto"``)."""
+  import jax
+
+  from mjx_grasp import train
+
+  size = train.tail_size(group.cfg.sac, group.num_models)
+  if (not size or size >= group.num_models or devices.mesh is not None or jax.process_count() > 1
+      or progs.typed is not None):
+    return None
+  tail = programs(group.cfg, None, num_models=size, num_cases=1)
+  if tail.train_env.scene.impl != progs.train_env.scene.impl:
+    return None
+  return TailProgram(tail, size, chunk_plan(group.cfg.sac)[0], ts_like, params_like)
+
+
 def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, group_index: int, num_groups: int,
                 say: Callable[[str], None], on_chunk: Callable[[ChunkProgress], None] | None = None,
                 devices: Devices | None = None, write: bool = True, checkpoint_every_s: float = 0.0,
-                background_final: bool = False):
+                background_final: bool = False, tail: bool = True):
   """Train (or continue training) every model of a group; write episodes after each chunk, and checkpoints.
 
   Args:
@@ -821,13 +913,16 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       so that the evaluation runs meanwhile; ``info["finish"]()`` then waits for that write, re-raises its error
       and calls ``on_chunk`` for the last chunk (``finish(notify=False)``: waits only). It must be called before
       anything that depends on the checkpoint (the group's test results). Ignored with several processes.
+    tail: train the group's last unfinished models in a smaller program (:func:`tail_program`, made and compiled
+      once the process's first chunk has run) where one serves.
 
   Returns:
     ``(train_state, chunks, info)``: the final model-batched TrainState (on the devices, padded to
     ``devices.padded(M)`` models), the number of chunks of the whole run and a dict with ``iterations``,
     ``env_steps``, ``grad_steps``, ``episodes``, ``unfinished_models`` (models that hit the iteration cap),
     ``train_seconds`` and ``env_steps_per_s`` (of this process's chunks, compile excluded where possible), all of
-    the group's M models only.
+    the group's M models only, and ``tail_models`` and ``tail_chunks`` (the tail program's size, 0 without one,
+    and the chunks it ran).
   """
   import jax
 
@@ -874,18 +969,36 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
   def group_done() -> bool:
     return bool(np.all(counts["env_steps"] >= model_budget)) or chunk >= max_chunks
 
+  tail_prog: TailProgram | None = None
+
   def dispatch(ts):
-    """The next chunk (started; it donates ``ts``) and its start time, or None once the group is done."""
+    """The next chunk (started; it donates ``ts``), its start time and the models it ran (None: all, in the group's
+    program), or None once the group is done."""
+    nonlocal tail_prog
     if group_done():
       return None
+    index = None if tail_prog is None else tail_prog.index(counts["env_steps"] >= model_budget)
+    if tail_prog is not None and tail_prog.error is not None:
+      say(f"[{group_index}/{num_groups} {group.name}] note: the tail program failed to compile ({tail_prog.error}); "
+          "the group trains to its end in its own program")
+      tail_prog = None
     t0 = time.time()
-    return (*progs.batched.run_chunk(ts, chunk_iters, params_d), t0)
+    if index is None:
+      return (*progs.batched.run_chunk(ts, chunk_iters, params_d), t0, None)
+    if tail_prog.chunks == 0:
+      say(f"[{group_index}/{num_groups} {group.name}] the last {int(np.sum(counts['env_steps'] < model_budget))} "
+          f"unfinished model(s) train on in the tail program of {tail_prog.size} models")
+    return (*tail_prog.run(ts, params_d, index), t0, index)
 
-  def host_work(chunk: int, log, offsets: np.ndarray, snap: list, meta: dict | None) -> None:
-    """Chunk ``chunk``'s episode table and, with ``meta``, its checkpoint of ``snap[0]`` (a device copy of the
-    state, or its host copy); ``snap`` is emptied once the state is on the host, freeing the device copy."""
-    rows = _episode_table(train.episode_rows(log, group.model_seeds, group.model_configs, EPISODE_TERMS), group,
-                          offsets)
+  def host_work(chunk: int, log, offsets: np.ndarray, snap: list, meta: dict | None,
+                models: np.ndarray | None = None) -> None:
+    """Chunk ``chunk``'s episode table (of the group's ``models``, in the log's order; None: all) and, with
+    ``meta``, its checkpoint of ``snap[0]`` (a device copy of the state, or its host copy); ``snap`` is emptied
+    once the state is on the host, freeing the device copy."""
+    seeds, configs = group.model_seeds, group.model_configs
+    if models is not None:
+      seeds, configs = [seeds[i] for i in models], [configs[i] for i in models]
+    rows = _episode_table(train.episode_rows(log, seeds, configs, EPISODE_TERMS), group, offsets)
     if write:
       results_lib.write_csv(run.episodes_path(group.name, chunk), rows, TRAIN_COLUMNS)
     if write and meta is not None:
@@ -905,7 +1018,7 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     while pending is not None:
       offsets = counts["episodes"].copy()
       steps0, grads0 = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
-      ts, log, t0 = pending
+      ts, log, t0, models = pending
       jax.block_until_ready(ts)
       dt = time.time() - t0
       chunk += 1
@@ -927,12 +1040,19 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
           snap = dev.host(ts, m)  # collective: every process takes part, process 0 writes it
         elif write:
           snap = _device_copy(ts)
-      log = dev.host(log, m)
+      log = dev.host(log, m) if models is None else train.gather_models(log)
       meta = _checkpoint_meta(group, chunk, bool(np.all(done_models)), dev.count) if save else None
-      work = _start_thread(lambda c=chunk, lg=log, o=offsets, h=[snap], mt=None if deferred else meta:
-                           host_work(c, lg, o, h, mt))
+      work = _start_thread(lambda c=chunk, lg=log, o=offsets, h=[snap], mt=None if deferred else meta, ms=models:
+                           host_work(c, lg, o, h, mt, ms))
       del snap, log
+      # The tail program is made (and starts compiling) once this process's first chunk ran: the group's own
+      # program has compiled by then, and the tail is needed only near the group's end.
+      made_tail = first and tail and not group_done()
+      if made_tail:
+        like = jax.eval_shape(lambda t: t, ts)
       pending = dispatch(ts)
+      if made_tail:
+        tail_prog = tail_program(group, progs, dev, like, params_d)
       if deferred and write:
         final_write = _start_thread(
             lambda ts=ts, chunk=chunk, meta=meta: _write_checkpoint(run, group, chunk, dev.host(ts, m), meta))
@@ -949,7 +1069,8 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
           iteration=int(np.max(counts["iteration"])), env_steps=env_steps, budget=budget, grad_steps=grad_steps,
           episodes=int(np.sum(counts["episodes"])), chunk_env_steps=d_steps, chunk_grad_steps=grad_steps - grads0,
           chunk_seconds=dt, elapsed=time.time() - t_start, eta=(budget - env_steps) / max(rate, 1e-9),
-          compiled=first, models_finished=int(np.sum(done_models)), num_models=m, checkpointed=save)
+          compiled=first, models_finished=int(np.sum(done_models)), num_models=m, checkpointed=save,
+          models_stepped=m if models is None else len(models))
       say(prog.line())
       first = False
       if deferred:
@@ -961,6 +1082,9 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       with contextlib.suppress(Exception):
         work.join()
     raise
+  tail_chunks = 0 if tail_prog is None else tail_prog.chunks
+  if tail_prog is not None:
+    tail_prog.wait()  # a compile still running (a group that ended before its tail) finishes before the tests run
   done_models = counts["env_steps"] >= model_budget
   unfinished = [f"{c}/seed{s}" for c, s, d in zip(group.model_configs, group.model_seeds, done_models) if not d]
   if unfinished:
@@ -972,7 +1096,8 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
           "episodes": int(np.sum(counts["episodes"])), "unfinished_models": unfinished,
           "train_seconds_this_process": time.time() - t_start,
           "env_steps_per_s": steady_steps / steady_time if steady_time > 0 else None,
-          "devices": dev.count, "models_on_devices": dev.padded(m)}
+          "devices": dev.count, "models_on_devices": dev.padded(m),
+          "tail_models": 0 if tail_prog is None else tail_prog.size, "tail_chunks": tail_chunks}
   if background:
     def finish(notify: bool = True) -> None:
       """Wait for the last checkpoint (re-raising its error), then report the last chunk to ``on_chunk``."""

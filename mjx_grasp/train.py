@@ -229,6 +229,15 @@ def learn_capacities(sac_cfg: SACConfig, num_models: int) -> tuple[int, ...]:
   return (small, k) if k >= 2 * SMALL_TIER_DIVISOR else (k,)
 
 
+def tail_size(sac_cfg: SACConfig, num_models: int) -> int:
+  """Models of a group's tail program (``SACConfig.tail_share``): ``ceil(tail_share * M)``, or 0 (no tail program)
+  when the share is 0 or the group has fewer than ``2 / tail_share`` models (a tail of fewer than 2 models)."""
+  share = sac_cfg.tail_share
+  if share <= 0.0 or share * num_models < 2.0 - 1e-9:
+    return 0
+  return min(num_models, math.ceil(share * num_models - 1e-9))
+
+
 def _validate(sac_cfg: SACConfig) -> None:
   """Raise ValueError naming the first SACConfig field outside its allowed range."""
   rules = (
@@ -237,6 +246,7 @@ def _validate(sac_cfg: SACConfig) -> None:
       ("grad_steps_per_iter", sac_cfg.grad_steps_per_iter >= 0, ">= 0"),
       ("learning_starts", sac_cfg.learning_starts >= 0, ">= 0"),
       ("learn_capacity", 0.0 < sac_cfg.learn_capacity <= 1.0, "in (0, 1]"),
+      ("tail_share", 0.0 <= sac_cfg.tail_share < 1.0, "in [0, 1) (0: no tail program)"),
       ("total_env_steps", sac_cfg.total_env_steps >= 1, ">= 1"),
       ("replay_size", sac_cfg.replay_size >= sac_cfg.num_envs, f">= num_envs ({sac_cfg.num_envs})"),
       ("hidden_layers", len(sac_cfg.hidden_layers) >= 1 and all(h >= 1 for h in sac_cfg.hidden_layers),
@@ -725,6 +735,22 @@ def pad_models(tree: PyTree, size: int) -> PyTree:
 
   # MuJoCo Warp's shared buffers have no model axis: they stay as they are.
   return _mjx_compat.map_batched(pad, tree)
+
+
+def take_models(tree: PyTree, index: jax.Array, shared: Any = None) -> PyTree:
+  """Models ``index`` (an int array) of a model-batched tree, gathered along the model axis.
+
+  MuJoCo Warp's shared buffers (one contact buffer for every world of a call, no model axis) stay ``tree``'s when
+  ``shared`` is None; otherwise every Warp data of the result takes them from ``shared``, Warp data whose buffers
+  are sized for the ``len(index)`` models' worlds (the template of the scene that will step them)."""
+  sub = _mjx_compat.map_batched(lambda x: x[index], tree)
+  return sub if shared is None else _mjx_compat.with_shared(sub, shared)
+
+
+def put_models(tree: PyTree, index: jax.Array, sub: PyTree) -> PyTree:
+  """``tree`` with its models ``index`` replaced by the models of ``sub`` (a scatter along the model axis; the
+  inverse of ``take_models``). Warp's shared buffers stay ``tree``'s."""
+  return _mjx_compat.map_batched(lambda s, x: jnp.asarray(x).at[index].set(s), sub, tree)
 
 
 def _place(x: np.ndarray, sharding: jax.sharding.Sharding) -> jax.Array:

@@ -175,6 +175,45 @@ def test_resume_reproduces(full_run, resumed_run):
     assert (out / name).read_text() == (full_run / name).read_text(), name
 
 
+def test_tail_program_trains_the_last_models_as_the_group_program_does(full_run, tmp_path):
+  """With ``sac.tail_share`` = 0.34 the group's last 3 or fewer unfinished models (of 6) train in a 3-model program,
+  with finished models as padding: the same episodes and test results as the run without one (tail_share 0)."""
+  out = tmp_path / "tail"
+  assert sweep.main([*ARGS, "--set", "sac.tail_share=0.34", "--checkpoint-every", "1e9", "--out", str(out)]) == 0
+  done = json.loads((out / "DONE").read_text())["groups"][GROUP]
+  base = json.loads((full_run / "DONE").read_text())["groups"][GROUP]
+  assert base["tail_models"] == 0 and base["tail_chunks"] == 0  # the default share is too small for 6 models
+  assert done["tail_models"] == 3 and 0 < done["tail_chunks"] < done["chunks"]
+  assert done["chunks"] == base["chunks"] and done["iterations"] == base["iterations"]
+  for name in ("test_results.csv", "train_episodes.csv"):
+    assert (out / name).read_text() == (full_run / name).read_text(), name
+
+
+def test_tail_gather_and_scatter_keep_every_model():
+  """train.take_models / put_models: a gather of some models and the scatter back leave the others untouched."""
+  import numpy as np
+
+  from mjx_grasp import train
+
+  tree = {"a": np.arange(12.0).reshape(6, 2), "b": np.arange(6)}
+  index = np.array([4, 1, 5], np.int32)
+  sub = train.take_models(tree, index)
+  assert np.array_equal(sub["a"], tree["a"][index]) and np.array_equal(sub["b"], [4, 1, 5])
+  back = {k: np.asarray(v) for k, v in train.put_models(tree, index, {"a": -sub["a"], "b": -sub["b"]}).items()}
+  assert np.array_equal(back["b"], [0, -1, 2, 3, -4, -5])
+  assert np.array_equal(back["a"][[0, 2, 3]], tree["a"][[0, 2, 3]]) and np.array_equal(back["a"][4], [-8.0, -9.0])
+
+
+def test_tail_size_follows_the_share():
+  from mjx_grasp import train
+  from mjx_grasp.config import SACConfig
+
+  assert train.tail_size(SACConfig(), 280) == 35 and train.tail_size(SACConfig(), 16) == 2
+  assert train.tail_size(SACConfig(), 15) == 0 and train.tail_size(SACConfig(tail_share=0.0), 280) == 0
+  with pytest.raises(ValueError, match=r"sac.tail_share must be in \[0, 1\)"):
+    train._validate(SACConfig(tail_share=1.0))
+
+
 def test_refuses_finished_run(full_run, capsys):
   assert sweep.main([*ARGS, "--out", str(full_run)]) == 2
   assert "finished run" in capsys.readouterr().err

@@ -188,6 +188,24 @@ def test_per_env_select_and_slice_leave_the_shared_warp_buffers_alone():
   np.testing.assert_array_equal(np.asarray(inner.qpos), np.asarray(out.qpos))
 
 
+def test_models_taken_for_a_smaller_call_get_its_shared_buffers_and_go_back_whole():
+  """train.take_models / put_models on Warp data (the tail program's gather and scatter): the gathered worlds take
+  the shared contact buffer of a scene sized for them; the scatter leaves the full call's buffer in place."""
+  from mjx_grasp import train
+
+  scene, d = _batched_data(4)
+  small = model_lib.build(WARP, worlds=2)
+  index = jnp.array([3, 1], jnp.int32)
+  sub = train.take_models({"data": d}, index, small.warp_data)["data"]
+  np.testing.assert_array_equal(np.asarray(sub.qpos), np.asarray(d.qpos[index]))
+  assert sub._impl.contact__pos.shape == (2 * WARP.warp_contacts_per_world, 3)
+  back = train.put_models({"data": d}, index, {"data": sub.replace(qpos=-sub.qpos)})["data"]
+  assert back._impl.contact__pos.shape == (4 * WARP.warp_contacts_per_world, 3)
+  want = np.asarray(d.qpos).copy()
+  want[[3, 1]] *= -1
+  np.testing.assert_array_equal(np.asarray(back.qpos), want)
+
+
 def test_warp_matches_mujoco_c_closing_trajectory():
   """MuJoCo C is the oracle: same model (the Warp scene), same controls, 0.5 s of closing on a box."""
   object_type, size, mass = BOX
