@@ -53,20 +53,39 @@ def map_batched(fn, *trees):
 
 
 def with_shared(tree, source: mjx.Data):
-  """``tree`` with the shared fields of every MuJoCo Warp data in it (the contact buffer, its counters) taken from
-  the Warp data ``source``; everything else unchanged."""
+  """``tree`` with every MuJoCo Warp data in it made like the Warp data ``source`` where the worlds share: its shared
+  arrays (the contact buffer, its counters) and its sizes (``naconmax``, ``nworld``, ...) come from ``source``, its
+  per-world arrays stay the node's. For data of other worlds than ``source`` was made for (the models of a smaller
+  call); everything that is not Warp data is unchanged."""
   from mujoco.mjx._src.types import tree_path_to_attr_str
 
   shared = _shared_fields()
-  fields = {tree_path_to_attr_str(path): x for path, x in jax.tree_util.tree_leaves_with_path(source)
-            if tree_path_to_attr_str(path) in shared}
+  src, src_def = jax.tree_util.tree_flatten_with_path(source)
+  src_names = [tree_path_to_attr_str(path) for path, _ in src]
 
   def on_node(node):
     if not _is_warp(node):
       return node
-    return jax.tree_util.tree_map_with_path(lambda path, x: fields.get(tree_path_to_attr_str(path), x), node)
+    leaves = jax.tree_util.tree_leaves_with_path(node)
+    if [tree_path_to_attr_str(path) for path, _ in leaves] != src_names:
+      raise ValueError("with_shared: the Warp data and the source have different fields")
+    return src_def.unflatten([s if name in shared else x for name, (_, x), (_, s) in zip(src_names, leaves, src)])
 
   return jax.tree_util.tree_map(on_node, tree, is_leaf=lambda x: isinstance(x, mjx.Data))
+
+
+def shared_mask(tree) -> list[bool]:
+  """For each leaf of ``tree`` (flatten order): whether it is an array that the worlds of a MuJoCo Warp data share."""
+  from mujoco.mjx._src.types import tree_path_to_attr_str
+
+  shared = _shared_fields()
+  out: list[bool] = []
+  for node in jax.tree_util.tree_leaves(tree, is_leaf=lambda x: isinstance(x, mjx.Data)):
+    if _is_warp(node):
+      out += [tree_path_to_attr_str(path) in shared for path, _ in jax.tree_util.tree_leaves_with_path(node)]
+    else:
+      out += [False] * len(jax.tree_util.tree_leaves(node))
+  return out
 
 
 def where(mask: jax.Array, a, b):

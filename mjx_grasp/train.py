@@ -749,8 +749,13 @@ def take_models(tree: PyTree, index: jax.Array, shared: Any = None) -> PyTree:
 
 def put_models(tree: PyTree, index: jax.Array, sub: PyTree) -> PyTree:
   """``tree`` with its models ``index`` replaced by the models of ``sub`` (a scatter along the model axis; the
-  inverse of ``take_models``). Warp's shared buffers stay ``tree``'s."""
-  return _mjx_compat.map_batched(lambda s, x: jnp.asarray(x).at[index].set(s), sub, tree)
+  inverse of ``take_models``). Warp's shared buffers and sizes stay ``tree``'s."""
+  leaves, treedef = jax.tree_util.tree_flatten(tree)
+  sub_leaves, mask = jax.tree_util.tree_leaves(sub), _mjx_compat.shared_mask(tree)
+  if not len(leaves) == len(sub_leaves) == len(mask):
+    raise ValueError(f"put_models: the trees differ ({len(leaves)} and {len(sub_leaves)} leaves)")
+  return treedef.unflatten([x if shared else jnp.asarray(x).at[index].set(s)
+                            for x, s, shared in zip(leaves, sub_leaves, mask)])
 
 
 def _place(x: np.ndarray, sharding: jax.sharding.Sharding) -> jax.Array:

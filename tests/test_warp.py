@@ -199,11 +199,35 @@ def test_models_taken_for_a_smaller_call_get_its_shared_buffers_and_go_back_whol
   sub = train.take_models({"data": d}, index, small.warp_data)["data"]
   np.testing.assert_array_equal(np.asarray(sub.qpos), np.asarray(d.qpos[index]))
   assert sub._impl.contact__pos.shape == (2 * WARP.warp_contacts_per_world, 3)
+  assert sub._impl.naconmax == 2 * WARP.warp_contacts_per_world  # the sizes too, not the arrays alone
   back = train.put_models({"data": d}, index, {"data": sub.replace(qpos=-sub.qpos)})["data"]
   assert back._impl.contact__pos.shape == (4 * WARP.warp_contacts_per_world, 3)
+  assert back._impl.naconmax == 4 * WARP.warp_contacts_per_world
   want = np.asarray(d.qpos).copy()
   want[[3, 1]] *= -1
   np.testing.assert_array_equal(np.asarray(back.qpos), want)
+
+
+def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path, capsys):
+  """The test sweep (6 models) under MuJoCo Warp with a 3-model tail program (``sac.tail_share=0.34``): the tail
+  program (its own Warp buffers, the gathered worlds on them) compiles and runs the group's last chunks, and every
+  model spends its budget. (On this machine its episodes and test results matched the run without a tail program
+  up to float32 rounding in two episodes' reward-term means; tests/test_sweep.py checks the equality under
+  MJX-JAX.)"""
+  import json
+
+  from test_sweep import ARGS, GROUP
+
+  from mjx_grasp import sweep
+
+  out = tmp_path / "tail"
+  assert sweep.main([*ARGS, "--set", "sim.impl=warp", "--set", "sac.tail_share=0.34", "--checkpoint-every", "1e9",
+                     "--out", str(out)]) == 0
+  printed = capsys.readouterr().out
+  assert "failed to compile" not in printed and "(tail program of 3 models)" in printed
+  done = json.loads((out / "DONE").read_text())["groups"][GROUP]
+  assert done["tail_models"] == 3 and 0 < done["tail_chunks"] < done["chunks"]
+  assert done["unfinished_models"] == [] and done["env_steps"] == 6 * 8 and done["physics"] == "MuJoCo Warp"
 
 
 def test_warp_matches_mujoco_c_closing_trajectory():
