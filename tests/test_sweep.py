@@ -177,7 +177,8 @@ def test_resume_reproduces(full_run, resumed_run):
 
 def test_tail_program_trains_the_last_models_as_the_group_program_does(full_run, tmp_path):
   """With ``sac.tail_share`` = 0.34 the group's last 3 or fewer unfinished models (of 6) train in a 3-model program,
-  with finished models as padding: the same episodes and test results as the run without one (tail_share 0)."""
+  with finished models as padding: the same episodes and test results as the run without one (tail_share 0). (Here
+  the tail's one chunk ends no episode; tests/test_warp.py's tail sweep checks the rows of tail chunks.)"""
   out = tmp_path / "tail"
   assert sweep.main([*ARGS, "--set", "sac.tail_share=0.34", "--checkpoint-every", "1e9", "--out", str(out)]) == 0
   done = json.loads((out / "DONE").read_text())["groups"][GROUP]

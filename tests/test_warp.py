@@ -209,25 +209,44 @@ def test_models_taken_for_a_smaller_call_get_its_shared_buffers_and_go_back_whol
 
 
 def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path, capsys):
-  """The test sweep (6 models) under MuJoCo Warp with a 3-model tail program (``sac.tail_share=0.34``): the tail
-  program (its own Warp buffers, the gathered worlds on them) compiles and runs the group's last chunks, and every
-  model spends its budget. (On this machine its episodes and test results matched the run without a tail program
-  up to float32 rounding in two episodes' reward-term means; tests/test_sweep.py checks the equality under
-  MJX-JAX.)"""
+  """The test sweep (6 models) under MuJoCo Warp with a 3-model tail program (``sac.tail_share=0.34``) against the
+  same sweep without one: the tail program (its own Warp buffers, the gathered worlds on them) compiles and runs the
+  group's last chunks, whose episodes go to the right models, and the results are the same: test results exactly,
+  episodes exactly but for float32 rounding of the reward-term means (the reward's metrics compiled for 3 models
+  instead of 6). tests/test_sweep.py checks the same under MJX-JAX, where the tail's chunks end no episode."""
+  import csv
   import json
 
   from test_sweep import ARGS, GROUP
 
   from mjx_grasp import sweep
 
-  out = tmp_path / "tail"
-  assert sweep.main([*ARGS, "--set", "sim.impl=warp", "--set", "sac.tail_share=0.34", "--checkpoint-every", "1e9",
-                     "--out", str(out)]) == 0
-  printed = capsys.readouterr().out
+  runs = {}
+  for name, share in (("tail", "0.34"), ("base", "0")):
+    out = tmp_path / name
+    assert sweep.main([*ARGS, "--set", "sim.impl=warp", "--set", f"sac.tail_share={share}",
+                       "--checkpoint-every", "1e9", "--out", str(out)]) == 0
+    runs[name] = out, capsys.readouterr().out, json.loads((out / "DONE").read_text())["groups"][GROUP]
+  (tail, printed, done), (base, _, base_done) = runs["tail"], runs["base"]
   assert "failed to compile" not in printed and "(tail program of 3 models)" in printed
-  done = json.loads((out / "DONE").read_text())["groups"][GROUP]
-  assert done["tail_models"] == 3 and 0 < done["tail_chunks"] < done["chunks"]
+  assert done["tail_models"] == 3 and 0 < done["tail_chunks"] < done["chunks"] and base_done["tail_chunks"] == 0
   assert done["unfinished_models"] == [] and done["env_steps"] == 6 * 8 and done["physics"] == "MuJoCo Warp"
+  assert (tail / "test_results.csv").read_text() == (base / "test_results.csv").read_text()
+
+  def rows(run):
+    with open(run / "train_episodes.csv", newline="") as f:
+      return list(csv.DictReader(f))
+
+  got, want = rows(tail), rows(base)
+  assert len(got) == len(want) == done["episodes"]
+  tail_rows = sum(len((tail / "episodes" / f"{GROUP}_chunk_{c:04d}.csv").read_text().splitlines()) - 1
+                  for c in range(done["chunks"] - done["tail_chunks"] + 1, done["chunks"] + 1))
+  assert tail_rows > 0, "the tail's chunks ended no episode: the check of their rows below would be empty"
+  for g, w in zip(got, want):
+    assert {k: v for k, v in g.items() if not k.startswith("mean_")} == \
+        {k: v for k, v in w.items() if not k.startswith("mean_")}
+    np.testing.assert_allclose([float(g[k]) for k in g if k.startswith("mean_")],
+                               [float(w[k]) for k in w if k.startswith("mean_")], rtol=1e-5, atol=1e-7)
 
 
 def test_warp_matches_mujoco_c_closing_trajectory():
