@@ -208,7 +208,21 @@ def test_models_taken_for_a_smaller_call_get_its_shared_buffers_and_go_back_whol
   np.testing.assert_array_equal(np.asarray(back.qpos), want)
 
 
-def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path, capsys):
+@pytest.fixture
+def without_persistent_cache():
+  """JAX's persistent compilation cache off for one test (conftest turns it on). A fresh-clone CI run aborted inside
+  the cache's serialization of a Warp sweep's training chunk (``executable.serialize()``, CPU, jax 0.10.2); the
+  same test with the cache on passed on the development machine. Without the cache nothing is serialized."""
+  from jax._src import compilation_cache
+
+  jax.config.update("jax_enable_compilation_cache", False)
+  compilation_cache.reset_cache()
+  yield
+  jax.config.update("jax_enable_compilation_cache", True)
+  compilation_cache.reset_cache()
+
+
+def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path, capsys, without_persistent_cache):
   """The test sweep (6 models) under MuJoCo Warp with a 3-model tail program (``sac.tail_share=0.34``) against the
   same sweep without one: the tail program (its own Warp buffers, the gathered worlds on them) compiles and runs the
   group's last chunks, whose episodes go to the right models, and the results are the same: test results exactly,
