@@ -828,7 +828,7 @@ class TailProgram:
 
     from mjx_grasp import train
 
-    self.size, self.progs, self.chunk_iters, self.chunks = size, progs, chunk_iters, 0
+    self.size, self.chunks = size, 0
     self._shared = progs.train_env.scene.warp_data  # None under MJX-JAX
     self._take = jax.jit(train.take_models)
     self._put = jax.jit(train.put_models, donate_argnums=0)
@@ -890,7 +890,7 @@ def tail_program(group: Group, progs: Programs, devices: Devices, ts_like, param
 def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, group_index: int, num_groups: int,
                 say: Callable[[str], None], on_chunk: Callable[[ChunkProgress], None] | None = None,
                 devices: Devices | None = None, write: bool = True, checkpoint_every_s: float = 0.0,
-                background_final: bool = False, tail: bool = True):
+                background_final: bool = False):
   """Train (or continue training) every model of a group; write episodes after each chunk, and checkpoints.
 
   Args:
@@ -913,8 +913,6 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       so that the evaluation runs meanwhile; ``info["finish"]()`` then waits for that write, re-raises its error
       and calls ``on_chunk`` for the last chunk (``finish(notify=False)``: waits only). It must be called before
       anything that depends on the checkpoint (the group's test results). Ignored with several processes.
-    tail: train the group's last unfinished models in a smaller program (:func:`tail_program`, made and compiled
-      once the process's first chunk has run) where one serves.
 
   Returns:
     ``(train_state, chunks, info)``: the final model-batched TrainState (on the devices, padded to
@@ -1047,7 +1045,7 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       del snap, log
       # The tail program is made (and starts compiling) once this process's first chunk ran: the group's own
       # program has compiled by then, and the tail is needed only near the group's end.
-      made_tail = first and tail and not group_done()
+      made_tail = first and not group_done()
       if made_tail:
         like = jax.eval_shape(lambda t: t, ts)
       pending = dispatch(ts)
@@ -1082,7 +1080,6 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       with contextlib.suppress(Exception):
         work.join()
     raise
-  tail_chunks = 0 if tail_prog is None else tail_prog.chunks
   if tail_prog is not None:
     tail_prog.wait()  # a compile still running (a group that ended before its tail) finishes before the tests run
   done_models = counts["env_steps"] >= model_budget
@@ -1097,7 +1094,8 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
           "train_seconds_this_process": time.time() - t_start,
           "env_steps_per_s": steady_steps / steady_time if steady_time > 0 else None,
           "devices": dev.count, "models_on_devices": dev.padded(m),
-          "tail_models": 0 if tail_prog is None else tail_prog.size, "tail_chunks": tail_chunks}
+          "tail_models": 0 if tail_prog is None else tail_prog.size,
+          "tail_chunks": 0 if tail_prog is None else tail_prog.chunks}
   if background:
     def finish(notify: bool = True) -> None:
       """Wait for the last checkpoint (re-raising its error), then report the last chunk to ``on_chunk``."""
