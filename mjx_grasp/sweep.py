@@ -812,15 +812,9 @@ class TailProgram:
   Near the end of a group's training most models have spent their budget, yet their envs still step with the few
   that have not. Once at most ``size`` models are unfinished at a chunk boundary, the group's next chunks run those
   models (with finished ones up to ``size``, which neither count, store, learn nor log) in this program of
-  ``size`` models: gathered from the group's state, stepped, and scattered back. It is made (its scene and buffers
-  built) while none of the group's chunks runs, and compiled from :meth:`start` on: in a thread, or, under MuJoCo
-  Warp on the CPU, in the calling thread. The first chunk that can use it waits for that compile (so which program
-  runs a chunk depends on the models' progress alone, never on timing).
-
-  Under Warp on the CPU, XLA's threads call Warp's CPU runtime for every kernel of a running chunk; a fresh-clone
-  CI run (2 cores) aborted twice inside a Warp CPU tail program's compile in a thread, made while the group's chunk
-  ran (once in its serialization for JAX's cache, once in the compile itself). There the compile and the chunk
-  share the same cores anyway, so nothing is lost by compiling in the calling thread before the next chunk starts.
+  ``size`` models: gathered from the group's state, stepped, and scattered back. It is compiled in a thread from the
+  moment it is made; the first chunk that can use it waits for that compile (so which program runs a chunk depends
+  on the models' progress alone, never on timing).
 
   Args:
     progs: the group's programs built for ``size`` models (their own MuJoCo Warp buffers).
@@ -841,24 +835,12 @@ class TailProgram:
     index = np.zeros(size, np.int32)
     ts_s = jax.eval_shape(train.take_models, ts_like, index, self._shared)
     params_s = jax.eval_shape(train.take_models, params_like, index)
-    self._compiled, self.error, self._thread = None, None, None
-    self.in_thread = not (progs.train_env.scene.impl == "warp" and jax.default_backend() == "cpu")
+    self._compiled, self.error = None, None
 
     def compile_() -> None:
       self._compiled = progs.batched.run_chunk.lower(ts_s, chunk_iters, params_s).compile()
 
-    self._compile = compile_
-
-  def start(self) -> None:
-    """Start the compile: in a thread (``in_thread``), else here, returning once it is done or has failed."""
-    if self.in_thread:
-      self._thread = _start_thread(self._compile)
-      return
-    try:
-      self._compile()
-    except Exception as e:  # noqa: BLE001 -- the group then trains to its end in its own program
-      self.error = f"{type(e).__name__}: {e}"
-    self._compile = None
+    self._thread = _start_thread(compile_)
 
   def wait(self) -> bool:
     """Wait for the compile; False (with ``error`` set) if it failed."""
@@ -888,7 +870,7 @@ class TailProgram:
 
 
 def tail_program(group: Group, progs: Programs, devices: Devices, ts_like, params_like) -> TailProgram | None:
-  """The group's :class:`TailProgram` (its compile not yet started), or None where none serves: ``sac.tail_share`` off or
+  """The group's :class:`TailProgram` (its compile started), or None where none serves: ``sac.tail_share`` off or
   the group too small for it, several devices or processes, one scene per object type, or a tail whose physics would
   resolve to another implementation than the group's (``sim.impl = "auto"``)."""
   import jax
@@ -1061,16 +1043,14 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       work = _start_thread(lambda c=chunk, lg=log, o=offsets, h=[snap], mt=None if deferred else meta, ms=models:
                            host_work(c, lg, o, h, mt, ms))
       del snap, log
-      # The tail program is made once this process's first chunk ran (the group's own program has compiled by then,
-      # and the tail is needed only near the group's end), before the next chunk is dispatched: building its scene
-      # then uses the physics runtime while no chunk does. Its compile starts after the dispatch (see TailProgram).
-      if first and not group_done():
-        tail_prog = tail_program(group, progs, dev, jax.eval_shape(lambda t: t, ts), params_d)
-        if tail_prog is not None and not tail_prog.in_thread:
-          tail_prog.start()
+      # The tail program is made (and starts compiling) once this process's first chunk ran: the group's own
+      # program has compiled by then, and the tail is needed only near the group's end.
+      made_tail = first and not group_done()
+      if made_tail:
+        like = jax.eval_shape(lambda t: t, ts)
       pending = dispatch(ts)
-      if first and tail_prog is not None and tail_prog.in_thread:
-        tail_prog.start()
+      if made_tail:
+        tail_prog = tail_program(group, progs, dev, like, params_d)
       if deferred and write:
         final_write = _start_thread(
             lambda ts=ts, chunk=chunk, meta=meta: _write_checkpoint(run, group, chunk, dev.host(ts, m), meta))

@@ -211,10 +211,8 @@ def test_models_taken_for_a_smaller_call_get_its_shared_buffers_and_go_back_whol
 @pytest.fixture
 def without_persistent_cache():
   """JAX's persistent compilation cache off for one test (conftest turns it on). A fresh-clone CI run aborted inside
-  the cache's serialization of a Warp tail program compiled in a thread (``executable.serialize()``, CPU, jax
-  0.10.2), and a later one inside that compile with the cache off; under Warp on the CPU the tail program now
-  compiles in the calling thread (``sweep.TailProgram``). The test keeps the cache off: its programs are large and
-  serve no other test."""
+  the cache's serialization of a Warp sweep's training chunk (``executable.serialize()``, CPU, jax 0.10.2); the
+  same test with the cache on passed on the development machine. Without the cache nothing is serialized."""
   from jax._src import compilation_cache
 
   jax.config.update("jax_enable_compilation_cache", False)
