@@ -208,39 +208,32 @@ def test_models_taken_for_a_smaller_call_get_its_shared_buffers_and_go_back_whol
   np.testing.assert_array_equal(np.asarray(back.qpos), want)
 
 
-@pytest.fixture
-def without_persistent_cache():
-  """JAX's persistent compilation cache off for one test (conftest turns it on). A fresh-clone CI run aborted inside
-  the cache's serialization of a Warp sweep's training chunk (``executable.serialize()``, CPU, jax 0.10.2); the
-  same test with the cache on passed on the development machine. Without the cache nothing is serialized."""
-  from jax._src import compilation_cache
-
-  jax.config.update("jax_enable_compilation_cache", False)
-  compilation_cache.reset_cache()
-  yield
-  jax.config.update("jax_enable_compilation_cache", True)
-  compilation_cache.reset_cache()
-
-
-def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path, capsys, without_persistent_cache):
+def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
   """The test sweep (6 models) under MuJoCo Warp with a 3-model tail program (``sac.tail_share=0.34``) against the
   same sweep without one: the tail program (its own Warp buffers, the gathered worlds on them) compiles and runs the
   group's last chunks, whose episodes go to the right models, and the results are the same: test results exactly,
   episodes exactly but for float32 rounding of the reward-term means (the reward's metrics compiled for 3 models
-  instead of 6). tests/test_sweep.py checks the same under MJX-JAX, where the tail's chunks end no episode."""
+  instead of 6). tests/test_sweep.py checks the same under MJX-JAX, where the tail's chunks end no episode.
+
+  Each sweep runs in a fresh process, as ``python -m mjx_grasp.sweep`` does, with XLA's own messages kept. In the
+  process of the whole test suite, XLA aborted the process (SIGABRT) while compiling this sweep's Warp CPU tail
+  program, in a thread and in the calling thread alike, after the suite's other tests had run; the same test
+  passed alone. The cause is not known."""
   import csv
   import json
+  import subprocess
 
   from test_sweep import ARGS, GROUP
-
-  from mjx_grasp import sweep
 
   runs = {}
   for name, share in (("tail", "0.34"), ("base", "0")):
     out = tmp_path / name
-    assert sweep.main([*ARGS, "--set", "sim.impl=warp", "--set", f"sac.tail_share={share}",
-                       "--checkpoint-every", "1e9", "--out", str(out)]) == 0
-    runs[name] = out, capsys.readouterr().out, json.loads((out / "DONE").read_text())["groups"][GROUP]
+    cmd = [sys.executable, "-m", "mjx_grasp.sweep", *ARGS, "--set", "sim.impl=warp", "--set",
+           f"sac.tail_share={share}", "--checkpoint-every", "1e9", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=2400,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert proc.returncode == 0, f"{name} sweep exited {proc.returncode}:\n{proc.stdout[-4000:]}\n{proc.stderr[-8000:]}"
+    runs[name] = out, proc.stdout, json.loads((out / "DONE").read_text())["groups"][GROUP]
   (tail, printed, done), (base, _, base_done) = runs["tail"], runs["base"]
   assert "failed to compile" not in printed and "(tail program of 3 models)" in printed
   assert done["tail_models"] == 3 and 0 < done["tail_chunks"] < done["chunks"] and base_done["tail_chunks"] == 0
