@@ -22,3 +22,26 @@ def paper_cases_path() -> Path:
   if not path.exists():
     pytest.skip("../shared/data/paper_test_cases.csv is not present")
   return path
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+  """After each test module, the process lets go of its compiled programs: JAX's caches and the project's caches of
+  programs (``sweep._PROGRAMS``, ``sweep._TESTS_AHEAD``, ``render._PROGRAMS``). Every program XLA compiles for the
+  CPU holds memory mappings of its code while it is cached (about 210 more per batched MuJoCo Warp step program,
+  counted in /proc/self/maps; clearing the caches gave them back). Without this, the whole suite in one process was
+  aborted by XLA late in the run (SIGABRT inside a compile or a cache write, in whichever test came late enough,
+  with 7.6 GB resident), and each of those tests passed alone: Linux's limit of 65,530 mappings per process
+  (vm.max_map_count) is the suspected cause. A later module that needs a program again compiles it again or reads
+  it from the persistent cache."""
+  yield
+  import gc
+  import sys
+
+  for name, attr in (("mjx_grasp.sweep", "_PROGRAMS"), ("mjx_grasp.sweep", "_TESTS_AHEAD"),
+                     ("mjx_grasp.render", "_PROGRAMS")):
+    module = sys.modules.get(name)
+    if module is not None:
+      getattr(module, attr).clear()
+  jax.clear_caches()
+  gc.collect()
