@@ -218,7 +218,7 @@ def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
   Each sweep runs in a fresh process, as ``python -m mjx_grasp.sweep`` does, with XLA's own messages kept. In the
   process of the whole test suite, XLA aborted the process (SIGABRT) while compiling this sweep's Warp CPU tail
   program, in a thread and in the calling thread alike, after the suite's other tests had run; the same test
-  passed alone. The cause is not known."""
+  passed alone (conftest's ``_release_compiled_programs`` says more)."""
   import csv
   import json
   import subprocess
