@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import typing
 from typing import Any
 
@@ -53,7 +54,19 @@ class SimConfig:
   cylinder_sides: int = 16
   ls_iterations: int = 6
   integrator: str = "implicitfast"
+  # Contact physics (docs/fidelity.md, "Contact physics"). MuJoCo's friction is soft: with a pyramidal cone, impratio 1
+  # and no noslip an object held by friction alone creeps out of a squeezing hand, where the original's DART solved
+  # a hard boxed LCP. ``cone``: "pyramidal" or "elliptic" (opt.cone). ``impratio``: ratio of frictional to normal
+  # constraint impedance (opt.impratio; larger makes friction harder). ``noslip_iterations``: iterations of MuJoCo's
+  # noslip solver (projected Gauss-Seidel over the friction rows, opt.noslip_iterations) after the main solver; MuJoCo
+  # Warp and MuJoCo C have it, MJX-JAX has none and is refused with a value above 0.
   cone: str = "pyramidal"
+  impratio: float = 1.0
+  noslip_iterations: int = 0
+  # solref (timeconst, dampratio) and solimp (dmin, dmax, width, midpoint, power) of every contact pair (MuJoCo's
+  # pair solref / solimp; these defaults are MuJoCo's own).
+  solref: tuple[float, ...] = (0.02, 1.0)
+  solimp: tuple[float, ...] = (0.9, 0.95, 0.001, 0.5, 2.0)
   friction_hand_object: float = 1.0
   friction_ground: float = 0.5
   # Each of the 3 inner wrist/finger DoF gets this reflected rotor inertia (kg m^2); see docs/fidelity.md.
@@ -206,6 +219,8 @@ _RANGES: dict[str, tuple[float, float]] = {
     "sim.warp_contacts_per_world": (1, 10_000),
     "sim.cylinder_sides": (8, 128),
     "sim.warp_constraints_per_world": (1, 100_000),
+    "sim.impratio": (1e-3, 1e3),
+    "sim.noslip_iterations": (0, 1000),
     "env.close_tighten": (0.0, 3.55),
     "env.close_increment": (1e-3, 3.55),
     # At least one of a period's 20 ticks is a reward sample.
@@ -232,7 +247,35 @@ def validate(cfg: Config) -> Config:
     value = get_field(cfg, key)
     if not lo <= value <= hi:
       raise ValueError(f"{key} must be in [{lo}, {hi}], got {value!r}")
+  check_contact_physics(cfg.sim)
   return cfg
+
+
+#: Implementations without MuJoCo's noslip solver (``sim.noslip_iterations`` must be 0 there).
+NO_NOSLIP_IMPLS = ("jax",)
+
+
+def check_contact_physics(sim: SimConfig, impl: str | None = None) -> None:
+  """Raise ValueError naming the field for contact settings MuJoCo rejects, or that implementation ``impl`` (default
+  ``sim.impl``; "auto" is checked once resolved, ``model.build``) cannot honour."""
+  ref = tuple(sim.solref)
+  if len(ref) != 2 or not all(math.isfinite(v) for v in ref) or not (
+      (ref[0] > 0 and ref[1] > 0) or (ref[0] < 0 and ref[1] <= 0)):
+    raise ValueError("sim.solref must be 2 finite numbers: (timeconst > 0, dampratio > 0), or (-stiffness, -damping) "
+                     f"with stiffness > 0, damping >= 0; got {ref!r}")
+  imp = tuple(sim.solimp)
+  ok = len(imp) == 5 and all(math.isfinite(v) for v in imp)
+  if ok:
+    dmin, dmax, width, mid, power = imp
+    ok = 0 < dmin <= dmax < 1 and width > 0 and 0 < mid < 1 and power >= 1
+  if not ok:
+    raise ValueError("sim.solimp must be 5 numbers (dmin, dmax, width, midpoint, power) with 0 < dmin <= dmax < 1, "
+                     f"width > 0, 0 < midpoint < 1, power >= 1; got {imp!r}")
+  impl = sim.impl if impl is None else impl
+  if impl in NO_NOSLIP_IMPLS and sim.noslip_iterations > 0:
+    raise ValueError(f"sim.noslip_iterations={sim.noslip_iterations} cannot be honoured by sim.impl={impl!r}: MJX-JAX "
+                     "has no noslip solver (it would silently ignore it); use sim.noslip_iterations=0 there "
+                     "(e.g. with sim.cone=elliptic and a larger sim.impratio), or sim.impl=warp")
 
 
 def get_field(cfg: Any, dotted: str) -> Any:
@@ -255,20 +298,34 @@ def _parse(value: str, annotation: Any, key: str) -> Any:
     parts = [p.strip() for p in text.strip("()[]").split(",") if p.strip()]
     if "str" in str(hint):
       return tuple(p.strip("'\"") for p in parts)
-    return tuple(int(p) for p in parts)
+    try:
+      if "float" in str(hint):
+        return tuple(_parse_float(p) for p in parts)
+      return tuple(int(p) for p in parts)
+    except ValueError:
+      kind = "numbers" if "float" in str(hint) else "integers"
+      raise ValueError(f"{key} must be a tuple of {kind} such as (1,2), got {value!r}") from None
   if hint in (int, "int"):
     return int(text)
   if hint in (float, "float"):
-    if "/" in text:  # fractions such as 1/480 for timesteps
-      num, den = text.split("/", 1)
-      return float(num) / float(den)
-    return float(text)
+    try:
+      return _parse_float(text)
+    except (ValueError, ZeroDivisionError):
+      raise ValueError(f"{key} must be a number (a fraction such as 1/240 is allowed), got {value!r}") from None
   if hint in (str, "str"):
     return text
   try:
     return json.loads(text)
   except json.JSONDecodeError as e:
     raise ValueError(f"cannot parse value {value!r} for {key}") from e
+
+
+def _parse_float(text: str) -> float:
+  """A float, or a fraction such as 1/480 (timesteps)."""
+  if "/" in text:
+    num, den = text.split("/", 1)
+    return float(num) / float(den)
+  return float(text)
 
 
 def apply_overrides(cfg: Config, overrides: list[str] | tuple[str, ...]) -> Config:

@@ -25,7 +25,7 @@ from mjx_grasp import cases as cases_lib
 from mjx_grasp import hand, metrics, rewards, sensing, stages
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import Config
-from mjx_grasp.types import OBJECT_TYPES, SENSING_FRAMEWORKS, Contacts, GraspCase, Stage
+from mjx_grasp.types import END_REASONS, OBJECT_TYPES, SENSING_FRAMEWORKS, Contacts, GraspCase, Stage
 
 TICK = 1.0 / 60.0
 TICKS_PER_STEP = 20
@@ -92,6 +92,10 @@ class EnvState:
     invalid: () bool, the object was knocked over on every retry (the episode ends, it is not scored).
     lift_success, hold_success: () bool.
     object_type: () int32, copy of case.object_type for logging.
+    end_reason: () int32 index into END_REASONS: why the episode ended ("unfinished" while it runs).
+    hold_start: (3,) object position in the shell (palm) frame when the hold began.
+    hold_slip: () m, the object's displacement in the shell frame from the hold's start to its last step (NaN
+      before a hold): the in-hand slip.
   """
 
   data: mjx.Data
@@ -122,6 +126,9 @@ class EnvState:
   hold_success: jax.Array
   object_type: jax.Array
   overflow: jax.Array
+  end_reason: jax.Array
+  hold_start: jax.Array
+  hold_slip: jax.Array
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -358,7 +365,8 @@ class GraspEnv:
         episode_terms=jnp.zeros(len(rewards.TERM_NAMES)), acting=jnp.bool_(False),
         done=jnp.bool_(False), nonfinite=jnp.bool_(False), invalid=jnp.bool_(False),
         lift_success=jnp.bool_(False), hold_success=jnp.bool_(False), object_type=case.object_type,
-        overflow=jnp.bool_(False), **phys)
+        overflow=jnp.bool_(False), end_reason=jnp.int32(0), hold_start=jnp.zeros(3), hold_slip=f(jnp.nan),
+        **phys)
 
   def reset_training(self, key: jax.Array, params: EnvParams | None = None) -> EnvState:
     """Reset with a fresh training case drawn from ``key``."""
@@ -532,6 +540,14 @@ class GraspEnv:
     hold_success = policy_stage & adv["hold_success"]
     done = policy_stage & adv["done"]
     reward = jnp.where(policy_stage, reward + rewards.terminal_bonus(params.reward_framework, hold_success), 0.0)
+    # In-hand slip: the object's position in the shell frame, from the step that starts the hold to the last one.
+    shell_p, shell_r = d.xpos[idx.shell_body], d.xmat[idx.shell_body]
+    in_palm = shell_r.T @ (self.object_center(d) - shell_p)
+    hold_begins = policy_stage & (state.stage == Stage.LIFT) & (adv["stage"] == Stage.HOLD)
+    in_hold = policy_stage & (state.stage == Stage.HOLD)
+    hold_start = jnp.where(hold_begins, in_palm, state.hold_start)
+    hold_slip = jnp.where(in_hold, jnp.linalg.norm(in_palm - state.hold_start),
+                          jnp.where(hold_begins, 0.0, state.hold_slip))
 
     # End of the reset: knock-over check, then REFINE or a new wrist error with the same norms.
     ready = carry["ready"] & ~policy_stage
@@ -569,6 +585,9 @@ class GraspEnv:
     episode_over = done | give_up | nonfinite
     next_acting = ((stage == Stage.REFINE) | (stage == Stage.LIFT) | (stage == Stage.HOLD)) & ~episode_over
     reward = jnp.where(nonfinite, 0.0, reward)
+    r = END_REASONS.index
+    end_reason = jnp.select([overflow, nonfinite, give_up, done], [r("overflow"), r("nonfinite"), r("invalid"),
+                                                                    adv["reason"]], state.end_reason)
     return state.replace(
         data=data, case=case, key=key, stage=jnp.where(episode_over, Stage.DONE, stage).astype(jnp.int32),
         stage_step=stage_step.astype(jnp.int32),
@@ -585,4 +604,6 @@ class GraspEnv:
         episode_terms=state.episode_terms + jnp.where(policy_stage & ~nonfinite, terms, 0.0),
         acting=next_acting, done=episode_over,
         nonfinite=nonfinite, invalid=give_up, lift_success=lift_success & ~nonfinite,
-        hold_success=hold_success & ~nonfinite, object_type=case.object_type, overflow=overflow)
+        hold_success=hold_success & ~nonfinite, object_type=case.object_type, overflow=overflow,
+        end_reason=jnp.where(episode_over, end_reason, state.end_reason).astype(jnp.int32),
+        hold_start=hold_start, hold_slip=hold_slip)

@@ -16,7 +16,7 @@ import numpy as np
 from mjx_grasp import _mjx_compat
 from mjx_grasp.env import EnvParams, EnvState, GraspEnv
 from mjx_grasp.rewards import TERM_NAMES
-from mjx_grasp.types import OBJECT_TYPES, WRIST_CASES, GraspCase
+from mjx_grasp.types import END_REASONS, OBJECT_TYPES, WRIST_CASES, GraspCase
 
 #: Upper bound on policy periods per episode: 4 reset attempts of at most 2 + 18 + 2 periods, plus 27 policy steps.
 MAX_PERIODS = 4 * 22 + 27 + 3
@@ -135,7 +135,7 @@ def outcomes(state: EnvState) -> dict[str, object]:
   return {"case_id": state.case.case_id, "object_type": state.case.object_type, "wrist_case": state.case.wrist_case,
           "lift_success": state.lift_success, "hold_success": state.hold_success, "step_count": state.step_count,
           "nonfinite": state.nonfinite, "overflow": state.overflow, "invalid": state.invalid, "done": state.done, "retries": state.retries,
-          "reward_terms": state.reward_terms}
+          "reward_terms": state.reward_terms, "end_reason": state.end_reason, "hold_slip": state.hold_slip}
 
 
 def records(state: EnvState | dict) -> dict[str, np.ndarray]:
@@ -153,6 +153,9 @@ def records(state: EnvState | dict) -> dict[str, np.ndarray]:
       "invalid": g(o["invalid"]).astype(int), "finished": g(o["done"]).astype(int),
       "knocked_retries": g(o["retries"]),
   }
+  if "end_reason" in o:
+    out["end_reason"] = np.array(END_REASONS)[g(o["end_reason"])]
+    out["hold_slip_mm"] = 1000.0 * g(o["hold_slip"]).astype(np.float64)
   for k, name in enumerate(TERM_NAMES):
     out[f"final_{name}"] = terms[:, k]
   return out

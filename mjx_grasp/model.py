@@ -18,7 +18,7 @@ import numpy as np
 from mujoco import mjx
 
 from mjx_grasp import _mjx_compat, hand
-from mjx_grasp.config import SimConfig
+from mjx_grasp.config import SimConfig, check_contact_physics
 from mjx_grasp.types import OBJECT_TYPES, GraspCase, object_type_index
 
 #: Size of a shape that is not the active object (m); it sits at the object centre, inside the active shape.
@@ -42,6 +42,8 @@ def _apply_sim_options(root: ET.Element, sim: SimConfig) -> None:
   opt.set("ls_iterations", str(int(sim.ls_iterations)))
   opt.set("integrator", sim.integrator)
   opt.set("cone", sim.cone)
+  opt.set("impratio", repr(float(sim.impratio)))
+  opt.set("noslip_iterations", str(int(sim.noslip_iterations)))
   for cls in root.iter("default"):
     if cls.get("class") in ("preshape", "finger_prox", "finger_flex"):
       cls.find("joint").set("armature", repr(float(sim.finger_armature)))
@@ -49,6 +51,8 @@ def _apply_sim_options(root: ET.Element, sim: SimConfig) -> None:
     ground = "ground" in pair.get("geom2")
     mu = sim.friction_ground if ground else sim.friction_hand_object
     pair.set("friction", f"{mu} {mu} 0.005 0.0001 0.0001")
+    pair.set("solref", " ".join(repr(float(v)) for v in sim.solref))
+    pair.set("solimp", " ".join(repr(float(v)) for v in sim.solimp))
 
 
 def validate_object(object_type: str, size, mass) -> np.ndarray:
@@ -308,6 +312,8 @@ def resolve_impl(sim: SimConfig, object_type: str | None = None, worlds: int | N
     raise ValueError(f"sim.impl must be one of {PHYSICS_IMPLS + ('auto',)}, got {sim.impl!r}")
   if jax.default_backend() != "gpu" or not warp_available():
     return "jax"
+  if sim.noslip_iterations > 0:
+    return "warp"  # the one GPU implementation with a noslip solver
   return faster_impl(object_type, worlds or DEFAULT_WARP_WORLDS)
 
 
@@ -364,6 +370,7 @@ def build(sim: SimConfig | None = None, object_type: str | None = None, worlds: 
   if worlds is not None and int(worlds) < 1:
     raise ValueError(f"worlds must be a positive number of envs, got {worlds!r}")
   impl = resolve_impl(sim, object_type, worlds)
+  check_contact_physics(sim, impl)
   if impl == "warp" and not warp_available():
     raise ValueError("sim.impl = 'warp' needs MuJoCo Warp: pip install 'mjx_grasp[warp]' (and a CUDA GPU for speed)")
   # The sphere model carries the mount at its true place; apply_case lowers it for the other shapes.

@@ -148,6 +148,9 @@ class EpisodeEnd:
     length: (E,) int32, policy steps of the ended episode.
     episode_terms: (E, K) sums of the env's per-step reward terms over the ended episode (K = 0 for an env
       without ``episode_terms``).
+    end_reason: (E,) int32, why the episode ended (index into ``types.END_REASONS``; 0 for an env without
+      ``end_reason``).
+    hold_slip: (E,) float32, m, the object's in-hand slip over the hold (NaN without a hold or ``hold_slip``).
   """
 
   done: jax.Array
@@ -159,6 +162,8 @@ class EpisodeEnd:
   episode_return: jax.Array
   length: jax.Array
   episode_terms: jax.Array
+  end_reason: jax.Array
+  hold_slip: jax.Array
 
 
 @struct.dataclass
@@ -253,7 +258,7 @@ def _episode_terms(states: PyTree, num_envs: int) -> jax.Array:
   return jnp.zeros((num_envs, 0), jnp.float32) if terms is None else terms.reshape(num_envs, -1)
 
 
-def _optional(states: PyTree, name: str, default: bool) -> jax.Array:
+def _optional(states: PyTree, name: str, default: Any) -> jax.Array:
   value = getattr(states, name, None)
   return jnp.full(states.done.shape, default) if value is None else value
 
@@ -346,6 +351,8 @@ def step_envs(
           episode_return=jnp.where(ended, after.episode_return, 0.0),
           length=jnp.where(ended, after.step_count, 0).astype(jnp.int32),
           episode_terms=jnp.where(ended[:, None], _episode_terms(after, ended.shape[0]), 0.0),
+          end_reason=jnp.where(ended, _optional(after, "end_reason", 0), 0).astype(jnp.int32),
+          hold_slip=jnp.where(ended, _optional(after, "hold_slip", jnp.nan), jnp.nan).astype(jnp.float32),
       ),
   )
 

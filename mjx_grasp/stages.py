@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.types import Stage
+from mjx_grasp.types import END_REASONS, Stage
 
 
 def advance(stage: jax.Array, stage_step: jax.Array, cfg: EnvConfig, *, moved_too_far: jax.Array,
@@ -21,7 +21,8 @@ def advance(stage: jax.Array, stage_step: jax.Array, cfg: EnvConfig, *, moved_to
     lifted: () bool, the object touches neither ground nor mount now.
 
   Returns:
-    dict with next ``stage``, ``stage_step``, ``done``, ``lift_success`` and ``hold_success`` (this step's verdicts).
+    dict with next ``stage``, ``stage_step``, ``done``, ``lift_success`` and ``hold_success`` (this step's verdicts)
+    and ``reason``: () int32 index into END_REASONS of why the episode ended with this step ("unfinished" if not).
   """
   n = stage_step + 1
   refine, lift, hold = stage == Stage.REFINE, stage == Stage.LIFT, stage == Stage.HOLD
@@ -33,7 +34,12 @@ def advance(stage: jax.Array, stage_step: jax.Array, cfg: EnvConfig, *, moved_to
   hold_over = hold & (n >= cfg.hold_steps)
   hold_success = hold_over & lifted
   done = early | dropped | hold_over
+  r = END_REASONS.index
+  reason = jnp.select(
+      [refine & moved_too_far, refine & joint_limit_hit, lift_over & ~lifted, hold & ~lifted, hold_over],
+      [r("moved_in_refine"), r("joint_limit"), r("dropped_in_lift"), r("dropped_in_hold"), r("held")],
+      r("unfinished"))
   next_stage = jnp.select([done, refine_over, lift_over], [Stage.DONE, Stage.LIFT, Stage.HOLD], stage)
   next_step = jnp.where(next_stage == stage, n, 0)
   return dict(stage=next_stage.astype(jnp.int32), stage_step=next_step.astype(jnp.int32), done=done,
-              lift_success=lift_success, hold_success=hold_success)
+              lift_success=lift_success, hold_success=hold_success, reason=reason.astype(jnp.int32))

@@ -765,7 +765,7 @@ EPISODE_TERMS: tuple[str, ...] = ("epsilon_f", "epsilon_tau", "delta_cur", "delt
 #: Columns of train_episodes.csv: ``mean_<term>`` is the term's mean over the episode's policy steps.
 TRAIN_COLUMNS: tuple[str, ...] = (
     "config", "reward", "sensing", "seed", "episode", "env_step", "object_type", "lift_success", "hold_success",
-    "return", "length", "nonfinite", "invalid") + tuple(f"mean_{t}" for t in EPISODE_TERMS)
+    "return", "length", "nonfinite", "invalid", "end_reason", "hold_slip_mm") + tuple(f"mean_{t}" for t in EPISODE_TERMS)
 #: Leading columns of test_results.csv; the per-case outcome columns of ``evaluate.records`` follow.
 TEST_KEY_COLUMNS: tuple[str, ...] = ("config", "reward", "sensing", "seed")
 
@@ -802,6 +802,7 @@ def _episode_table(rows: list[dict], group: Group, offsets: np.ndarray) -> list[
                 "seed": r["seed"], "episode": int(offsets[m]) + r["episode"], "env_step": r["env_step"],
                 "object_type": r["object"], "lift_success": r["lift_success"], "hold_success": r["hold_success"],
                 "return": r["return"], "length": r["length"], "nonfinite": r["nonfinite"], "invalid": r["invalid"],
+                "end_reason": r["end_reason"], "hold_slip_mm": r["hold_slip_mm"],
                 **{f"mean_{t}": r[f"mean_{t}"] for t in EPISODE_TERMS}})
   return out
 

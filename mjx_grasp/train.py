@@ -60,7 +60,7 @@ from flax import struct
 
 from mjx_grasp import _mjx_compat, rollout
 from mjx_grasp.config import SACConfig
-from mjx_grasp.types import OBJECT_TYPES
+from mjx_grasp.types import END_REASONS, OBJECT_TYPES
 
 PyTree = Any
 
@@ -821,7 +821,8 @@ def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int]
   Returns:
     Rows with keys ``config``, ``seed``, ``episode`` (0-based index among the model's episodes), ``env_step``,
     ``object_type`` (int), ``object`` (name), ``lift_success``, ``hold_success``, ``return``, ``length``,
-    ``nonfinite`` and ``invalid``. Episodes ended by a non-finite physics state or declared invalid by the env are
+    ``nonfinite``, ``invalid``, ``end_reason`` (a name of ``types.END_REASONS``) and ``hold_slip_mm`` (the in-hand
+    slip over the hold, NaN without a hold). Episodes ended by a non-finite physics state or declared invalid by the env are
     kept (flagged, with both successes False) so that they are counted and reported, never silently scored; drop
     rows with ``row['nonfinite'] or row['invalid']`` before computing success rates.
   """
@@ -855,6 +856,8 @@ def episode_rows(log: EpisodeLog | Sequence[EpisodeLog], seed_ids: Sequence[int]
           "length": int(ep.length[m, t, e]),
           "nonfinite": bool(ep.nonfinite[m, t, e]),
           "invalid": bool(ep.invalid[m, t, e]),
+          "end_reason": END_REASONS[int(ep.end_reason[m, t, e])],
+          "hold_slip_mm": 1000.0 * float(ep.hold_slip[m, t, e]),
       })
       if term_names:
         n = max(int(ep.length[m, t, e]), 1)

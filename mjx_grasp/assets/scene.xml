@@ -8,7 +8,7 @@
   </option>
   <size memory="2M"/>
   <default>
-    <geom contype="0" conaffinity="0" condim="3" friction="1 0.005 0.0001" solref="0.005 1" rgba="0.7 0.7 0.7 1"/>
+    <geom contype="0" conaffinity="0" condim="3" friction="1 0.005 0.0001" rgba="0.7 0.7 0.7 1"/>
     <default class="pad"><geom type="box" rgba="0.2 0.6 0.9 1"/></default>
     <default class="board"><geom type="box" size="0.075 0.15 0.005" rgba="0.5 0.35 0.2 1"/></default>
     <default class="preshape"><joint type="hinge" range="0 1.5707963" damping="0.1" armature="0.001"/></default>
