@@ -28,7 +28,9 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import io
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
@@ -44,9 +46,11 @@ __all__ = [
     "CASE_ROT_NORMS",
     "CASE_TRANS_NORMS",
     "CaseFileError",
+    "CaseFileFormatError",
     "CaseRanges",
     "DEFAULT_RANGES",
     "TestSet",
+    "check_output_path",
     "clearance_ok",
     "generate_test_set",
     "load_test_cases",
@@ -109,6 +113,11 @@ NORM_CANDIDATES = 64
 
 class CaseFileError(ValueError):
   """A test-case file (or an in-memory test set) that breaks the schema or the case definition."""
+
+
+class CaseFileFormatError(CaseFileError):
+  """A test-case file that cannot be read as a test-case CSV at all: unreadable, empty, binary, not UTF-8 text, not
+  CSV, or without the schema's header."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -756,31 +765,36 @@ def load_test_cases(path: str | Path, ranges: CaseRanges = DEFAULT_RANGES) -> Te
     TestSet in file order.
 
   Raises:
-    CaseFileError: unreadable or empty file, missing column, wrong field count, non-numeric or non-finite value, or
-      any check of :func:`validate`; the message names the file, the data row (1-based) and line, and the field.
+    CaseFileError: wrong field count, non-numeric or non-finite value, or any check of :func:`validate`; the message
+      names the file, the data row (1-based) and line, and the field.
+    CaseFileFormatError: (a CaseFileError) a file that is unreadable, empty, binary, UTF-16, not UTF-8 text, not
+      CSV, or lacks a column of the header; the message names the file and the problem.
   """
   source = str(path)
-  try:
-    f = open(path, newline="", encoding="utf-8-sig")
-  except OSError as e:
-    raise CaseFileError(f"{source}: cannot read test-case file ({e})") from e
-  with f:
+  with io.StringIO(_read_case_text(path, source), newline="") as f:
     reader = csv.reader(f)
-    header = next(reader, None)
+    try:
+      header = next(reader, None)
+    except csv.Error as e:
+      raise CaseFileFormatError(f"{source}: line 1 (header): not a CSV file ({e})") from None
     if header is None:
-      raise CaseFileError(f"{source}: empty file; expected a header line with columns {', '.join(CSV_COLUMNS)}")
+      raise CaseFileFormatError(f"{source}: empty file; expected a header line with columns {', '.join(CSV_COLUMNS)}")
     header = [h.strip() for h in header]
     missing = [c for c in CSV_COLUMNS if c not in header]
     if missing:
-      raise CaseFileError(f"{source}: line 1 (header): missing column(s) {', '.join(missing)}; required columns: "
-                          f"{', '.join(CSV_COLUMNS)}")
+      if len(missing) == len(CSV_COLUMNS):
+        raise CaseFileFormatError(f"{source}: line 1 (header): none of the test-case columns, not a test-case CSV; "
+                                  f"required columns: {', '.join(CSV_COLUMNS)}")
+      raise CaseFileFormatError(f"{source}: line 1 (header): missing column(s) {', '.join(missing)}; required "
+                                f"columns: {', '.join(CSV_COLUMNS)}")
     duplicated = sorted({c for c in CSV_COLUMNS if header.count(c) > 1})
     if duplicated:
-      raise CaseFileError(f"{source}: line 1 (header): duplicated column(s) {', '.join(duplicated)}")
+      raise CaseFileFormatError(f"{source}: line 1 (header): duplicated column(s) {', '.join(duplicated)}")
     index = {c: header.index(c) for c in CSV_COLUMNS}
 
     types, numbers, lines = [], [], []
-    for row in reader:
+    rows = _csv_rows(reader, source)
+    for row in rows:
       if not any(cell.strip() for cell in row):
         continue  # blank lines (e.g. a trailing newline) carry no case
       where = f"{source}: data row {len(types) + 1} (line {reader.line_num})"
@@ -816,6 +830,52 @@ def load_test_cases(path: str | Path, ranges: CaseRanges = DEFAULT_RANGES) -> Te
   return test_set
 
 
+#: Largest test-case file read (the authors' 240 cases take 60 kB).
+_MAX_CASE_FILE_BYTES = 64 << 20
+#: Byte-order marks of encodings other than UTF-8, longest first (UTF-32 LE starts like UTF-16 LE).
+_OTHER_BOMS = ((b"\xff\xfe\x00\x00", "UTF-32"), (b"\x00\x00\xfe\xff", "UTF-32"), (b"\xff\xfe", "UTF-16"),
+               (b"\xfe\xff", "UTF-16"))
+
+
+def _read_case_text(path: str | Path, source: str) -> str:
+  """The text of a test-case file, or CaseFileFormatError naming the file and what keeps it from being CSV text."""
+  try:
+    with open(path, "rb") as f:
+      data = f.read(_MAX_CASE_FILE_BYTES + 1)
+  except IsADirectoryError:
+    raise CaseFileFormatError(f"{source}: is a directory, not a test-case file") from None
+  except OSError as e:
+    raise CaseFileFormatError(f"{source}: cannot read test-case file ({e.strerror or e})") from None
+  if len(data) > _MAX_CASE_FILE_BYTES:
+    raise CaseFileFormatError(f"{source}: larger than {_MAX_CASE_FILE_BYTES >> 20} MiB; not a test-case file")
+  if not data.strip():
+    raise CaseFileFormatError(f"{source}: empty file; expected a header line with columns {', '.join(CSV_COLUMNS)}")
+  for bom, name in _OTHER_BOMS:
+    if data.startswith(bom):
+      raise CaseFileFormatError(f"{source}: {name}-encoded text; save the test-case file as UTF-8 CSV")
+  if b"\x00" in data:
+    raise CaseFileFormatError(f"{source}: binary file (it contains NUL bytes; UTF-16 without a byte-order mark "
+                              "looks the same); a test-case file is UTF-8 CSV text")
+  try:
+    return data.decode("utf-8-sig")
+  except UnicodeDecodeError as e:
+    line = data.count(b"\n", 0, e.start) + 1
+    raise CaseFileFormatError(f"{source}: line {line}: not UTF-8 text (byte 0x{data[e.start]:02x} at offset "
+                              f"{e.start}); a test-case file is UTF-8 CSV text") from None
+
+
+def _csv_rows(reader, source: str):
+  """The reader's rows; a CSV parse error becomes CaseFileFormatError naming the file and line."""
+  while True:
+    try:
+      row = next(reader)
+    except StopIteration:
+      return
+    except csv.Error as e:
+      raise CaseFileFormatError(f"{source}: line {reader.line_num}: not valid CSV ({e})") from None
+    yield row
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # CLI
 
@@ -827,8 +887,33 @@ def _summary(test_set: TestSet) -> str:
           f"{cases} wrist-error cases)")
 
 
+def check_output_path(path: str | os.PathLike) -> str | None:
+  """Why ``path`` cannot be written as an output file, or None.
+
+  Checked before any work: the path must not be an existing directory, and its parent must exist, be a directory
+  and be writable (an existing file must be writable too).
+  """
+  path = Path(path)
+  parent = path.parent
+  if path.is_dir():
+    return "is a directory; give a file name"
+  if not parent.exists():
+    return f"directory {str(parent)!r} does not exist"
+  if not parent.is_dir():
+    return f"{str(parent)!r} is not a directory"
+  if not os.access(parent, os.W_OK | os.X_OK):
+    return f"directory {str(parent)!r} is not writable"
+  if path.exists() and not os.access(path, os.W_OK):
+    return "file exists and is not writable"
+  return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-  """``python -m mjx_grasp.cases --out FILE [--seed N]`` or ``--check FILE``; returns the exit status."""
+  """``python -m mjx_grasp.cases --out FILE [--seed N]`` or ``--check FILE``; returns the exit status.
+
+  Exit status: 0 when done or the file passes; 1 when ``--check``'s file is a test-case CSV with a bad row; 2 on a
+  bad argument (``--out`` that cannot be written, ``--check`` of a file that is no readable test-case CSV).
+  """
   parser = argparse.ArgumentParser(prog="python -m mjx_grasp.cases", description=__doc__.splitlines()[0])
   action = parser.add_mutually_exclusive_group(required=True)
   action.add_argument("--out", type=Path, help="write a generated test set to this CSV file")
@@ -836,12 +921,23 @@ def main(argv: Sequence[str] | None = None) -> int:
   parser.add_argument("--seed", type=int, default=2022, help="seed of the generated set (default 2022)")
   args = parser.parse_args(argv)
   if args.out is not None:
+    problem = check_output_path(args.out)
+    if problem is not None:
+      print(f"error: --out {args.out}: {problem}", file=sys.stderr)
+      return 2
     test_set = generate_test_set(seed=args.seed)
-    test_set.save_csv(args.out)
+    try:
+      test_set.save_csv(args.out)
+    except OSError as e:
+      print(f"error: --out {args.out}: cannot write ({e.strerror or e})", file=sys.stderr)
+      return 2
     print(f"wrote {_summary(test_set)}, seed {args.seed}, to {args.out}")
     return 0
   try:
     test_set = load_test_cases(args.check)
+  except CaseFileFormatError as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 2
   except CaseFileError as e:
     print(f"error: {e}", file=sys.stderr)
     return 1
