@@ -8,12 +8,12 @@ under variants of MuJoCo's contact physics, with the step cost of each variant a
 
 Physics variants (``PHYSICS``): "today" (pyramidal cone, impratio 1, no noslip: the scene before this study),
 "noslipN" (N noslip iterations after the main solver), "ellipticN" (elliptic cone, impratio 10, N main solver
-iterations, 20 line-search iterations). Squeezes: "paper" (stop at first touch, the paper's rule), "0.3" (0.3 rad more motor command on every
+iterations, 20 line-search iterations, or K with "ellipticN_lsK"). Squeezes: "paper" (stop at first touch, the paper's rule), "0.3" (0.3 rad more motor command on every
 finger once closing stops, ``env.close_tighten``) and "max" (the motor command to its maximum, 3.55 rad).
 
 Per cell it reports held, lifted, dropped and knocked-over counts per object type, the end reasons, the in-hand slip
 during the hold (the object's displacement in the palm frame, ``hold_slip_mm``) and, for the env engine, the physics
-step's cost at ``--cost-batch`` worlds relative to today's physics, measured in the same run from the same grasps.
+step's cost at ``--cost-batch`` worlds relative to today's physics, measured in the same run from the same grasps (every object type, a third each).
 
 The C engine replays the env's scripted schedule tick by tick in MuJoCo C (approach over 30 ticks, +0.1 rad every 3
 ticks per untouched finger until all touch or 6 s, the squeeze, 0.5 s settle, then 6 lift and 6 hold periods of 20
@@ -46,11 +46,12 @@ def physics_overrides(name: str) -> list[str]:
   if name.startswith("noslip") and name[6:].isdigit():
     return ["sim.cone=pyramidal", "sim.impratio=1", f"sim.noslip_iterations={int(name[6:])}", "sim.iterations=4",
             "sim.ls_iterations=6"]
-  if name.startswith("elliptic") and name[8:].isdigit():
-    # 20 line-search iterations: with 6, MuJoCo C knocked the objects over while closing (elliptic, impratio 10).
-    return ["sim.cone=elliptic", "sim.impratio=10", "sim.noslip_iterations=0", f"sim.iterations={int(name[8:])}",
-            "sim.ls_iterations=20"]
-  raise SystemExit(f"--physics: {name!r} is not 'today', 'noslipN' or 'ellipticN' (N a whole number)")
+  base, _, ls = name.partition("_ls")
+  if base.startswith("elliptic") and base[8:].isdigit() and (not ls or ls.isdigit()):
+    # 20 line-search iterations unless _lsK says otherwise: with 6, MuJoCo C knocked the objects over while closing.
+    return ["sim.cone=elliptic", "sim.impratio=10", "sim.noslip_iterations=0", f"sim.iterations={int(base[8:])}",
+            f"sim.ls_iterations={int(ls) if ls else 20}"]
+  raise SystemExit(f"--physics: {name!r} is not 'today', 'noslipN' or 'ellipticN[_lsK]' (N, K whole numbers)")
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -250,37 +251,39 @@ def env_cells(cases, physics: list[str], squeezes: list[str], base: list[str], s
   return cells
 
 
-def step_costs(physics: list[str], base: list[str], batch: int, nsteps: int, say) -> dict:
-  """Seconds per physics step of the scene at ``batch`` worlds for each variant, from the same closed grasps."""
+def step_costs(physics: list[str], base: list[str], batch: int, nsteps: int, say, pool: int = 512) -> dict:
+  """Physics steps/s of the scene of every object type at ``batch`` worlds for each variant, from the same closed
+  grasps (``pool`` distinct training grasps of every type, after reset, closing and settling under today's physics,
+  repeated to ``batch``), and each variant's time relative to today's, measured in this run."""
   import jax
 
   from benchmarks.physics import closed_grasps, physics_fn, states_on
   from mjx_grasp import config as config_lib
   from mjx_grasp.env import GraspEnv
-  from mjx_grasp.types import OBJECT_TYPES
 
-  out = {}
   cfg0 = config_lib.apply_overrides(config_lib.default_config(), [*base, *physics_overrides("today")])
-  for t, obj in enumerate(OBJECT_TYPES):
-    env0 = GraspEnv.create(cfg0, worlds=batch)
-    grasps = closed_grasps(env0, t, batch, jax.random.PRNGKey(t))
-    for ph in physics:
-      cfg = config_lib.apply_overrides(cfg0, physics_overrides(ph))
-      env = env0 if ph == "today" else GraspEnv.create(cfg, worlds=batch)
-      fn = physics_fn(env, nsteps)
-      d = states_on(env.scene, grasps.data)
+  env0 = GraspEnv.create(cfg0, worlds=batch)
+  grasps = [closed_grasps(env0, t, -(-batch // 3), jax.random.PRNGKey(t), pool=pool) for t in range(3)]
+  grasps = jax.tree_util.tree_map(lambda *x: jax.numpy.concatenate(x)[:batch], *grasps)
+  out = {}
+  for ph in physics:
+    cfg = config_lib.apply_overrides(cfg0, physics_overrides(ph))
+    env = env0 if ph == "today" else GraspEnv.create(cfg, worlds=batch)
+    fn = physics_fn(env, nsteps)
+    d = states_on(env.scene, grasps.data)
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(d, grasps.case))
+    compile_s = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(3):
+      t0 = time.perf_counter()
       jax.block_until_ready(fn(d, grasps.case))
-      best = float("inf")
-      for _ in range(3):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(d, grasps.case))
-        best = min(best, time.perf_counter() - t0)
-      out.setdefault(obj, {})[ph] = {"s_per_call": best, "physics_steps_per_s": batch * nsteps / best}
-      say(f"  cost {obj:8s} {ph:12s} {batch * nsteps / best:12,.0f} physics steps/s")
-  for obj, row in out.items():
-    ref = row.get("today", {}).get("s_per_call")
-    for ph in row:
-      row[ph]["relative_to_today"] = round(row[ph]["s_per_call"] / ref, 3) if ref else None
+      best = min(best, time.perf_counter() - t0)
+    out[ph] = {"s_per_call": best, "physics_steps_per_s": batch * nsteps / best, "first_call_s": compile_s}
+    say(f"  cost {ph:12s} {batch * nsteps / best:12,.0f} physics steps/s (batch {batch}, {nsteps} steps per call)")
+  ref = out.get("today", {}).get("s_per_call")
+  for ph in out:
+    out[ph]["relative_to_today"] = round(out[ph]["s_per_call"] / ref, 3) if ref else None
   return out
 
 

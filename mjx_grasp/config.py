@@ -48,11 +48,14 @@ class SimConfig:
   # At which physics steps the sensors are evaluated: one of SENSOR_SUBSTEPS.
   sensor_substeps: str = "auto"
   timestep: float = 1.0 / 480.0
-  iterations: int = 4
+  # Main solver (Newton) iterations and line-search iterations per iteration. With the elliptic cone below, MuJoCo C
+  # needed 20 line-search iterations (15 and fewer knocked objects over while closing, 20 gave 50's outcomes) and
+  # 10 iterations (4 knocked objects over; 20 gave 10's); benchmarks/contact_physics.py, docs/fidelity.md.
+  iterations: int = 10
   # Sides of the prism that stands for the cylinder under MJX-JAX (no cylinder-box collider there); MuJoCo Warp
   # collides a true cylinder and ignores this.
   cylinder_sides: int = 16
-  ls_iterations: int = 6
+  ls_iterations: int = 20
   integrator: str = "implicitfast"
   # Contact physics (docs/fidelity.md, "Contact physics"). MuJoCo's friction is soft: with a pyramidal cone, impratio 1
   # and no noslip an object held by friction alone creeps out of a squeezing hand, where the original's DART solved
@@ -60,8 +63,9 @@ class SimConfig:
   # constraint impedance (opt.impratio; larger makes friction harder). ``noslip_iterations``: iterations of MuJoCo's
   # noslip solver (projected Gauss-Seidel over the friction rows, opt.noslip_iterations) after the main solver; MuJoCo
   # Warp and MuJoCo C have it, MJX-JAX has none and is refused with a value above 0.
-  cone: str = "pyramidal"
-  impratio: float = 1.0
+  # The defaults (elliptic, impratio 10, no noslip) hold a squeezed sphere on every implementation, MJX-JAX included.
+  cone: str = "elliptic"
+  impratio: float = 10.0
   noslip_iterations: int = 0
   # solref (timeconst, dampratio) and solimp (dmin, dmax, width, midpoint, power) of every contact pair (MuJoCo's
   # pair solref / solimp; these defaults are MuJoCo's own).
@@ -201,6 +205,35 @@ _CHOICES = {
     "env.reward.framework": REWARD_FRAMEWORKS,
     "env.object_sampling": OBJECT_SAMPLINGS,
 }
+
+
+#: Contact-physics profiles that the sweep applies before its preset and ``--set`` (``--physics``), each a physics
+#: that holds a squeezed object (docs/fidelity.md, "Contact physics"; docs/bench/contact_physics_*.json):
+#: "gpu": MuJoCo Warp at dt 1/240 (the timestep study's bound), the SimConfig contact defaults;
+#: "cpu": the SimConfig defaults (MJX-JAX, dt 1/480).
+PHYSICS_PROFILES: dict[str, tuple[str, ...]] = {
+    "gpu": ("sim.impl=warp", "sim.timestep=1/240"),
+    "cpu": (),
+}
+
+
+def describe_physics(sim: SimConfig) -> str:
+  """One line of the contact physics of ``sim`` (the report states the physics that ran)."""
+  dt = sim.timestep
+  dt_text = f"1/{round(1 / dt)}" if abs(1 / dt - round(1 / dt)) < 1e-6 else f"{dt:g}"
+  return (f"dt {dt_text} s, {sim.integrator}, {sim.cone} cone, impratio {sim.impratio:g}, "
+          f"noslip {sim.noslip_iterations} iterations, solver {sim.iterations} iterations / {sim.ls_iterations} "
+          f"line search, solref {tuple(sim.solref)}, solimp {tuple(sim.solimp)}, friction hand-object "
+          f"{sim.friction_hand_object:g}")
+
+
+def auto_physics_profile() -> str:
+  """"gpu" where JAX runs on a CUDA GPU and MuJoCo Warp is installed, else "cpu"."""
+  import importlib.util
+
+  import jax
+
+  return "gpu" if jax.default_backend() == "gpu" and importlib.util.find_spec("warp") is not None else "cpu"
 
 
 def default_config(name: str = "eps_delta", reward: str = "eps_delta", sensing: str = "full") -> Config:

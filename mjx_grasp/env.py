@@ -543,11 +543,8 @@ class GraspEnv:
     # In-hand slip: the object's position in the shell frame, from the step that starts the hold to the last one.
     shell_p, shell_r = d.xpos[idx.shell_body], d.xmat[idx.shell_body]
     in_palm = shell_r.T @ (self.object_center(d) - shell_p)
-    hold_begins = policy_stage & (state.stage == Stage.LIFT) & (adv["stage"] == Stage.HOLD)
-    in_hold = policy_stage & (state.stage == Stage.HOLD)
-    hold_start = jnp.where(hold_begins, in_palm, state.hold_start)
-    hold_slip = jnp.where(in_hold, jnp.linalg.norm(in_palm - state.hold_start),
-                          jnp.where(hold_begins, 0.0, state.hold_slip))
+    hold_start, hold_slip = stages.track_hold_slip(policy_stage, state.stage, adv["stage"], in_palm, state.hold_start,
+                                                   state.hold_slip)
 
     # End of the reset: knock-over check, then REFINE or a new wrist error with the same norms.
     ready = carry["ready"] & ~policy_stage

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mjx_grasp.stats import ALL, PAPER
+from mjx_grasp.types import END_REASONS
 
 #: ``config_info`` keys read for the protocol comparison (first present wins).
 SEED_KEYS = ("n_seeds", "seeds")
@@ -263,6 +264,20 @@ def add_renders(run_dir: str | os.PathLike, renders: Mapping[str, Sequence[Seque
   return path
 
 
+def end_reasons_section(table: Mapping[str, Any]) -> list[str]:
+  """The table of why test episodes ended, per configuration and object type (``stats.end_reasons``)."""
+  if not table:
+    return []
+  reasons = [r for r in END_REASONS if any(r in v["reasons"] for c in table.values() for v in c.values())]
+  lines = ["## Why test episodes ended", "",
+           "Counts of test episodes by end reason; 'held' is a hold success. Slip: the median displacement of a held "
+           "object in the palm frame over the hold (mm).", ""]
+  rows = [[c, o, v["n"], *[v["reasons"].get(r, 0) for r in reasons],
+           "—" if v["hold_slip_mm_median"] is None else f"{v['hold_slip_mm_median']:.2f}"]
+          for c, per in table.items() for o, v in per.items()]
+  return lines + _table(["Config", "Object", "Cases", *reasons, "Slip (mm)"], rows) + [""]
+
+
 def write_report(run_dir: str | os.PathLike, stats_dict: Mapping[str, Any], figure_paths: Any,
                  config_info: Mapping[str, Any], paper: Mapping[str, Any] = PAPER,
                  media: Sequence[tuple[str, str | os.PathLike]] | None = None, title: str | None = None,
@@ -330,6 +345,8 @@ def write_report(run_dir: str | os.PathLike, stats_dict: Mapping[str, Any], figu
   rows = [[c, v["n_cases"], v["n_nonfinite"], v["n_knocked_cases"], v["knocked_retries"]]
           for c, v in counts.items()]
   lines += _table(["Config", "Cases", "Nonfinite", "Cases with knocked retries", "Knocked retries"], rows) + [""]
+
+  lines += end_reasons_section(stats_dict.get("end_reasons") or {})
 
   figures = _figure_items(figure_paths)
   if figures:

@@ -43,3 +43,25 @@ def advance(stage: jax.Array, stage_step: jax.Array, cfg: EnvConfig, *, moved_to
   next_step = jnp.where(next_stage == stage, n, 0)
   return dict(stage=next_stage.astype(jnp.int32), stage_step=next_step.astype(jnp.int32), done=done,
               lift_success=lift_success, hold_success=hold_success, reason=reason.astype(jnp.int32))
+
+
+def track_hold_slip(policy_step: jax.Array, stage: jax.Array, next_stage: jax.Array, in_palm: jax.Array,
+                    hold_start: jax.Array, hold_slip: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """The in-hand slip over the hold, updated after one step.
+
+  Args:
+    policy_step: () bool, the step was a policy step.
+    stage, next_stage: () int32 stage during the step and after it (``advance``'s ``stage``).
+    in_palm: (3,) object position in the palm (shell) frame after the step.
+    hold_start: (3,) the position in the palm frame when the hold began (from the step that ended the lift).
+    hold_slip: () displacement so far (NaN before the hold).
+
+  Returns:
+    ``(hold_start, hold_slip)``: a lift step that starts the hold records ``in_palm`` and a slip of 0; a hold step
+    gives the displacement of ``in_palm`` from ``hold_start``; any other step keeps both.
+  """
+  begins = policy_step & (stage == Stage.LIFT) & (next_stage == Stage.HOLD)
+  in_hold = policy_step & (stage == Stage.HOLD)
+  start = jnp.where(begins, in_palm, hold_start)
+  slip = jnp.where(in_hold, jnp.linalg.norm(in_palm - hold_start), jnp.where(begins, 0.0, hold_slip))
+  return start, slip

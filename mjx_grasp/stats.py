@@ -186,6 +186,28 @@ def load_test_results(path: str | os.PathLike) -> Table:
   return load_table(path, TEST_REQUIRED_COLUMNS)
 
 
+def end_reasons(results: Table) -> dict[str, Any]:
+  """Why the test episodes ended, per configuration and object type: ``{config: {object_type: {"n": ...,
+  "reasons": {reason: count}, "hold_slip_mm_median": median in-hand slip of the held episodes (None if none)}}}``,
+  object type "all" included. Empty for results without an ``end_reason`` column (runs before it existed)."""
+  if "end_reason" not in results:
+    return {}
+  cfg = np.asarray(results["config"]).astype(str)
+  obj = np.asarray(results["object_type"]).astype(str)
+  reason = np.asarray(results["end_reason"]).astype(str)
+  slip = np.asarray(results.get("hold_slip_mm", np.full(len(cfg), np.nan)), dtype=np.float64)
+  out: dict[str, Any] = {}
+  for c in dict.fromkeys(cfg.tolist()):
+    out[c] = {}
+    for o in [*dict.fromkeys(obj[cfg == c].tolist()), ALL]:
+      sel = (cfg == c) & ((obj == o) if o != ALL else True)
+      names, counts = np.unique(reason[sel], return_counts=True)
+      held = sel & (reason == "held") & np.isfinite(slip)
+      out[c][o] = {"n": int(sel.sum()), "reasons": {str(k): int(v) for k, v in zip(names, counts)},
+                   "hold_slip_mm_median": float(np.median(slip[held])) if held.any() else None}
+  return out
+
+
 def load_train_episodes(path: str | os.PathLike) -> Table:
   """Read ``train_episodes.csv`` (columns :data:`TRAIN_COLUMNS`; :data:`TRAIN_REQUIRED_COLUMNS` must be present)."""
   return load_table(path, TRAIN_REQUIRED_COLUMNS)

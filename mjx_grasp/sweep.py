@@ -57,6 +57,7 @@ import numpy as np
 # option errors answer without loading them.
 from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
+from mjx_grasp.assets import paper_test_cases_path
 from mjx_grasp.config import Config
 from mjx_grasp.results import RunDir, RunExistsError, RunMismatchError
 
@@ -164,7 +165,8 @@ class SweepSpec:
     seeds: seed ids.
     base_seed: root of every model's key.
     overrides: config overrides applied to every configuration, in order (preset's, then options, then ``--set``).
-    cases: test-case file, or None for the generated 240-case set.
+    cases: "authors" (the authors' 240 cases, package data), "generated" (or None: the generated 240-case set) or a
+      test-case file.
     test_objects: objects per type kept from the test set (None: all).
     test_cases: number of test cases kept, evenly spaced over the (object-subset) set (None: all).
     experiments: CLI experiment names whose statistics are computed (restricted to the configurations run).
@@ -176,7 +178,7 @@ class SweepSpec:
   seeds: tuple[int, ...]
   base_seed: int = 0
   overrides: tuple[str, ...] = ()
-  cases: str | None = None
+  cases: str | None = "authors"
   test_objects: int | None = None
   test_cases: int | None = None
   experiments: tuple[str, ...] = ("rewards", "sensing")
@@ -367,6 +369,19 @@ def _object_rows(test_set: Any, objects_per_type: int | None) -> np.ndarray:
   return np.asarray(keep, dtype=np.int64)
 
 
+#: Test sets a run names instead of a file (``--cases``): the authors' 240 cases (package data) or the generated set.
+CASE_SETS = ("authors", "generated")
+
+
+def test_cases_path(cases: str | None) -> Path | None:
+  """The CSV file of a run's ``cases`` (a name of CASE_SETS or a path); None for the generated set."""
+  if cases in (None, "generated"):
+    return None
+  if cases == "authors":
+    return paper_test_cases_path()
+  return Path(cases)
+
+
 def load_test_cases(spec: SweepSpec):
   """The test cases of a run as ``(GraspCase batch (N,), summary dict)``.
 
@@ -378,14 +393,16 @@ def load_test_cases(spec: SweepSpec):
 
   from mjx_grasp import cases as cases_lib
 
-  test_set = cases_lib.load_test_cases(spec.cases) if spec.cases else cases_lib.generate_test_set()
+  path = test_cases_path(spec.cases)
+  test_set = cases_lib.load_test_cases(path) if path else cases_lib.generate_test_set()
   rows = select_test_cases(test_set, spec.test_objects, spec.test_cases)
   full = test_set.to_grasp_cases(as_numpy=True)
   sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[rows], full)
   digest = hashlib.sha256()
   for leaf in jax.tree_util.tree_leaves(sub):
     digest.update(np.ascontiguousarray(leaf).tobytes())
-  info = {"source": str(spec.cases) if spec.cases else "generated (cases.generate_test_set, seed 2022)",
+  source = {"authors": f"the authors' 240 cases ({path.name}, packaged)"}.get(spec.cases, str(spec.cases))
+  info = {"source": source if path else "generated (cases.generate_test_set, seed 2022)", "set": spec.cases or "generated",
           "n_cases": int(len(rows)), "objects_per_type": spec.test_objects, "num_cases": spec.test_cases,
           "sha256": digest.hexdigest()}
   return jax.tree_util.tree_map(jnp.asarray, sub), info
@@ -1337,6 +1354,7 @@ def write_analysis(run: RunDir, spec: SweepSpec, config_info: dict[str, Any], sa
   }
   summary = stats.summarize(all_results, episodes, experiments=experiments_of(spec))
   summary["evaluation"] = evaluation
+  summary["end_reasons"] = stats.end_reasons(all_results)
   summary["run"] = config_info
   stats.write_stats_json(summary, run.stats_path)
   figures = plots.make_figures(summary, run.figures_dir)
@@ -1576,6 +1594,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       config_info[f"{name}: training env steps/s (all models)"] = f"{info['env_steps_per_s']:,.0f}"
     if info.get("physics"):
       config_info[f"{name}: physics"] = info["physics"]
+  for g in groups:
+    config_info[f"{g.name}: contact physics"] = config_lib.describe_physics(g.cfg.sim)
   write_analysis(run, spec, config_info, say)
   run.mark_finished({"groups": group_info, "test_rows": n_test, "train_episodes": n_train,
                     "devices": dev.describe()})
@@ -1635,8 +1655,14 @@ def build_parser() -> argparse.ArgumentParser:
                  help="policy steps per model, sac.total_env_steps (default 25,000)")
   p.add_argument("--envs-per-model", type=_positive, default=None, metavar="E",
                  help="parallel envs per model, sac.num_envs (default 32)")
-  p.add_argument("--cases", default=None, metavar="PATH",
-                 help="test-case CSV in the authors' schema (default: the generated 240-case set)")
+  p.add_argument("--cases", default="authors", metavar="SET",
+                 help="test cases: 'authors' (default: the authors' 240 cases, packaged), 'generated' (the project's "
+                      "generated 240-case set) or a CSV file in the authors' schema")
+  p.add_argument("--physics", choices=("auto",) + tuple(config_lib.PHYSICS_PROFILES), default="auto",
+                 help="physics profile applied before the preset and --set: 'gpu' (MuJoCo Warp, dt 1/240), 'cpu' "
+                      "(MJX-JAX, dt 1/480) or 'auto' (default: 'gpu' where a CUDA GPU and MuJoCo Warp are present, "
+                      "else 'cpu'); both use the config's contact defaults (elliptic cone, impratio 10), which hold "
+                      "a squeezed object (docs/fidelity.md)")
   p.add_argument("--test-objects", type=_positive, default=None, metavar="K",
                  help="test only the first K objects of each type (8 wrist-error cases each; default: all)")
   p.add_argument("--test-cases", type=_positive, default=None, metavar="N",
@@ -1694,7 +1720,10 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
   seeds = args.seeds if args.seeds is not None else preset.seeds
   steps = args.steps if args.steps is not None else preset.steps
   envs = args.envs_per_model if args.envs_per_model is not None else preset.envs_per_model
-  overrides = (*preset.overrides, f"sac.total_env_steps={steps}", f"sac.num_envs={envs}", *args.set)
+  physics = getattr(args, "physics", "auto")
+  physics = config_lib.auto_physics_profile() if physics == "auto" else physics
+  overrides = (*config_lib.PHYSICS_PROFILES[physics], *preset.overrides, f"sac.total_env_steps={steps}",
+               f"sac.num_envs={envs}", *args.set)
   test_objects = args.test_objects if args.test_objects is not None else preset.test_objects
   test_cases = args.test_cases if args.test_cases is not None else preset.test_cases
   return SweepSpec(configs=tuple(configs), seeds=tuple(range(seeds)), base_seed=args.base_seed,
@@ -1777,8 +1806,8 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
     if args.distributed:
       _init_distributed()
     spec = spec_from_args(args)
-    if args.cases is not None and not os.path.isfile(args.cases):
-      raise UserError(f"--cases {args.cases}: no such file")
+    if args.cases not in CASE_SETS and not os.path.isfile(args.cases):
+      raise UserError(f"--cases {args.cases}: no such file (allowed: {', '.join(CASE_SETS)} or a CSV file)")
     _setup_compile_cache(args.compile_cache)
     devices = select_devices(args.devices)
     run = run_sweep(spec, out, resume=args.resume, force=args.force,

@@ -1,0 +1,150 @@
+"""Contact physics (SimConfig -> MuJoCo model), its refusals, the end reasons and the in-hand slip of an episode."""
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_grasp import config as config_lib
+from mjx_grasp import model as model_lib
+from mjx_grasp import stages
+from mjx_grasp.config import EnvConfig, SimConfig
+from mjx_grasp.types import END_REASONS, Stage
+
+
+def test_contact_options_are_written_into_the_model():
+  sim = SimConfig(cone="elliptic", impratio=7.5, noslip_iterations=3, solref=(0.01, 0.8),
+                  solimp=(0.85, 0.97, 0.002, 0.4, 3.0))
+  m = model_lib.load_mj_model("sphere", sim=sim)
+  assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+  assert m.opt.impratio == pytest.approx(7.5)
+  assert m.opt.noslip_iterations == 3
+  # Every contact is a pair, and every pair carries the configured solref / solimp.
+  assert m.npair > 0
+  np.testing.assert_allclose(m.pair_solref, np.tile([0.01, 0.8], (m.npair, 1)))
+  np.testing.assert_allclose(m.pair_solimp, np.tile([0.85, 0.97, 0.002, 0.4, 3.0], (m.npair, 1)))
+
+
+def test_no_dead_geom_solref_in_the_scene():
+  # Pairs ignore the geoms' solref; the scene's geom default must not pretend otherwise.
+  assert "solref" not in model_lib.scene_xml().split("<pair")[0]
+
+
+def test_the_defaults_hold_friction_hard_on_every_implementation():
+  sim = SimConfig()
+  m = model_lib.load_mj_model("box", sim=sim)
+  # MJX-JAX has no noslip solver: the default is an elliptic cone with a large impratio instead.
+  assert (sim.cone, sim.noslip_iterations) == ("elliptic", 0)
+  assert m.opt.impratio >= 10
+  assert m.opt.iterations >= 10 and m.opt.ls_iterations >= 20
+
+
+def test_overrides_parse_and_validate_contact_fields():
+  cfg = config_lib.apply_overrides(config_lib.Config(), [
+      "sim.impl=warp", "sim.noslip_iterations=10", "sim.impratio=2", "sim.solref=(0.005,1)",
+      "sim.solimp=(0.9,0.95,0.001,0.5,2)"])
+  assert cfg.sim.noslip_iterations == 10 and cfg.sim.impratio == 2.0
+  assert cfg.sim.solref == (0.005, 1.0) and cfg.sim.solimp == (0.9, 0.95, 0.001, 0.5, 2.0)
+  back = config_lib.from_json(config_lib.to_json(cfg))
+  assert back == cfg
+
+
+@pytest.mark.parametrize("overrides, field", [
+    (["sim.impl=jax", "sim.noslip_iterations=10"], "sim.noslip_iterations"),
+    (["sim.noslip_iterations=-1"], "sim.noslip_iterations"),
+    (["sim.impratio=0"], "sim.impratio"),
+    (["sim.solref=(0,1)"], "sim.solref"),
+    (["sim.solref=(0.02)"], "sim.solref"),
+    (["sim.solref=(0.02,abc)"], "sim.solref"),
+    (["sim.solimp=(0.9,0.95)"], "sim.solimp"),
+    (["sim.solimp=(0.99,0.9,0.001,0.5,2)"], "sim.solimp"),
+    (["sim.cone=round"], "sim.cone"),
+])
+def test_bad_contact_settings_are_refused_naming_the_field(overrides, field):
+  with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+    config_lib.apply_overrides(config_lib.Config(), overrides)
+
+
+def test_noslip_under_mjx_jax_is_refused_at_build_and_names_the_implementation():
+  # impl "auto" resolves at build time; on the CPU it is MJX-JAX, which would silently drop noslip.
+  sim = SimConfig(impl="auto", noslip_iterations=5, cone="pyramidal")
+  with pytest.raises(ValueError, match=r"sim\.noslip_iterations=5.*'jax'"):
+    model_lib.build(sim)
+
+
+def test_the_gpu_profile_is_a_valid_warp_configuration():
+  cfg = config_lib.apply_overrides(config_lib.Config(), list(config_lib.PHYSICS_PROFILES["gpu"]))
+  assert cfg.sim.impl == "warp" and cfg.sim.noslip_iterations > 0
+  assert config_lib.apply_overrides(config_lib.Config(), list(config_lib.PHYSICS_PROFILES["cpu"])) == config_lib.Config()
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# End reasons and slip, from hand-built steps.
+
+
+def _advance(stage, n, **kw):
+  flags = dict(moved_too_far=False, joint_limit_hit=False, lifted=True) | kw
+  out = stages.advance(jnp.int32(stage), jnp.int32(n), EnvConfig(),
+                       **{k: jnp.bool_(v) for k, v in flags.items()})
+  return END_REASONS[int(out["reason"])], bool(out["done"])
+
+
+@pytest.mark.parametrize("stage, n, flags, reason, done", [
+    (Stage.REFINE, 3, {}, "unfinished", False),
+    (Stage.REFINE, 3, {"moved_too_far": True}, "moved_in_refine", True),
+    (Stage.REFINE, 3, {"joint_limit_hit": True}, "joint_limit", True),
+    (Stage.REFINE, 3, {"moved_too_far": True, "joint_limit_hit": True}, "moved_in_refine", True),
+    (Stage.LIFT, 2, {"lifted": False}, "unfinished", False),  # still lifting: no verdict yet
+    (Stage.LIFT, 5, {"lifted": False}, "dropped_in_lift", True),
+    (Stage.LIFT, 5, {}, "unfinished", False),  # lifted: the hold begins
+    (Stage.HOLD, 2, {"lifted": False}, "dropped_in_hold", True),
+    (Stage.HOLD, 5, {}, "held", True),
+    (Stage.HOLD, 5, {"lifted": False}, "dropped_in_hold", True),
+])
+def test_end_reason_of_each_ending(stage, n, flags, reason, done):
+  assert _advance(stage, n, **flags) == (reason, done)
+
+
+def test_hold_slip_over_a_hand_built_hold():
+  start, slip = jnp.zeros(3), jnp.float32(jnp.nan)
+  t = lambda stage, nxt, p: stages.track_hold_slip(jnp.bool_(True), jnp.int32(stage), jnp.int32(nxt),
+                                                   jnp.asarray(p, jnp.float32), start, slip)
+  start, slip = t(Stage.LIFT, Stage.LIFT, [0.0, 0.0, 0.1])  # lifting: nothing recorded
+  assert np.isnan(slip)
+  start, slip = t(Stage.LIFT, Stage.HOLD, [0.01, 0.02, 0.10])  # the lift ends: the hold starts here
+  np.testing.assert_allclose(start, [0.01, 0.02, 0.10])
+  assert float(slip) == 0.0
+  start, slip = t(Stage.HOLD, Stage.HOLD, [0.01, 0.02, 0.097])
+  assert float(slip) == pytest.approx(0.003, abs=1e-7)
+  start, slip = t(Stage.HOLD, Stage.DONE, [0.01, 0.06, 0.10])  # the last hold step (or the drop)
+  assert float(slip) == pytest.approx(0.04, abs=1e-7)
+  # A step that is no policy step (a reset phase) changes nothing.
+  s2, slip2 = stages.track_hold_slip(jnp.bool_(False), jnp.int32(Stage.HOLD), jnp.int32(Stage.HOLD),
+                                     jnp.ones(3), start, slip)
+  assert float(slip2) == float(slip)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# A squeezed sphere under the CPU default physics (MJX-JAX), in the env.
+
+
+def test_a_squeezed_sphere_is_held_under_the_cpu_default_physics():
+  import jax
+
+  from mjx_grasp import cases as cases_lib
+  from mjx_grasp import scripted
+  from mjx_grasp.assets import paper_test_cases_path
+
+  test_set = cases_lib.load_test_cases(paper_test_cases_path())
+  all_cases = test_set.to_grasp_cases(as_numpy=True)
+  # The authors' first two spheres at wrist-error cases A and B.
+  rows = np.flatnonzero((all_cases.object_type == 2) & (all_cases.wrist_case <= 1))[:2]
+  cases = jax.tree_util.tree_map(lambda x: x[rows], all_cases)
+  # The motor command to its maximum once closing stops; the physics is the default's (MJX-JAX on the CPU).
+  cfg = scripted.scripted_config(["sim.timestep=1/240", "env.close_tighten=3.55"])
+  assert cfg.sim.impl == "jax" and cfg.sim.cone == "elliptic"
+  rows_out = scripted.run_scripted(cfg, cases, progress=False)
+  assert rows_out["end_reason"].tolist() == ["held", "held"]
+  assert rows_out["hold_success"].tolist() == [1, 1]
+  slip = rows_out["hold_slip_mm"]
+  assert np.all(np.isfinite(slip)) and np.all(slip < 30.0), slip
