@@ -225,6 +225,19 @@ def summarize(rows: dict, cases) -> dict:
   return out
 
 
+def agreement(rows: dict, fine: dict, cases, dt: str) -> dict:
+  """Share of cases whose hold outcome is the same in ``rows`` and ``fine`` (the same cases at a finer timestep),
+  overall and per object type."""
+  from mjx_grasp.types import OBJECT_TYPES
+
+  same = rows["hold_success"] == fine["hold_success"]
+  ot = np.asarray(cases.object_type)
+  out = {"dt_fine": dt, "all": float(same.mean())}
+  out.update({t: float(same[ot == k].mean()) for k, t in enumerate(OBJECT_TYPES)})
+  out["held_fine"] = int(fine["hold_success"].sum())
+  return out
+
+
 def _stat(fn, x):
   x = np.asarray(x, float)
   x = x[np.isfinite(x)]
@@ -306,6 +319,9 @@ def main(argv=None) -> int:
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="more config overrides (env engine)")
   p.add_argument("--cost-batch", type=int, default=0, help="worlds for the step-cost measurement (0: skip it)")
   p.add_argument("--cost-steps", type=int, default=80)
+  p.add_argument("--agreement-dt", default=None, metavar="DT",
+                 help="C engine: also run each cell at this timestep (e.g. 1/960, a quarter of 1/240) and report the "
+                      "share of cases whose hold outcome agrees (the timestep study)")
   p.add_argument("--procs", type=int, default=os.cpu_count() or 1, help="processes of the C engine")
   a = p.parse_args(argv)
   from mjx_grasp import cases as cases_lib
@@ -330,6 +346,12 @@ def main(argv=None) -> int:
         rows = run_c(cases, [*base, *physics_overrides(ph)], SQUEEZES[sq], a.procs)
         cell = {"physics": ph, "squeeze": sq, "wall_s": round(time.perf_counter() - t0, 1),
                 "summary": summarize(rows, cases)}
+        if a.agreement_dt:
+          fine = run_c(cases, [*base, *physics_overrides(ph), f"sim.timestep={a.agreement_dt}"], SQUEEZES[sq],
+                       a.procs)
+          cell["agreement"] = agreement(rows, fine, cases, a.agreement_dt)
+          say(f"  hold outcomes at dt {a.timestep} and {a.agreement_dt} agree in "
+              f"{cell['agreement']['all']:.1%} of cases ({cell['agreement']})")
         payload["cells"].append(cell)
         say(_cell_line(cell))
         write_json(a.out, "contact_physics.json", payload)

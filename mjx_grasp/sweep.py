@@ -1357,7 +1357,7 @@ def write_analysis(run: RunDir, spec: SweepSpec, config_info: dict[str, Any], sa
   summary["end_reasons"] = stats.end_reasons(all_results)
   summary["run"] = config_info
   stats.write_stats_json(summary, run.stats_path)
-  figures = plots.make_figures(summary, run.figures_dir)
+  figures = plots.make_figures(summary, run.figures_dir, episodes=episodes)
   info = dict(config_info)
   info["test cases needing a knocked-over retry"] = f"{100 * evaluation['fraction_knocked_retry']:.1f}%"
   info["test cases ending non-finite (excluded)"] = f"{100 * evaluation['fraction_nonfinite']:.1f}%"

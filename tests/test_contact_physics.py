@@ -74,7 +74,8 @@ def test_noslip_under_mjx_jax_is_refused_at_build_and_names_the_implementation()
 
 def test_the_gpu_profile_is_a_valid_warp_configuration():
   cfg = config_lib.apply_overrides(config_lib.Config(), list(config_lib.PHYSICS_PROFILES["gpu"]))
-  assert cfg.sim.impl == "warp" and cfg.sim.noslip_iterations > 0
+  assert cfg.sim.impl == "warp" and cfg.sim.timestep == pytest.approx(1 / 240)
+  assert (cfg.sim.cone, cfg.sim.impratio) == (SimConfig().cone, SimConfig().impratio)
   assert config_lib.apply_overrides(config_lib.Config(), list(config_lib.PHYSICS_PROFILES["cpu"])) == config_lib.Config()
 
 
