@@ -1,7 +1,9 @@
 """Configuration: frozen dataclasses, a fresh default factory each, dotted overrides, JSON round trip.
 
 Every number a user may sweep is a field here. ``apply_overrides(cfg, ["sac.learning_rate=3e-4"])`` returns a new
-config; an unknown key or a value outside the allowed set raises ValueError naming the field and the choices.
+config; an unknown key, a value that does not parse as the field's type, or one outside the allowed set or range
+(``validate``: choices, ``_RANGES``, ``_LIMITS``, a timestep dividing the 1/60 s tick, non-empty network widths; NaN
+and inf are refused everywhere) raises ValueError naming the field, the value and what is allowed.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
 import typing
 from typing import Any
 
@@ -261,8 +264,134 @@ _RANGES: dict[str, tuple[float, float]] = {
 }
 
 
+@dataclasses.dataclass(frozen=True)
+class _Interval:
+  """Allowed values of a numeric field: finite numbers from ``lo`` to ``hi`` (``hi`` may be inf: no upper bound)."""
+
+  lo: float
+  hi: float = math.inf
+  lo_open: bool = False
+  hi_open: bool = False
+
+  def __contains__(self, v: float) -> bool:
+    if not math.isfinite(v):
+      return False
+    return (v > self.lo if self.lo_open else v >= self.lo) and (v < self.hi if self.hi_open else v <= self.hi)
+
+  def __str__(self) -> str:
+    if self.hi == math.inf:
+      return f"{'>' if self.lo_open else '>='} {self.lo:g}"
+    return f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+
+
+def _at_least(lo: float) -> _Interval:
+  return _Interval(lo)
+
+
+def _above(lo: float) -> _Interval:
+  return _Interval(lo, lo_open=True)
+
+
+#: Numeric fields that must lie in an interval (finite values only; NaN and inf are refused everywhere). Fields of
+#: :data:`_RANGES` are checked there; ``sim.timestep`` and ``sac.hidden_layers`` have checks of their own.
+_LIMITS: dict[str, _Interval] = {
+    "sim.iterations": _at_least(1),
+    "sim.ls_iterations": _at_least(1),
+    "sim.friction_hand_object": _at_least(0),
+    "sim.friction_ground": _at_least(0),
+    "sim.finger_armature": _at_least(0),
+    "sim.inertia_scaling": _above(0),
+    "env.policy_dt": _above(0),
+    # 0 refine steps: a scripted run (no policy), straight to the lift.
+    "env.refine_steps": _at_least(0),
+    "env.lift_steps": _at_least(1),
+    "env.hold_steps": _at_least(1),
+    "env.lift_height": _above(0),
+    "env.close_period": _above(0),
+    "env.close_timeout": _above(0),
+    "env.settle_time": _at_least(0),
+    "env.max_wrist_translation": _at_least(0),
+    "env.max_wrist_rotation_deg": _at_least(0),
+    "env.max_finger_increment_deg": _at_least(0),
+    "env.obj_shift_tol": _above(0),
+    "env.joint_limit": _above(0),
+    "env.knock_shift": _above(0),
+    "env.knock_rotation_deg": _above(0),
+    "env.knock_retries": _at_least(0),
+    "env.sensing.force_noise_std": _at_least(0),
+    "env.sensing.position_quantization": _at_least(0),
+    "env.reward.mu": _at_least(0),
+    "env.reward.num_edges": _at_least(1),
+    "env.reward.eps_f_norm": _above(0),
+    "env.reward.eps_tau_norm": _above(0),
+    "env.reward.delta_clip": _above(0),
+    "env.reward.w_eps_torque": _at_least(0),
+    "env.reward.w_delta": _at_least(0),
+    "env.reward.samples": _at_least(1),
+    "sac.learning_rate": _above(0),
+    "sac.batch_size": _at_least(1),
+    "sac.discounting": _Interval(0, 1, lo_open=True),
+    "sac.tau": _Interval(0, 1, lo_open=True),
+    "sac.entropy_coef": _at_least(0),
+    "sac.num_envs": _at_least(1),
+    "sac.grad_steps_per_iter": _at_least(0),
+    "sac.learning_starts": _at_least(0),
+    "sac.total_env_steps": _at_least(1),
+    "sac.replay_size": _at_least(1),
+    "sac.reward_scaling": _above(0),
+    "sac.resets_per_step": _at_least(0),
+    "sac.learn_capacity": _Interval(0, 1, lo_open=True),
+    "sac.tail_share": _Interval(0, 1, hi_open=True),
+    "sac.checkpoint_every_iters": _at_least(0),
+    "sac.max_iterations": _at_least(0),
+}
+
+#: The reward tick (s) that ``sim.timestep`` must divide (env.TICK; the env samples rewards and closes at 60 Hz).
+_TICK = 1.0 / 60.0
+
+
+def _numeric_fields(obj: Any, prefix: str = "") -> list[tuple[str, Any]]:
+  """``(dotted key, annotation)`` of every int or float field of a config (dataclass) tree."""
+  out = []
+  hints = typing.get_type_hints(type(obj))
+  for f in dataclasses.fields(obj):
+    value = getattr(obj, f.name)
+    if dataclasses.is_dataclass(value):
+      out += _numeric_fields(value, f"{prefix}{f.name}.")
+    elif hints[f.name] in (int, float):
+      out.append((f"{prefix}{f.name}", hints[f.name]))
+  return out
+
+
+def _check_numbers(cfg: Config) -> None:
+  """Raise ValueError naming the field, its value and the allowed values for a number of the wrong type, a NaN or
+  inf, or one outside its interval (:data:`_LIMITS`), the timestep and the network widths."""
+  for key, hint in _numeric_fields(cfg):
+    value = get_field(cfg, key)
+    kind = "an integer" if hint is int else "a number"
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral if hint is int else numbers.Real):
+      raise ValueError(f"{key} must be {kind}, got {value!r}")
+    if not math.isfinite(value):
+      raise ValueError(f"{key} must be a finite number, got {value!r}")
+    limit = _LIMITS.get(key)
+    if limit is not None and value not in limit:
+      raise ValueError(f"{key} must be {kind} {limit}, got {value!r}")
+  dt = cfg.sim.timestep
+  substeps = _TICK / dt if dt > 0 else 0.0
+  if not (dt > 0 and abs(substeps - round(substeps)) <= 1e-6 and round(substeps) >= 1):
+    allowed = ", ".join(f"1/{60 * n}" for n in (1, 2, 4, 5, 6, 8, 10))
+    raise ValueError(f"sim.timestep must be > 0 and divide the 1/60 s reward tick (1/(60 n) s: {allowed}, ...), "
+                     f"got {dt!r}")
+  layers = cfg.sac.hidden_layers
+  if not (isinstance(layers, tuple) and len(layers) >= 1
+          and all(isinstance(h, numbers.Integral) and not isinstance(h, bool) and h >= 1 for h in layers)):
+    raise ValueError(f"sac.hidden_layers must be at least one layer width, each an integer >= 1, such as (256,256); "
+                     f"got {layers!r}")
+
+
 def validate(cfg: Config) -> Config:
-  """Raise ValueError naming the field and allowed values for any out-of-set choice."""
+  """Raise ValueError naming the field, the value and the allowed values for any out-of-set choice or number."""
+  _check_numbers(cfg)
   for key, choices in _CHOICES.items():
     value = get_field(cfg, key)
     if value not in choices:
@@ -339,7 +468,10 @@ def _parse(value: str, annotation: Any, key: str) -> Any:
       kind = "numbers" if "float" in str(hint) else "integers"
       raise ValueError(f"{key} must be a tuple of {kind} such as (1,2), got {value!r}") from None
   if hint in (int, "int"):
-    return int(text)
+    try:
+      return int(text)
+    except ValueError:
+      raise ValueError(f"{key} must be an integer, got {value!r}") from None
   if hint in (float, "float"):
     try:
       return _parse_float(text)

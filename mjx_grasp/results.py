@@ -71,6 +71,11 @@ class RunExistsError(RuntimeError):
   """A run directory already holds a run (finished or not) and neither resume nor overwrite was asked for."""
 
 
+class NotARunError(ValueError):
+  """The path asked for as a run directory cannot hold a run: a file, a non-empty directory without a run of this
+  format (nothing there is touched), or, for a resume, a directory without a run."""
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # Versions and git revision.
 
@@ -351,6 +356,58 @@ class RunDir:
     """Whether the directory is absent or holds no files at all."""
     return not self.path.exists() or not any(self.path.iterdir())
 
+  def not_a_run(self, fmt: str) -> str | None:
+    """Why this path cannot be a run directory of format ``fmt`` (config.json's ``format``), or None when it can:
+    it is absent, an empty directory (leftover temporary files of an interrupted write aside) or holds a run of
+    that format. A file, or a directory holding anything else, is never a run this layout may write into."""
+    if not self.path.exists():
+      parent = self.path.absolute().parent
+      while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+      if not parent.is_dir():
+        return f"{self.path} cannot be created: {parent} is a file, not a directory"
+      if not os.access(parent, os.W_OK | os.X_OK):
+        return f"{self.path} cannot be created: {parent} is not writable"
+      return None
+    if not self.path.is_dir():
+      return f"{self.path} is a file, not a run directory"
+    if self.config_path.exists():
+      try:
+        stored = self.read_config()
+      except (OSError, ValueError) as e:
+        return f"{self.path} holds a {CONFIG_JSON} that is not a run's ({type(e).__name__}: {e})"
+      found = stored.get("format") if isinstance(stored, dict) else None
+      if found != fmt:
+        return f"{self.path} holds a {CONFIG_JSON} of format {found!r}, not a run of format {fmt!r}"
+      return None
+    others = sorted(p.name for p in self.path.iterdir() if not _is_temporary(p.name))
+    if others:
+      shown = ", ".join(others[:3]) + (f" (and {len(others) - 3} more)" if len(others) > 3 else "")
+      return f"{self.path} is a non-empty directory that holds no run (no {CONFIG_JSON}; it holds {shown})"
+    return None
+
+  def checkpoint_counts(self) -> dict[str, int]:
+    """Complete checkpoints of each group that has any, ``{group: count}``."""
+    d = self.path / CHECKPOINTS_DIR
+    if not d.is_dir():
+      return {}
+    counts = {p.name: len(self.checkpoints(p.name)) for p in sorted(d.iterdir()) if p.is_dir()}
+    return {g: n for g, n in counts.items() if n}
+
+  def discard_unstarted(self, remove_dir: bool = False) -> bool:
+    """Delete a run that has no checkpoint yet (nothing a resume could continue), so that the same directory takes a
+    new run; with ``remove_dir`` also the directory, if nothing else is left in it. Returns whether it was deleted
+    (False: a checkpoint exists, and nothing is touched)."""
+    if self.checkpoint_counts() or not self.path.is_dir():
+      return False
+    self.clear()
+    for p in self.path.iterdir():
+      if _is_temporary(p.name) and p.is_file():
+        p.unlink()
+    if remove_dir and not any(self.path.iterdir()):
+      self.path.rmdir()
+    return True
+
   def mark_finished(self, info: Mapping[str, Any] | None = None) -> None:
     """Write the DONE marker (JSON: finish time and ``info``)."""
     write_json(self.done_path, {"finished": now(), **(info or {})})
@@ -444,6 +501,11 @@ class RunDir:
       m = pat.match(p.name)
       if m and int(m.group(1)) > after_chunk:
         p.unlink()
+
+
+def _is_temporary(name: str) -> bool:
+  """A temporary file of an atomic write (``.NAME.tmp-PID``, :func:`_atomic_target`) of a top-level file."""
+  return name.startswith(".") and ".tmp-" in name
 
 
 def describe_layout() -> str:

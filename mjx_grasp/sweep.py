@@ -59,7 +59,7 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
 from mjx_grasp.assets import paper_test_cases_path
 from mjx_grasp.config import Config
-from mjx_grasp.results import RunDir, RunExistsError, RunMismatchError
+from mjx_grasp.results import NotARunError, RunDir, RunExistsError, RunMismatchError
 
 FORMAT = "mjx_grasp.sweep.v1"
 
@@ -350,6 +350,37 @@ def select_test_cases(test_set: Any, objects_per_type: int | None, num_cases: in
   if num_cases is not None and num_cases < len(rows):
     rows = rows[np.unique(np.round(np.linspace(0, len(rows) - 1, num_cases)).astype(np.int64))]
   return rows
+
+
+def objects_per_type(test_set: Any) -> dict[str, int]:
+  """Distinct objects (type, dimensions, mass) of each object type in ``test_set``, ``{type: count}``."""
+  seen: dict[str, set] = {}
+  for i in range(len(test_set)):
+    t = str(test_set.object_type[i])
+    seen.setdefault(t, set()).add((*np.round(test_set.dims[i], 9).tolist(), round(float(test_set.mass[i]), 9)))
+  return {t: len(v) for t, v in sorted(seen.items())}
+
+
+def check_test_selection(test_set: Any, objects: int | None, num_cases: int | None,
+                         name: str = "the test set") -> None:
+  """Refuse a ``--test-objects`` or ``--test-cases`` that :func:`select_test_cases` could only clamp.
+
+  Raises:
+    UserError: ``objects`` exceeds the objects of some type, or ``num_cases`` the cases left after ``objects``.
+  """
+  if objects is not None:
+    counts = objects_per_type(test_set)
+    most = min(counts.values()) if counts else 0
+    if objects > most:
+      each = ", ".join(f"{t}: {n}" for t, n in counts.items())
+      raise UserError(f"--test-objects {objects}: {name} holds {most} object(s) of its smallest type ({each}); "
+                      f"choose at most {most}")
+  if num_cases is not None:
+    available = len(_object_rows(test_set, objects))
+    after = f" after --test-objects {objects}" if objects is not None else ""
+    if num_cases > available:
+      raise UserError(f"--test-cases {num_cases}: {name} holds {available} case(s){after}; choose at most "
+                      f"{available}")
 
 
 def _object_rows(test_set: Any, objects_per_type: int | None) -> np.ndarray:
@@ -1093,13 +1124,16 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
         final_prog = prog
       elif on_chunk is not None:
         on_chunk(prog)
+    if tail_prog is not None:
+      tail_prog.wait()  # a compile still running (a group that ended before its tail) finishes before the tests run
   except BaseException:
-    if work is not None:  # an error or interruption in the main thread: let the last chunk's files complete first
-      with contextlib.suppress(Exception):
-        work.join()
+    # An error or interruption in the main thread: let the last chunk's files and the last checkpoint complete first
+    # (a run whose first checkpoint is underway is then not taken for one without a checkpoint, run_sweep).
+    for thread in (work, final_write):
+      if thread is not None:
+        with contextlib.suppress(Exception):
+          thread.join()
     raise
-  if tail_prog is not None:
-    tail_prog.wait()  # a compile still running (a group that ended before its tail) finishes before the tests run
   done_models = counts["env_steps"] >= model_budget
   unfinished = [f"{c}/seed{s}" for c, s, d in zip(group.model_configs, group.model_seeds, done_models) if not d]
   if unfinished:
@@ -1383,8 +1417,11 @@ def prepare_run(out: str | os.PathLike, record: Mapping[str, Any], *, resume: bo
   Raises:
     RunExistsError: a run is there and neither ``resume`` nor ``force`` allows touching it.
     RunMismatchError: ``resume`` of a run with different settings.
+    NotARunError: ``out`` is a file or a directory that holds something else than a run, or ``resume`` finds no
+      run there (:func:`check_out_dir`).
   """
   run = RunDir(out)
+  check_out_dir(out, resume=resume)
   if not write:
     say = lambda line: None
   if run.is_finished():
@@ -1408,13 +1445,53 @@ def prepare_run(out: str | os.PathLike, record: Mapping[str, Any], *, resume: bo
     else:
       raise RunExistsError(f"{run.path} holds an unfinished run; pass --resume to continue it (with the same "
                            "options) or --force to start over")
-  elif resume:
-    say(f"nothing to resume in {run.path}; starting a new run")
   if write:
     run.path.mkdir(parents=True, exist_ok=True)
     if not run.exists():
       run.write_config(record)
   return run, False
+
+
+def check_out_dir(out: str | os.PathLike, *, resume: bool) -> None:
+  """Refuse an ``--out`` that cannot take this run, before anything is written: a file, a non-empty directory that
+  holds no run of this project (neither ``--force`` nor ``--resume`` touches it), or, with ``resume``, a place with
+  no run to resume.
+
+  Raises:
+    NotARunError: the reason, in one line.
+  """
+  run = RunDir(out)
+  reason = run.not_a_run(FORMAT)
+  if reason is not None:
+    raise NotARunError(f"--out {out}: {reason}; choose another --out")
+  if resume and not run.exists():
+    raise NotARunError(f"--resume: nothing to resume at {run.path} (it holds no run: no {results_lib.CONFIG_JSON}); "
+                       "leave --resume out to start a new run there")
+
+
+def check_groups(groups: Sequence[Group]) -> None:
+  """The checks that building a group's programs would make, made before the run directory is written.
+
+  Raises:
+    ValueError: a SAC setting outside its range, contact physics that the resolved implementation cannot honour,
+      MuJoCo Warp asked for but not installed, or a sensing framework outside the group's observation.
+  """
+  from mjx_grasp import model as model_lib
+  from mjx_grasp import sensing
+  from mjx_grasp import train
+
+  for group in groups:
+    train._validate(group.cfg.sac)
+    impl = model_lib.resolve_impl(group.cfg.sim)
+    config_lib.check_contact_physics(group.cfg.sim, impl)
+    if impl == "warp" and not model_lib.warp_available():
+      raise ValueError(f"sim.impl={group.cfg.sim.impl!r} needs MuJoCo Warp, which is not installed: pip install "
+                       "'mjx_grasp[warp]' (and a CUDA GPU for speed), or use sim.impl=jax")
+    for name, s in zip(group.configs, group.sensings):
+      try:
+        sensing.check_observable(group.cfg.env.sensing, s)
+      except ValueError as e:
+        raise ValueError(f"configuration {name} in group {group.name}: {e}") from e
 
 
 def _barrier(name: str) -> None:
@@ -1455,12 +1532,17 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
   Returns:
     The run directory.
 
+  Every check that can fail on the options (configuration values, case file, the group's physics, ``out``) is made
+  before ``out`` is written; a run this call starts that fails or is interrupted before its first checkpoint is
+  removed again (nothing to resume), so the same or a corrected command starts it afresh.
+
   Raises:
     UserError, ValueError: bad configuration values or case file.
-    RunExistsError, RunMismatchError: see :func:`prepare_run`.
+    RunExistsError, RunMismatchError, NotARunError: see :func:`prepare_run`.
   """
   if resume and force:
     raise UserError("--resume and --force exclude each other")
+  check_out_dir(out, resume=resume)
   import jax
 
   dev = devices if isinstance(devices, Devices) else select_devices(devices)
@@ -1471,6 +1553,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     cfgs = {name: build_config(name, spec.overrides) for name in spec.configs}
     groups = make_groups(cfgs, spec.seeds, spec.shared_sensing)
     cases, cases_info = load_test_cases(spec)
+    check_groups(groups)
   except UserError:
     raise
   except ValueError as e:  # a bad override value or case file: the user's, reported before any work starts
@@ -1480,11 +1563,30 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     # Every process checks the directory before process 0 changes it, then all read the state it left.
     prepare_run(out, record, resume=resume, force=force, say=say, write=False)
     _barrier("mjx_grasp.sweep.checked")
+  out_existed, had_run = Path(out).exists(), RunDir(out).exists() and not force
   run, finished = prepare_run(out, record, resume=resume, force=force, say=say, write=writer)
   _barrier("mjx_grasp.sweep.prepared")
   if finished:
     say(f"{run.path} is already finished; nothing to do")
     return run
+  try:
+    return _sweep_groups(run, spec, cfgs, groups, cases, cases_info, dev, writer, say=say, on_chunk=on_chunk,
+                         stop_after_chunks=stop_after_chunks, checkpoint_every_s=checkpoint_every_s)
+  except BaseException:
+    # A run this call started that stopped before its first checkpoint leaves nothing to resume: its config.json
+    # (and any episode file) goes, so that the same command, or a corrected one, starts it again.
+    if writer and not had_run:
+      with contextlib.suppress(OSError):
+        run.discard_unstarted(remove_dir=not out_existed)
+    raise
+
+
+def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], groups: Sequence[Group], cases,
+                  cases_info: Mapping[str, Any], dev: Devices, writer: bool, *, say: Callable[[str], None],
+                  on_chunk: Callable[[ChunkProgress], None] | None, stop_after_chunks: int | None,
+                  checkpoint_every_s: float) -> RunDir:
+  """Train, test and analyse every group of a prepared run directory (the body of :func:`run_sweep`)."""
+  import jax
   t0 = time.time()
   say(f"sweep: {len(spec.configs)} configuration(s) x {len(spec.seeds)} seed(s) in {len(groups)} group(s), "
       f"{cfgs[spec.configs[0]].sac.total_env_steps:,} steps per model, {cases_info['n_cases']} test cases, "
@@ -1537,14 +1639,14 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       with contextlib.suppress(Exception):
         ahead.join()
       raise
-    try:
-      ahead.join()
-    except Exception as e:  # noqa: BLE001 -- the test programs then compile at their first call, as without it
-      say(f"[{gi}/{len(groups)} {group.name}] note: compiling the test programs ahead failed "
-          f"({type(e).__name__}: {e}); they compile now")
-    test_fns = tests_ahead.get("fns")
     finish = info.pop("finish", None)
     try:
+      try:
+        ahead.join()
+      except Exception as e:  # noqa: BLE001 -- the test programs then compile at their first call, as without it
+        say(f"[{gi}/{len(groups)} {group.name}] note: compiling the test programs ahead failed "
+            f"({type(e).__name__}: {e}); they compile now")
+      test_fns = tests_ahead.get("fns")
       # The group's last checkpoint is written while its models are tested.
       cols = evaluate_group(group, progs, ts, keys, params, cases, say, devices=dev, fns=test_fns)
     except BaseException:
@@ -1617,6 +1719,20 @@ def _positive(text: str) -> int:
   return v
 
 
+#: Range of ``--base-seed`` (``jax.random.PRNGKey`` takes a signed 64-bit seed).
+SEED_RANGE = (-(2 ** 63), 2 ** 63 - 1)
+
+
+def _seed(text: str) -> int:
+  try:
+    v = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+  if not SEED_RANGE[0] <= v <= SEED_RANGE[1]:
+    raise argparse.ArgumentTypeError(f"expected an integer from -2**63 to 2**63 - 1, got {v}")
+  return v
+
+
 def _nonnegative_seconds(text: str) -> float:
   try:
     v = float(text)
@@ -1650,7 +1766,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "('full' = eps_delta)")
   p.add_argument("--seeds", type=_positive, default=None, metavar="N",
                  help="seeds per configuration, ids 0..N-1 (default: 40; smoke preset: 2)")
-  p.add_argument("--base-seed", type=int, default=0, metavar="S", help="root PRNG seed of every model (default 0)")
+  p.add_argument("--base-seed", type=_seed, default=0, metavar="S", help="root PRNG seed of every model (default 0)")
   p.add_argument("--steps", type=_positive, default=None, metavar="N",
                  help="policy steps per model, sac.total_env_steps (default 25,000)")
   p.add_argument("--envs-per-model", type=_positive, default=None, metavar="E",
@@ -1667,7 +1783,9 @@ def build_parser() -> argparse.ArgumentParser:
                  help="test only the first K objects of each type (8 wrist-error cases each; default: all)")
   p.add_argument("--test-cases", type=_positive, default=None, metavar="N",
                  help="test only N cases, evenly spaced over the test set (after --test-objects; default: all)")
-  p.add_argument("--out", default=None, metavar="DIR", help="run directory (default runs/<preset>)")
+  p.add_argument("--out", default=None, metavar="DIR",
+                 help="run directory (default runs/<preset>): a new or empty directory, or one holding a run of this "
+                      "program (see --resume, --force); a file or another non-empty directory is refused")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="override any config field, e.g. --set sac.learning_rate=3e-4 (repeatable; applied after the "
                       "preset and the options above)")
@@ -1683,7 +1801,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "iterations; a group's last chunk is always checkpointed). An interruption loses at most this "
                       "much training; results do not depend on it")
   p.add_argument("--resume", action="store_true",
-                 help="continue the unfinished run in --out from its last checkpoints (give the original options)")
+                 help="continue the unfinished run in --out from its last checkpoints (give the original options); "
+                      "an --out without a run is refused")
   p.add_argument("--force", action="store_true", help="overwrite a run (finished or not) in --out")
   p.add_argument("--devices", type=_positive, default=None, metavar="N",
                  help="spread the models over the first N visible devices (default: all; results do not depend "
@@ -1805,9 +1924,14 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
   try:
     if args.distributed:
       _init_distributed()
+    if args.resume and args.force:
+      raise UserError("--resume and --force exclude each other")
+    check_out_dir(out, resume=args.resume)
     spec = spec_from_args(args)
     if args.cases not in CASE_SETS and not os.path.isfile(args.cases):
       raise UserError(f"--cases {args.cases}: no such file (allowed: {', '.join(CASE_SETS)} or a CSV file)")
+    if args.test_objects is not None or args.test_cases is not None:
+      _check_test_options(args)
     _setup_compile_cache(args.compile_cache)
     devices = select_devices(args.devices)
     run = run_sweep(spec, out, resume=args.resume, force=args.force,
@@ -1816,14 +1940,45 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
                     checkpoint_every_s=args.checkpoint_every)
     if not args.no_render and jax_process_index() == 0:
       render_examples(run, say)
-  except (UserError, RunExistsError, RunMismatchError) as e:
+  except (UserError, RunExistsError, RunMismatchError, NotARunError) as e:
     print(f"{parser.prog}: error: {e}", file=sys.stderr)
     return 2
   except KeyboardInterrupt as e:
-    print(f"{parser.prog}: interrupted ({e or 'Ctrl-C'}); finished chunks are checkpointed in {out}: continue with "
-          "the same options and --resume", file=sys.stderr)
+    print(f"{parser.prog}: {interrupted_message(out, str(e) or 'Ctrl-C')}", file=sys.stderr)
     return 130
   return 0
+
+
+def _check_test_options(args: argparse.Namespace) -> None:
+  """Refuse ``--test-objects`` / ``--test-cases`` beyond what the ``--cases`` set holds (see
+  :func:`check_test_selection`); a bad case file is reported as one line."""
+  from mjx_grasp import cases as cases_lib
+
+  path = test_cases_path(args.cases)
+  try:
+    test_set = cases_lib.load_test_cases(path) if path else cases_lib.generate_test_set()
+  except ValueError as e:
+    raise UserError(str(e)) from e
+  check_test_selection(test_set, args.test_objects, args.test_cases, name=f"--cases {args.cases}")
+
+
+def interrupted_message(out: str | os.PathLike, reason: str) -> str:
+  """What an interruption left in ``out``, and how to go on: the checkpoints a resume continues from, or that there
+  is nothing to resume."""
+  run = RunDir(out)
+  try:
+    finished, counts = run.is_finished(), run.checkpoint_counts() if run.exists() else {}
+  except OSError:
+    finished, counts = False, {}
+  if finished:
+    return f"interrupted ({reason}) after the run in {run.path} finished; nothing to resume"
+  if not counts:
+    return (f"interrupted ({reason}) before the first checkpoint; nothing to resume in {run.path} (run the same "
+            "command again to start over)")
+  groups = ", ".join(f"{g}: {n}" for g, n in counts.items())
+  where = run.path / results_lib.CHECKPOINTS_DIR
+  return (f"interrupted ({reason}); {sum(counts.values())} checkpoint(s) in {where} ({groups}): continue with the "
+          "same options and --resume")
 
 
 if __name__ == "__main__":

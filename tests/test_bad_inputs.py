@@ -358,3 +358,271 @@ def _drawn_texts(fig):
     for axis, (lo, hi) in ((ax.xaxis, sorted(ax.get_xlim())), (ax.yaxis, sorted(ax.get_ylim()))):
       texts += [t.label1 for t in axis.get_major_ticks() if lo - 1e-9 <= t.get_loc() <= hi + 1e-9]
   return [t for t in texts if t.get_visible() and t.get_text()]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# python -m mjx_grasp.sweep: the run specification and --out, checked before anything is written or compiled
+
+SWEEP = ["--preset", "smoke", "--seeds", "1", "--steps", "1", "--no-render"]
+
+
+def _sweep_error(err: str, *fragments: str) -> str:
+  """The sweep's one error line (``python -m mjx_grasp.sweep: error: ...``) holding every fragment."""
+  lines = err.strip().splitlines()
+  assert len(lines) == 1, err
+  assert lines[0].startswith("python -m mjx_grasp.sweep: error: "), err
+  assert "Traceback" not in err
+  for fragment in fragments:
+    assert fragment in lines[0], (fragment, lines[0])
+  return lines[0]
+
+
+@pytest.fixture()
+def no_training(monkeypatch):
+  """Fail loudly should a sweep get past its checks (nothing here may train or compile)."""
+  from mjx_grasp import sweep
+
+  def refuse(*args, **kwargs):
+    raise AssertionError("the sweep got past its checks and would have trained")
+
+  monkeypatch.setattr(sweep, "_sweep_groups", refuse)
+  return sweep
+
+
+def _sweep(capsys, sweep, *argv: str) -> str:
+  """Run sweep.main in-process (every case fails before config.json is written) and return its stderr."""
+  assert sweep.main([*SWEEP, *argv]) == 2
+  captured = capsys.readouterr()
+  assert captured.out == ""
+  return captured.err
+
+
+def _untouched(path: Path) -> None:
+  """``path`` (a run directory asked for) was not created, or is still an empty directory."""
+  assert not path.exists() or (path.is_dir() and list(path.iterdir()) == []), list(path.iterdir())
+
+
+@pytest.mark.parametrize("override, fragments", [
+    ("sac.learning_rate=-1", ("> 0", "-1")),
+    ("sac.learning_rate=nan", ("finite", "nan")),
+    ("sac.learning_rate=inf", ("finite", "inf")),
+    ("sac.batch_size=0", (">= 1", "0")),
+    ("sac.batch_size=1.5", ("integer", "1.5")),
+    ("sac.hidden_layers=(0,)", (">= 1", "(0,)")),
+    ("sac.hidden_layers=()", ("at least one", "()")),
+    ("sac.hidden_layers=abc", ("integers", "abc")),
+    ("sac.num_envs=0", (">= 1",)),
+    ("sac.num_envs=x", ("integer", "'x'")),
+    ("sac.total_env_steps=0", (">= 1",)),
+    ("sac.discounting=0", ("(0, 1]",)),
+    ("sac.discounting=1.5", ("(0, 1]", "1.5")),
+    ("sac.tau=0", ("(0, 1]",)),
+    ("sac.entropy_coef=-1", (">= 0", "-1")),
+    ("sac.replay_size=0", (">= 1",)),
+    ("sim.timestep=0", ("divide the 1/60 s", "0")),
+    ("sim.timestep=1/0", ("a number", "1/0")),
+    ("sim.timestep=-1/240", ("> 0", "-0.00416")),
+    ("sim.timestep=nan", ("finite", "nan")),
+    ("sim.timestep=10", ("divide the 1/60 s", "10")),
+    ("sim.timestep=1/250", ("divide the 1/60 s", "0.004")),
+    ("env.lift_steps=0", (">= 1",)),
+    ("env.hold_steps=-1", (">= 1", "-1")),
+    ("env.reward.samples=0", (">= 1",)),
+    ("sim.noslip_iterations=5", ("sim.impl='jax'", "5")),
+])
+@pytest.mark.parametrize("out_exists", [False, True])
+def test_sweep_bad_config_value(capsys, no_training, tmp_path, override, fragments, out_exists):
+  out = tmp_path / "run"
+  if out_exists:
+    out.mkdir()
+  field = override.split("=", 1)[0]
+  _sweep_error(_sweep(capsys, no_training, "--set", override, "--out", str(out)), field, *fragments)
+  _untouched(out)
+
+
+def test_sweep_auto_impl_without_noslip_solver(capsys, no_training, tmp_path):
+  """sim.impl=auto resolves to MJX-JAX off the GPU, which has no noslip solver: refused before config.json."""
+  import jax
+
+  if jax.default_backend() == "gpu":
+    pytest.skip("sim.impl=auto resolves to MuJoCo Warp on a GPU (it has the noslip solver)")
+  out = tmp_path / "run"
+  _sweep_error(_sweep(capsys, no_training, "--set", "sim.impl=auto", "--set", "sim.noslip_iterations=5", "--out",
+                      str(out)), "sim.noslip_iterations=5", "sim.impl='jax'")
+  _untouched(out)
+
+
+@pytest.mark.parametrize("key, value", [
+    ("sac.learning_rate", "0"), ("sac.learning_rate", "-inf"), ("sac.batch_size", "-2"), ("sac.tau", "1.5"),
+    ("sac.learning_starts", "-1"), ("sac.grad_steps_per_iter", "two"), ("sim.iterations", "0"),
+    ("sim.ls_iterations", "0.5"), ("sim.friction_ground", "-0.1"), ("env.close_period", "0"),
+    ("env.knock_retries", "-1"), ("env.reward.num_edges", "0"), ("env.reward.delta_clip", "0"),
+    ("env.sensing.force_noise_std", "nan"), ("sac.reward_scaling", "0"),
+])
+def test_apply_overrides_names_the_field_and_value(key, value):
+  from mjx_grasp import config
+
+  with pytest.raises(ValueError) as e:
+    config.apply_overrides(config.default_config(), [f"{key}={value}"])
+  message = str(e.value)
+  assert key in message and value.strip("-") in message, message
+
+
+def test_apply_overrides_keeps_the_values_in_use():
+  """The presets', the scripted baseline's and the tests' settings stay valid (0 refine steps: scripted)."""
+  from mjx_grasp import config, sweep
+
+  cfg = config.apply_overrides(config.default_config(), [
+      *sweep.PRESETS["smoke"].overrides, "sim.timestep=1/120", "env.refine_steps=0", "sac.tail_share=0",
+      "sac.grad_steps_per_iter=0", "sim.timestep=1/60", "sac.tau=1", "sac.discounting=1", "sac.entropy_coef=0"])
+  assert cfg.sim.timestep == pytest.approx(1 / 60) and cfg.env.refine_steps == 0
+  assert config.from_json(config.to_json(cfg)) == cfg
+
+
+@pytest.mark.parametrize("argv, fragments", [
+    (("--test-cases", "241"), ("--test-cases 241", "240 case(s)", "at most 240")),
+    (("--test-objects", "11"), ("--test-objects 11", "at most 10")),
+    (("--test-objects", "1", "--test-cases", "25"), ("--test-cases 25", "after --test-objects 1", "at most 24")),
+    (("--cases", "generated", "--test-cases", "300"), ("--test-cases 300", "--cases generated", "at most 240")),
+])
+def test_sweep_test_selection_beyond_the_set(capsys, no_training, tmp_path, argv, fragments):
+  out = tmp_path / "run"
+  _sweep_error(_sweep(capsys, no_training, *argv, "--out", str(out)), *fragments)
+  _untouched(out)
+
+
+def test_select_test_cases_counts():
+  test_set = cases.load_test_cases(mjx_grasp.sweep.test_cases_path("authors"))
+  assert mjx_grasp.sweep.objects_per_type(test_set) == {"box": 10, "cylinder": 10, "sphere": 10}
+  mjx_grasp.sweep.check_test_selection(test_set, 10, 240)  # the whole set is allowed
+  assert len(mjx_grasp.sweep.select_test_cases(test_set, 1, 24)) == 24
+
+
+def test_sweep_out_is_a_file(capsys, no_training, files):
+  out = files["regular"]
+  _sweep_error(_sweep(capsys, no_training, "--out", str(out)), "--out", str(out), "is a file")
+  assert out.read_text() == "x\n"
+
+
+def test_sweep_out_under_a_file(capsys, no_training, files):
+  out = files["regular"] / "run"
+  _sweep_error(_sweep(capsys, no_training, "--out", str(out)), "--out", str(out), "is a file")
+  assert files["regular"].read_text() == "x\n"
+
+
+@pytest.mark.parametrize("flag", [None, "--force"])
+def test_sweep_out_is_a_foreign_directory(capsys, no_training, tmp_path, flag):
+  out = tmp_path / "mine"
+  out.mkdir()
+  (out / "notes.txt").write_text("keep\n")
+  argv = ["--out", str(out)] + ([flag] if flag else [])
+  _sweep_error(_sweep(capsys, no_training, *argv), "--out", str(out), "holds no run", "notes.txt")
+  assert [p.name for p in out.iterdir()] == ["notes.txt"] and (out / "notes.txt").read_text() == "keep\n"
+
+
+@pytest.mark.parametrize("text, fragment", [('{"format": "other.v1"}\n', "format 'other.v1'"),
+                                            ("{not json\n", "not a run's")])
+def test_sweep_out_holds_another_config_json(capsys, no_training, tmp_path, text, fragment):
+  out = tmp_path / "other"
+  out.mkdir()
+  (out / "config.json").write_text(text)
+  _sweep_error(_sweep(capsys, no_training, "--out", str(out), "--force"), "--out", str(out), fragment)
+  assert [p.name for p in out.iterdir()] == ["config.json"] and (out / "config.json").read_text() == text
+
+
+@pytest.mark.parametrize("exists", [False, True])
+def test_sweep_resume_with_nothing_to_resume(capsys, no_training, tmp_path, exists):
+  out = tmp_path / "run"
+  if exists:
+    out.mkdir()
+  _sweep_error(_sweep(capsys, no_training, "--out", str(out), "--resume"), "--resume", "nothing to resume",
+               str(out))
+  _untouched(out)
+
+
+def test_sweep_resume_and_force(capsys, no_training, tmp_path):
+  out = tmp_path / "run"
+  _sweep_error(_sweep(capsys, no_training, "--out", str(out), "--resume", "--force"), "--resume", "--force")
+  _untouched(out)
+
+
+@pytest.mark.parametrize("seed", [str(2 ** 64), "zero"])
+def test_sweep_base_seed_out_of_range(capsys, tmp_path, seed):
+  from mjx_grasp import sweep
+
+  with pytest.raises(SystemExit) as e:
+    sweep.main([*SWEEP, "--base-seed", seed, "--out", str(tmp_path / "run")])
+  assert e.value.code == 2
+  _sweep_error(capsys.readouterr().err, "--base-seed", seed)
+  _untouched(tmp_path / "run")
+
+
+def test_sweep_unfinished_run_is_still_refused_untouched(capsys, no_training, tmp_path):
+  """A run directory of this project keeps its behaviour: without --resume or --force it is refused, unchanged."""
+  out = tmp_path / "run"
+  out.mkdir()
+  text = '{"format": "mjx_grasp.sweep.v1", "seeds": [0]}\n'
+  (out / "config.json").write_text(text)
+  _sweep_error(_sweep(capsys, no_training, "--out", str(out)), "unfinished run", "--resume", "--force")
+  assert [p.name for p in out.iterdir()] == ["config.json"] and (out / "config.json").read_text() == text
+
+
+def test_sweep_failure_before_a_checkpoint_leaves_nothing(capsys, monkeypatch, tmp_path):
+  """A fault after config.json was written and before the first checkpoint removes the run; the rerun is taken."""
+  from mjx_grasp import sweep
+
+  def fail(run, *args, **kwargs):
+    assert run.exists()  # config.json was written
+    (run.path / "episodes").mkdir()
+    (run.path / "episodes" / "eps_delta+beta_chunk_0001.csv").write_text("config\n")
+    raise RuntimeError("a fault in the first chunk")
+
+  out = tmp_path / "run"
+  monkeypatch.setattr(sweep, "_sweep_groups", fail)
+  with pytest.raises(RuntimeError, match="first chunk"):
+    sweep.main([*SWEEP, "--out", str(out)])
+  assert not out.exists()
+  monkeypatch.setattr(sweep, "_sweep_groups", lambda run, *args, **kwargs: run)
+  assert sweep.main([*SWEEP, "--out", str(out)]) == 0
+  assert (out / "config.json").is_file()
+  capsys.readouterr()
+
+
+def test_sweep_interrupted_before_the_first_checkpoint(capsys, monkeypatch, tmp_path):
+  from mjx_grasp import sweep
+
+  def interrupt(*args, **kwargs):
+    raise KeyboardInterrupt
+
+  out = tmp_path / "run"
+  out.mkdir()
+  monkeypatch.setattr(sweep, "_sweep_groups", interrupt)
+  assert sweep.main([*SWEEP, "--out", str(out)]) == 130
+  line = capsys.readouterr().err.strip()
+  assert "\n" not in line and "()" not in line, line
+  assert "interrupted (Ctrl-C) before the first checkpoint; nothing to resume" in line and str(out) in line, line
+  _untouched(out)
+
+
+def test_interrupted_message_counts_the_checkpoints(tmp_path):
+  from mjx_grasp import results, sweep
+
+  run = results.RunDir(tmp_path / "run")
+  run.path.mkdir()
+  run.write_config({"format": sweep.FORMAT})
+  for chunk in (3, 4):
+    run.checkpoint_path("eps_delta+beta", chunk).mkdir(parents=True)
+  line = sweep.interrupted_message(run.path, "Ctrl-C")
+  assert "2 checkpoint(s)" in line and "eps_delta+beta: 2" in line and "--resume" in line, line
+  run.mark_finished()
+  assert "nothing to resume" in sweep.interrupted_message(run.path, "Ctrl-C")
+
+
+def test_sweep_subprocess_prints_one_line(tmp_path):
+  """The module entry point: exit 2, one stderr line, no traceback, for a timestep that is no timestep."""
+  out = tmp_path / "run"
+  result = subprocess.run([sys.executable, "-m", "mjx_grasp.sweep", *SWEEP, "--set", "sim.timestep=0", "--out",
+                           str(out)], capture_output=True, text=True, cwd=ROOT, timeout=300)
+  assert result.returncode == 2, result.stderr
+  _sweep_error(result.stderr, "sim.timestep", "0")
+  assert not out.exists()
