@@ -249,7 +249,8 @@ def open_run(run_dir: str | os.PathLike) -> RunInfo:
   spec = sweep.SweepSpec(
       configs=tuple(record["configs"]), seeds=tuple(int(s) for s in record["seeds"]),
       base_seed=int(record.get("base_seed", 0)), overrides=tuple(record.get("overrides", ())),
-      cases=None if source.startswith("generated") or not source else source,
+      # "set" names a packaged set ("authors", "generated") or the file; runs before it recorded the file as source.
+      cases=cases_info.get("set") or (None if source.startswith("generated") or not source else source),
       test_objects=cases_info.get("objects_per_type"), test_cases=cases_info.get("num_cases"),
       preset=record.get("preset", "paper"),
       # A run recorded before sensing frameworks shared groups had one group per sensing framework.
