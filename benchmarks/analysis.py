@@ -43,7 +43,7 @@ def synthetic_tables(out: Path, group, cases: int, train_episodes: int, chunks: 
   ``sweep._episode_table`` shape the rows); returns (test parts, episode parts)."""
   from mjx_grasp import evaluate, results, sweep
   from mjx_grasp.rewards import TERM_NAMES
-  from mjx_grasp.types import OBJECT_TYPES, WRIST_CASES
+  from mjx_grasp.types import END_REASONS, OBJECT_TYPES, WRIST_CASES
 
   rng = np.random.default_rng(seed)
   m = group.num_models
@@ -53,7 +53,8 @@ def synthetic_tables(out: Path, group, cases: int, train_episodes: int, chunks: 
       "wrist_case": rng.integers(0, len(WRIST_CASES), n), "lift_success": rng.random(n) < 0.5,
       "hold_success": rng.random(n) < 0.4, "step_count": rng.integers(1, 28, n), "nonfinite": np.zeros(n, bool),
       "overflow": np.zeros(n, bool), "invalid": rng.random(n) < 0.01, "done": np.ones(n, bool),
-      "retries": rng.integers(0, 2, n), "reward_terms": rng.random((n, len(TERM_NAMES))).astype(np.float32)}
+      "retries": rng.integers(0, 2, n), "reward_terms": rng.random((n, len(TERM_NAMES))).astype(np.float32),
+      "end_reason": rng.integers(0, len(END_REASONS), n), "hold_slip": 0.01 * rng.random(n)}
   rep = lambda values: np.repeat(np.asarray(values), cases)
   cols = {"config": rep(group.model_configs), "reward": rep(group.model_rewards),
           "sensing": rep(group.model_sensings), "seed": rep(group.model_seeds)}
@@ -74,7 +75,8 @@ def synthetic_tables(out: Path, group, cases: int, train_episodes: int, chunks: 
                    "env_step": 20 * (i // m), "object": OBJECT_TYPES[i % len(OBJECT_TYPES)],
                    "lift_success": bool(rng.random() < 0.5), "hold_success": bool(rng.random() < 0.4),
                    "return": float(rng.normal()), "length": int(rng.integers(1, 28)), "nonfinite": False,
-                   "invalid": False, **{f"mean_{t}": float(rng.random()) for t in sweep.EPISODE_TERMS}})
+                   "invalid": False, "end_reason": "held", "hold_slip_mm": float(rng.random()),
+                   **{f"mean_{t}": float(rng.random()) for t in sweep.EPISODE_TERMS}})
     written += len(rows)
     path = out / "parts" / f"episodes_{k:03d}.csv"
     results.write_csv(path, sweep._episode_table(rows, group, offsets), sweep.TRAIN_COLUMNS)
