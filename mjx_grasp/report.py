@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mjx_grasp.stats import ALL, PAPER
-from mjx_grasp.types import END_REASONS
+from mjx_grasp.names import END_REASONS
 
 #: ``config_info`` keys read for the protocol comparison (first present wins).
 SEED_KEYS = ("n_seeds", "seeds")

@@ -12,6 +12,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from mjx_grasp.names import END_REASONS  # noqa: F401 (re-exported: the env's end reasons)
+
 #: Object types in index order (``GraspCase.object_type`` holds the index).
 OBJECT_TYPES: tuple[str, ...] = ("box", "cylinder", "sphere")
 #: Wrist-error case letters; case k has translation L2 = k cm and rotation L2 = 2k deg.
@@ -21,13 +23,6 @@ SENSING_FRAMEWORKS: tuple[str, ...] = ("full", "normal", "binary", "none")
 #: Reward frameworks of the paper.
 REWARD_FRAMEWORKS: tuple[str, ...] = ("eps_delta", "eps", "delta", "beta")
 #: Sensing pads in observation order (palm first, then per finger proximal/distal).
-#: Why an episode ended (``EnvState.end_reason`` holds the index): "unfinished" (not ended yet, or stopped by the
-#: period cap), "held" (hold success), "dropped_in_hold", "dropped_in_lift" (not lifted off its support when the lift
-#: ended), "moved_in_refine" (the object moved more than env.obj_shift_tol while refining), "joint_limit" (a proximal
-#: joint reached env.joint_limit while refining), "invalid" (knocked over on every retry), "nonfinite" (non-finite
-#: physics state) and "overflow" (MuJoCo Warp's buffers overflowed). The last three are not scored.
-END_REASONS: tuple[str, ...] = ("unfinished", "held", "dropped_in_hold", "dropped_in_lift", "moved_in_refine",
-                                "joint_limit", "invalid", "nonfinite", "overflow")
 PADS: tuple[str, ...] = ("palm", "f1_prox", "f1_dist", "f2_prox", "f2_dist", "f3_prox", "f3_dist")
 
 
