@@ -47,7 +47,7 @@ FORCED_DEVICES = 5
 SHARDED = 4  # devices of the sharded runs: 6 models padded to 8
 #: Float columns of the two tables (and every ``final_*`` and ``mean_*`` column); every other column must match
 #: exactly.
-FLOAT_COLUMNS = {"return"}
+FLOAT_COLUMNS = {"return", "hold_slip_mm"}
 
 _SCRIPT = textwrap.dedent("""
     import json, sys

@@ -249,11 +249,11 @@ def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
   tail_rows = sum(len((tail / "episodes" / f"{GROUP}_chunk_{c:04d}.csv").read_text().splitlines()) - 1
                   for c in range(done["chunks"] - done["tail_chunks"] + 1, done["chunks"] + 1))
   assert tail_rows > 0, "the tail's chunks ended no episode: the check of their rows below would be empty"
+  rounded = lambda k: k.startswith("mean_") or k == "hold_slip_mm"  # float32 sums and norms
   for g, w in zip(got, want):
-    assert {k: v for k, v in g.items() if not k.startswith("mean_")} == \
-        {k: v for k, v in w.items() if not k.startswith("mean_")}
-    np.testing.assert_allclose([float(g[k]) for k in g if k.startswith("mean_")],
-                               [float(w[k]) for k in w if k.startswith("mean_")], rtol=1e-5, atol=1e-7)
+    assert {k: v for k, v in g.items() if not rounded(k)} == {k: v for k, v in w.items() if not rounded(k)}
+    np.testing.assert_allclose([float(g[k]) for k in g if rounded(k)], [float(w[k]) for k in w if rounded(k)],
+                               rtol=1e-5, atol=1e-7)
 
 
 def test_warp_matches_mujoco_c_closing_trajectory():
