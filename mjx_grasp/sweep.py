@@ -1701,7 +1701,7 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
   write_analysis(run, spec, config_info, say)
   run.mark_finished({"groups": group_info, "test_rows": n_test, "train_episodes": n_train,
                     "devices": dev.describe()})
-  say(f"done in {_hms(time.time() - t0)}: {run.report_path}")
+  say(f"results written in {_hms(time.time() - t0)}: {run.report_path}")
   return run
 
 
@@ -1913,11 +1913,12 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
     stop_after_chunks: see :func:`run_sweep` (tests only; the run stops as if interrupted, exit code 130).
     on_chunk: see :func:`run_sweep`.
   """
+  call_t0 = time.time()
   argv = list(sys.argv[1:] if argv is None else argv)
   parser = build_parser()
   args = parser.parse_args(argv)
   def say(line: str) -> None:
-    if not args.quiet or "WARNING" in line or line.startswith("done in"):
+    if not args.quiet or "WARNING" in line or line.startswith(("done in", "results written in")):
       print(line, flush=True)
 
   out = args.out or os.path.join("runs", args.preset)
@@ -1939,7 +1940,9 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
                     stop_after_chunks=stop_after_chunks, devices=devices,
                     checkpoint_every_s=args.checkpoint_every)
     if not args.no_render and jax_process_index() == 0:
+      say("rendering one success and one failure per object type into report.md (--no-render skips it)")
       render_examples(run, say)
+    say(f"done in {_hms(time.time() - call_t0)}: {run.report_path}")
   except (UserError, RunExistsError, RunMismatchError, NotARunError) as e:
     print(f"{parser.prog}: error: {e}", file=sys.stderr)
     return 2

@@ -229,7 +229,8 @@ def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
   for name, share in (("tail", "0.34"), ("base", "0")):
     out = tmp_path / name
     cmd = [sys.executable, "-m", "mjx_grasp.sweep", *ARGS, "--set", "sim.impl=warp", "--set",
-           f"sac.tail_share={share}", "--checkpoint-every", "1e9", "--out", str(out)]
+           f"sac.tail_share={share}", "--set", "sac.checkpoint_every_iters=4", "--checkpoint-every", "1e9",
+           "--out", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=2400,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert proc.returncode == 0, f"{name} sweep exited {proc.returncode}:\n{proc.stdout[-4000:]}\n{proc.stderr[-8000:]}"
