@@ -737,6 +737,29 @@ def _hms(seconds: float) -> str:
   return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
+#: Seconds between two progress lines of a call that would otherwise print nothing (compilation, a long chunk).
+HEARTBEAT_S = 30.0
+
+
+@contextlib.contextmanager
+def heartbeat(say: Callable[[str], None], label: str, every_s: float = HEARTBEAT_S):
+  """Say ``label`` with the time elapsed every ``every_s`` seconds while the block runs: compiling a program and a
+  long device call print nothing of their own."""
+  stop, t0 = threading.Event(), time.time()
+
+  def beat():
+    while not stop.wait(every_s):
+      say(f"{label}: {_hms(time.time() - t0)} so far")
+
+  thread = threading.Thread(target=beat, daemon=True)
+  thread.start()
+  try:
+    yield
+  finally:
+    stop.set()
+    thread.join()
+
+
 @dataclasses.dataclass
 class ChunkProgress:
   """What one chunk of a group's training did (handed to the progress callback).
@@ -1060,13 +1083,16 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
   final_write, final_prog = None, None
   last_checkpoint = time.time()
   work = None
-  pending = dispatch(ts)
+  label = f"[{group_index}/{num_groups} {group.name}]"
+  with heartbeat(say, f"{label} compiling and starting the training program" if first else f"{label} starting"):
+    pending = dispatch(ts)
   try:
     while pending is not None:
       offsets = counts["episodes"].copy()
       steps0, grads0 = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
       ts, log, t0, models = pending
-      jax.block_until_ready(ts)
+      with heartbeat(say, f"{label} chunk {chunk + 1} running" + (" (its first call compiles)" if first else "")):
+        jax.block_until_ready(ts)
       dt = time.time() - t0
       chunk += 1
       counts = dev.host(_counters(ts), m)
@@ -1264,9 +1290,10 @@ def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: 
   eval_keys = _eval_keys(keys, n_cases)
   t0 = time.time()
   if progs.typed is None:
-    state = evaluate.run_keyed(progs.env, dev.replicate(cases), dev.put(eval_keys, m),
-                               policy_params=ts.policy_params, env_params=dev.put(params, m),
-                               fns=fns or progs.eval_fns, progress=say)
+    with heartbeat(say, f"  testing {m} models x {n_cases} cases (the first period compiles)"):
+      state = evaluate.run_keyed(progs.env, dev.replicate(cases), dev.put(eval_keys, m),
+                                 policy_params=ts.policy_params, env_params=dev.put(params, m),
+                                 fns=fns or progs.eval_fns, progress=say)
     out = dev.host(evaluate.outcomes(state), m)  # padding dropped
   else:
     # Each object type's cases on its own scene, with the keys they have in the batch of all cases.
@@ -1276,9 +1303,10 @@ def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: 
       rows = np.flatnonzero(types == t)
       if rows.size == 0:
         continue
-      state = evaluate.run_keyed(env_t, dev.replicate(jax.tree_util.tree_map(lambda x: x[rows], cases)),
-                                 dev.put(eval_keys[:, rows], m), policy_params=ts.policy_params,
-                                 env_params=dev.put(params, m), fns=fns_t, progress=say)
+      with heartbeat(say, f"  testing {m} models x {rows.size} cases of object type {t}"):
+        state = evaluate.run_keyed(env_t, dev.replicate(jax.tree_util.tree_map(lambda x: x[rows], cases)),
+                                   dev.put(eval_keys[:, rows], m), policy_params=ts.policy_params,
+                                   env_params=dev.put(params, m), fns=fns_t, progress=say)
       parts.append((rows, dev.host(evaluate.outcomes(state), m)))
     out = _merge_case_columns(parts, n_cases)
   rec = evaluate.records(out)

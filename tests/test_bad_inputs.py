@@ -626,3 +626,17 @@ def test_sweep_subprocess_prints_one_line(tmp_path):
   assert result.returncode == 2, result.stderr
   _sweep_error(result.stderr, "sim.timestep", "0")
   assert not out.exists()
+
+
+def test_heartbeat_speaks_while_a_long_call_is_silent_and_stops_after_it():
+  import time
+
+  from mjx_grasp import sweep
+
+  lines = []
+  with sweep.heartbeat(lines.append, "compiling the training program", every_s=0.1):
+    time.sleep(0.45)
+  n = len(lines)
+  assert n >= 3 and all(line.startswith("compiling the training program: ") for line in lines), lines
+  time.sleep(0.3)
+  assert len(lines) == n  # no line once the block is over
