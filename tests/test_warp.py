@@ -209,7 +209,8 @@ def test_models_taken_for_a_smaller_call_get_its_shared_buffers_and_go_back_whol
 
 
 def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
-  """The test sweep (6 models) under MuJoCo Warp with a 3-model tail program (``sac.tail_share=0.34``) against the
+  """The test sweep (6 models, here 10 policy steps each in chunks of 2 iterations, so that episodes end inside the
+  tail's chunks) under MuJoCo Warp with a 3-model tail program (``sac.tail_share=0.34``) against the
   same sweep without one: the tail program (its own Warp buffers, the gathered worlds on them) compiles and runs the
   group's last chunks, whose episodes go to the right models, and the results are the same: test results exactly,
   episodes exactly but for float32 rounding of the reward-term means (the reward's metrics compiled for 3 models
@@ -229,8 +230,8 @@ def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
   for name, share in (("tail", "0.34"), ("base", "0")):
     out = tmp_path / name
     cmd = [sys.executable, "-m", "mjx_grasp.sweep", *ARGS, "--set", "sim.impl=warp", "--set",
-           f"sac.tail_share={share}", "--set", "sac.checkpoint_every_iters=4", "--checkpoint-every", "1e9",
-           "--out", str(out)]
+           f"sac.tail_share={share}", "--steps", "10", "--set", "sac.checkpoint_every_iters=2",
+           "--checkpoint-every", "1e9", "--out", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=2400,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert proc.returncode == 0, f"{name} sweep exited {proc.returncode}:\n{proc.stdout[-4000:]}\n{proc.stderr[-8000:]}"
@@ -238,7 +239,7 @@ def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
   (tail, printed, done), (base, _, base_done) = runs["tail"], runs["base"]
   assert "failed to compile" not in printed and "(tail program of 3 models)" in printed
   assert done["tail_models"] == 3 and 0 < done["tail_chunks"] < done["chunks"] and base_done["tail_chunks"] == 0
-  assert done["unfinished_models"] == [] and done["env_steps"] == 6 * 8 and done["physics"] == "MuJoCo Warp"
+  assert done["unfinished_models"] == [] and done["env_steps"] == 6 * 10 and done["physics"] == "MuJoCo Warp"
   assert (tail / "test_results.csv").read_text() == (base / "test_results.csv").read_text()
 
   def rows(run):
