@@ -1091,7 +1091,7 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       offsets = counts["episodes"].copy()
       steps0, grads0 = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
       ts, log, t0, models = pending
-      with heartbeat(say, f"{label} chunk {chunk + 1} running" + (" (its first call compiles)" if first else "")):
+      with heartbeat(say, f"{label} chunk {chunk + 1} running"):
         jax.block_until_ready(ts)
       dt = time.time() - t0
       chunk += 1
