@@ -582,6 +582,7 @@ class GraspEnv:
     episode_over = done | give_up | nonfinite
     next_acting = ((stage == Stage.REFINE) | (stage == Stage.LIFT) | (stage == Stage.HOLD)) & ~episode_over
     reward = jnp.where(nonfinite, 0.0, reward)
+    # Each condition ends the episode (episode_over); otherwise the reason stays ("unfinished" until the end).
     r = END_REASONS.index
     end_reason = jnp.select([overflow, nonfinite, give_up, done], [r("overflow"), r("nonfinite"), r("invalid"),
                                                                     adv["reason"]], state.end_reason)
@@ -602,5 +603,5 @@ class GraspEnv:
         acting=next_acting, done=episode_over,
         nonfinite=nonfinite, invalid=give_up, lift_success=lift_success & ~nonfinite,
         hold_success=hold_success & ~nonfinite, object_type=case.object_type, overflow=overflow,
-        end_reason=jnp.where(episode_over, end_reason, state.end_reason).astype(jnp.int32),
+        end_reason=end_reason.astype(jnp.int32),
         hold_start=hold_start, hold_slip=hold_slip)
