@@ -44,6 +44,7 @@ import functools
 import hashlib
 import math
 import os
+import shutil
 import sys
 import threading
 import time
@@ -1497,6 +1498,70 @@ def check_out_dir(out: str | os.PathLike, *, resume: bool) -> None:
                        "leave --resume out to start a new run there")
 
 
+def check_models_from(models_from: str | os.PathLike, out: str | os.PathLike,
+                      record: Mapping[str, Any]) -> RunDir:
+  """The finished run ``models_from`` whose models a run of settings ``record`` may test instead of training.
+
+  Its settings (config.json) must equal ``record``'s in every field but the test cases (and the volatile ones:
+  versions, times, command, devices), so that its models are exactly the ones this run would train.
+
+  Raises:
+    UserError: ``models_from`` is ``out`` itself, holds no finished run, or one of other settings (the message
+      names the differing fields with both values).
+  """
+  source = RunDir(models_from)
+  if Path(models_from).absolute() == Path(out).absolute():
+    raise UserError(f"--models-from {models_from}: that is --out itself; give the run whose models to test")
+  if not source.exists():
+    raise UserError(f"--models-from {models_from}: holds no run (no {results_lib.CONFIG_JSON})")
+  if not source.is_finished():
+    raise UserError(f"--models-from {models_from}: its run is not finished (finish it with --resume first)")
+  ignore = set(results_lib.VOLATILE_KEYS) | {"cases", "models_from"}
+  diffs = results_lib.differing_fields(source.read_config(), record, ignore=ignore)
+  if diffs:
+    shown = "; ".join(f"{k}: stored {a!r}, asked {b!r}" for k, a, b in diffs[:8])
+    more = f" (and {len(diffs) - 8} more)" if len(diffs) > 8 else ""
+    raise UserError(f"--models-from {models_from}: its run trained other models; {len(diffs)} field(s) differ: "
+                    f"{shown}{more}. Give the options of that run (its command is in {source.config_path}) and "
+                    "change only --cases, --test-objects or --test-cases")
+  for name in record["groups"]:
+    if source.latest_checkpoint(name) is None:
+      raise UserError(f"--models-from {models_from}: group {name} has no checkpoint to test")
+  return source
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+  try:
+    os.link(src, dst)
+  except OSError:  # another file system, or one without hard links
+    shutil.copy2(src, dst)
+
+
+def link_trained_models(source: RunDir, run: RunDir, groups: Sequence[Group]) -> int:
+  """Link (hard links, else copies) each group's last checkpoint and its training episodes from ``source`` into
+  ``run``, for groups that have no checkpoint there yet; returns how many groups were linked. The group then
+  resumes from a finished checkpoint: it does not train, and its models are tested."""
+  linked = 0
+  for g in groups:
+    if run.latest_checkpoint(g.name) is not None:
+      continue
+    chunk, path = source.latest_checkpoint(g.name)
+    dst = run.checkpoint_path(g.name, chunk)
+    tmp = dst.with_name(dst.name + ".tmp-link")
+    if tmp.exists():
+      shutil.rmtree(tmp)
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    for part in source.episode_parts(g.name, chunk):
+      target = run.path / part.relative_to(source.path)
+      target.parent.mkdir(parents=True, exist_ok=True)
+      if not target.exists():
+        _link_or_copy(str(part), str(target))
+    shutil.copytree(path, tmp, copy_function=_link_or_copy)
+    os.replace(tmp, dst)  # the checkpoint appears complete or not at all
+    linked += 1
+  return linked
+
+
 def check_groups(groups: Sequence[Group]) -> None:
   """The checks that building a group's programs would make, made before the run directory is written.
 
@@ -1536,7 +1601,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
               command: Sequence[str] | None = None, say: Callable[[str], None] = print,
               on_chunk: Callable[[ChunkProgress], None] | None = None,
               stop_after_chunks: int | None = None, devices: Devices | int | None = None,
-              checkpoint_every_s: float = DEFAULT_CHECKPOINT_EVERY_S) -> RunDir:
+              checkpoint_every_s: float = DEFAULT_CHECKPOINT_EVERY_S,
+              models_from: str | os.PathLike | None = None) -> RunDir:
   """Run (or resume) a sweep and write every artifact into ``out``.
 
   Args:
@@ -1556,6 +1622,10 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       checkpointed; 0: after every chunk). Each checkpoint copies every model's state and replay buffer to the
       host and writes it (over 5 GB for the paper's 280 models); an interruption loses at most this much training.
       Results do not depend on it.
+    models_from: a finished run whose trained models this run tests instead of training its own (see
+      :func:`check_models_from`): its settings must equal ``spec``'s but for the test cases. Its last checkpoints
+      and training episodes are linked into ``out``, so the new run's training curves and statistics are those of
+      the same models, and only the tests run.
 
   Returns:
     The run directory.
@@ -1587,6 +1657,11 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
   except ValueError as e:  # a bad override value or case file: the user's, reported before any work starts
     raise UserError(str(e)) from e
   record = run_config(spec, cfgs, groups, cases_info, command, dev.describe())
+  source = None
+  if models_from is not None:
+    source = check_models_from(models_from, out, record)
+    record["models_from"] = {"path": str(Path(models_from).absolute()), "created": source.read_config()["created"],
+                             "cases": source.read_config()["cases"]}
   if jax.process_count() > 1:
     # Every process checks the directory before process 0 changes it, then all read the state it left.
     prepare_run(out, record, resume=resume, force=force, say=say, write=False)
@@ -1597,6 +1672,11 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
   if finished:
     say(f"{run.path} is already finished; nothing to do")
     return run
+  if source is not None and writer:
+    linked = link_trained_models(source, run, groups)
+    if linked:
+      say(f"testing the models trained in {source.path} ({linked} group(s) linked; no training)")
+  _barrier("mjx_grasp.sweep.linked")
   try:
     return _sweep_groups(run, spec, cfgs, groups, cases, cases_info, dev, writer, say=say, on_chunk=on_chunk,
                          stop_after_chunks=stop_after_chunks, checkpoint_every_s=checkpoint_every_s)
@@ -1717,6 +1797,9 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
       "git revision": stored["git"].get("revision") or "unknown",
       "wall time of this call": _hms(time.time() - t0),
   }
+  if stored.get("models_from"):
+    config_info["models"] = (f"trained in {stored['models_from']['path']} (created {stored['models_from']['created']}) "
+                             "and tested here; the training episodes are that run's")
   for name, info in group_info.items():
     if info.get("unfinished_models"):
       config_info[f"{name}: models that hit the iteration cap"] = ", ".join(info["unfinished_models"])
@@ -1832,6 +1915,10 @@ def build_parser() -> argparse.ArgumentParser:
                  help="continue the unfinished run in --out from its last checkpoints (give the original options); "
                       "an --out without a run is refused")
   p.add_argument("--force", action="store_true", help="overwrite a run (finished or not) in --out")
+  p.add_argument("--models-from", default=None, metavar="RUN",
+                 help="test the models of the finished run RUN instead of training: give RUN's options with other "
+                      "--cases / --test-objects / --test-cases; its last checkpoints and training episodes are "
+                      "linked into --out, and only the tests run")
   p.add_argument("--devices", type=_positive, default=None, metavar="N",
                  help="spread the models over the first N visible devices (default: all; results do not depend "
                       "on N beyond float rounding, so a run may be resumed with another N)")
@@ -1966,7 +2053,7 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
     run = run_sweep(spec, out, resume=args.resume, force=args.force,
                     command=["python", "-m", "mjx_grasp.sweep", *argv], say=say, on_chunk=on_chunk,
                     stop_after_chunks=stop_after_chunks, devices=devices,
-                    checkpoint_every_s=args.checkpoint_every)
+                    checkpoint_every_s=args.checkpoint_every, models_from=args.models_from)
     if not args.no_render and jax_process_index() == 0:
       say("rendering one success and one failure per object type into report.md (--no-render skips it)")
       render_examples(run, say)

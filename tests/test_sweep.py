@@ -221,6 +221,29 @@ def test_refuses_finished_run(full_run, capsys):
   assert sweep.main([*ARGS, "--out", str(full_run), "--resume"]) == 0  # nothing to do
 
 
+def test_models_from_tests_a_finished_runs_models_without_training(full_run, tmp_path, capsys):
+  """``--models-from``: the finished run's models, tested again (here on the same cases), give the same test
+  results, and its training episodes are the new run's; a run of other settings, an unfinished one or ``--out``
+  itself is refused before anything is written."""
+  out = tmp_path / "retest"
+  assert sweep.main([*ARGS, "--models-from", str(full_run), "--out", str(out)]) == 0
+  assert "no training" in capsys.readouterr().out
+  for name in ("test_results.csv", "train_episodes.csv"):
+    assert (out / name).read_text() == (full_run / name).read_text(), name
+  stored = json.loads((out / "config.json").read_text())
+  assert stored["models_from"]["path"] == str(full_run.absolute())
+  assert "trained in" in (out / "report.md").read_text()
+  bad = tmp_path / "bad"
+  assert sweep.main([*ARGS, "--seeds", str(SEEDS + 1), "--models-from", str(full_run), "--out", str(bad)]) == 2
+  err = capsys.readouterr().err
+  assert "--models-from" in err and "n_seeds" in err and "\n" not in err.strip()
+  assert sweep.main([*ARGS, "--models-from", str(full_run), "--out", str(full_run)]) == 2
+  assert "--out itself" in capsys.readouterr().err
+  assert sweep.main([*ARGS, "--models-from", str(tmp_path / "nothing"), "--out", str(bad)]) == 2
+  assert "holds no run" in capsys.readouterr().err
+  assert not bad.exists(), "nothing is written for a refused --models-from"
+
+
 def test_user_errors(tmp_path, capsys):
   assert sweep.main(["--configs", "eps_delta,nonsense", "--out", str(tmp_path / "x")]) == 2
   err = capsys.readouterr().err
