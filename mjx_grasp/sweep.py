@@ -787,6 +787,10 @@ class ChunkProgress:
     checkpointed: a checkpoint of the group after this chunk was written (and is complete).
     models_stepped: models whose envs the chunk stepped: ``num_models``, or the tail program's size
       (:class:`TailProgram`) when it ran the chunk.
+    chunk_env_periods: env periods the chunk simulated (its iterations x the envs it stepped; policy steps and
+      reset phases alike).
+    call_eta: estimated seconds until the whole call is done (training and testing of every group, analysis and,
+      where the call renders, rendering; see :class:`CallEstimate`), or None.
   """
 
   group: str
@@ -809,6 +813,8 @@ class ChunkProgress:
   num_models: int
   checkpointed: bool = True
   models_stepped: int = 0
+  chunk_env_periods: int = 0
+  call_eta: float | None = None
 
   def __post_init__(self):
     if not self.models_stepped:
@@ -826,7 +832,57 @@ class ChunkProgress:
             f"iter {self.iteration}: env steps {self.env_steps:,}/{self.budget:,} ({pct:.0f}%), "
             f"{env_rate:,.0f} env steps/s, {grad_rate:,.0f} grad steps/s{note}, "
             f"{self.episodes:,} episodes, {self.models_finished}/{self.num_models} models done, "
-            f"elapsed {_hms(self.elapsed)}, ETA {_hms(self.eta)}" + (", checkpointed" if self.checkpointed else ""))
+            f"elapsed {_hms(self.elapsed)}, ETA {_hms(self.eta)}" + (", checkpointed" if self.checkpointed else "")
+            + (f"; whole call ETA ~{_hms(self.call_eta)}" if self.call_eta is not None else ""))
+
+
+#: Estimated seconds to render one example episode for report.md (simulation, frames and encoding): about what the
+#: smoke run's six examples took on a 2-core CPU (5.7 min); a machine with more cores takes less.
+RENDER_EXAMPLE_S = 60.0
+#: Example episodes the report renders (a success and a failure per object type).
+RENDER_EXAMPLES = 6
+#: Estimated seconds of the analysis after the last test (tables, statistics, figures, report).
+ANALYSIS_S = 30.0
+
+
+@dataclasses.dataclass
+class CallEstimate:
+  """The whole call's remaining time, from the training rate measured so far (what :attr:`ChunkProgress.call_eta`
+  shows).
+
+  Testing is estimated at the training's env-period rate (every test episode runs ``evaluate.MAX_PERIODS``
+  periods; the tests step envs without learning, so this errs long), later groups' training at the current
+  group's policy-step rate, analysis and rendering by the constants :data:`ANALYSIS_S` and
+  :data:`RENDER_EXAMPLE_S`.
+
+  Attributes:
+    test_periods: env periods of every group's tests, ``{group: models x cases x MAX_PERIODS}``.
+    budgets: policy-step budget of every group (all its models), ``{group: steps}``.
+    after_s: seconds of work after the sweep (rendering), estimated by the caller.
+  """
+
+  test_periods: dict[str, int]
+  budgets: dict[str, int]
+  after_s: float = 0.0
+  _periods: int = 0
+  _steps: int = 0
+  _seconds: float = 0.0
+
+  def remaining(self, prog: ChunkProgress, groups_done: Sequence[str]) -> float | None:
+    """Seconds left after chunk ``prog`` of the current group (``groups_done``: groups trained and tested); None
+    until a chunk without compilation has run."""
+    if not prog.compiled and prog.chunk_env_periods:
+      self._periods += prog.chunk_env_periods
+      self._steps += prog.chunk_env_steps
+      self._seconds += prog.chunk_seconds
+    if self._seconds <= 0 or self._periods <= 0:
+      return None
+    period_rate, step_rate = self._periods / self._seconds, max(self._steps, 1) / self._seconds
+    left = prog.eta + self.test_periods.get(prog.group, 0) / period_rate
+    for g in self.budgets:
+      if g != prog.group and g not in groups_done:
+        left += self.budgets[g] / step_rate + self.test_periods.get(g, 0) / period_rate
+    return left + ANALYSIS_S + self.after_s
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -963,7 +1019,7 @@ def tail_program(group: Group, progs: Programs, devices: Devices, ts_like, param
 def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, group_index: int, num_groups: int,
                 say: Callable[[str], None], on_chunk: Callable[[ChunkProgress], None] | None = None,
                 devices: Devices | None = None, write: bool = True, checkpoint_every_s: float = 0.0,
-                background_final: bool = False):
+                background_final: bool = False, call_eta: Callable[[ChunkProgress], float | None] | None = None):
   """Train (or continue training) every model of a group; write episodes after each chunk, and checkpoints.
 
   Args:
@@ -986,6 +1042,7 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       so that the evaluation runs meanwhile; ``info["finish"]()`` then waits for that write, re-raises its error
       and calls ``on_chunk`` for the last chunk (``finish(notify=False)``: waits only). It must be called before
       anything that depends on the checkpoint (the group's test results). Ignored with several processes.
+    call_eta: gives each chunk's :attr:`ChunkProgress.call_eta` (the whole call's remaining time), or None.
 
   Returns:
     ``(train_state, chunks, info)``: the final model-batched TrainState (on the devices, padded to
@@ -1091,6 +1148,7 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
     while pending is not None:
       offsets = counts["episodes"].copy()
       steps0, grads0 = int(np.sum(counts["env_steps"])), int(np.sum(counts["grad_steps"]))
+      iters0 = int(np.max(counts["iteration"]))
       ts, log, t0, models = pending
       with heartbeat(say, f"{label} chunk {chunk + 1} running"):
         jax.block_until_ready(ts)
@@ -1144,7 +1202,11 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
           episodes=int(np.sum(counts["episodes"])), chunk_env_steps=d_steps, chunk_grad_steps=grad_steps - grads0,
           chunk_seconds=dt, elapsed=time.time() - t_start, eta=(budget - env_steps) / max(rate, 1e-9),
           compiled=first, models_finished=int(np.sum(done_models)), num_models=m, checkpointed=save,
-          models_stepped=m if models is None else len(models))
+          models_stepped=m if models is None else len(models),
+          chunk_env_periods=(int(np.max(counts["iteration"])) - iters0) * (m if models is None else len(models))
+          * sac.num_envs)
+      if call_eta is not None:
+        prog.call_eta = call_eta(prog)
       say(prog.line())
       first = False
       if deferred:
@@ -1602,7 +1664,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
               on_chunk: Callable[[ChunkProgress], None] | None = None,
               stop_after_chunks: int | None = None, devices: Devices | int | None = None,
               checkpoint_every_s: float = DEFAULT_CHECKPOINT_EVERY_S,
-              models_from: str | os.PathLike | None = None) -> RunDir:
+              models_from: str | os.PathLike | None = None, after_s: float = 0.0) -> RunDir:
   """Run (or resume) a sweep and write every artifact into ``out``.
 
   Args:
@@ -1626,6 +1688,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       :func:`check_models_from`): its settings must equal ``spec``'s but for the test cases. Its last checkpoints
       and training episodes are linked into ``out``, so the new run's training curves and statistics are those of
       the same models, and only the tests run.
+    after_s: estimated seconds of the caller's work after this call (rendering), counted in the progress lines'
+      whole-call ETA.
 
   Returns:
     The run directory.
@@ -1679,7 +1743,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
   _barrier("mjx_grasp.sweep.linked")
   try:
     return _sweep_groups(run, spec, cfgs, groups, cases, cases_info, dev, writer, say=say, on_chunk=on_chunk,
-                         stop_after_chunks=stop_after_chunks, checkpoint_every_s=checkpoint_every_s)
+                         stop_after_chunks=stop_after_chunks, checkpoint_every_s=checkpoint_every_s,
+                         after_s=after_s)
   except BaseException:
     # A run this call started that stopped before its first checkpoint leaves nothing to resume: its config.json
     # (and any episode file) goes, so that the same command, or a corrected one, starts it again.
@@ -1692,7 +1757,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
 def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], groups: Sequence[Group], cases,
                   cases_info: Mapping[str, Any], dev: Devices, writer: bool, *, say: Callable[[str], None],
                   on_chunk: Callable[[ChunkProgress], None] | None, stop_after_chunks: int | None,
-                  checkpoint_every_s: float) -> RunDir:
+                  checkpoint_every_s: float, after_s: float = 0.0) -> RunDir:
   """Train, test and analyse every group of a prepared run directory (the body of :func:`run_sweep`)."""
   import jax
   t0 = time.time()
@@ -1701,6 +1766,13 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
       f"{dev.count} {dev.devices[0].platform} device(s) -> {run.path}")
 
   chunks_done = 0
+  from mjx_grasp import evaluate, train
+
+  n_cases = int(cases_info["n_cases"])
+  estimate = CallEstimate(
+      test_periods={g.name: g.num_models * n_cases * evaluate.MAX_PERIODS for g in groups},
+      budgets={g.name: g.num_models * train.step_budget(g.cfg.sac) for g in groups}, after_s=after_s)
+  groups_done: list[str] = []
 
   def counting(prog: ChunkProgress) -> None:
     nonlocal chunks_done
@@ -1742,7 +1814,8 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
     try:
       ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups),
                                      say=say, on_chunk=counting, devices=dev, write=writer,
-                                     checkpoint_every_s=checkpoint_every_s, background_final=True)
+                                     checkpoint_every_s=checkpoint_every_s, background_final=True,
+                                     call_eta=lambda prog: estimate.remaining(prog, groups_done))
     except BaseException:
       with contextlib.suppress(Exception):
         ahead.join()
@@ -1770,6 +1843,7 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
     info["physics"] = progs.impls
     info["tests_compiled_ahead"] = test_fns is not None and test_fns.fallbacks == 0
     group_info[group.name] = info
+    groups_done.append(group.name)
 
   _barrier("mjx_grasp.sweep.tested")
   if not writer:
@@ -2053,9 +2127,11 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
     run = run_sweep(spec, out, resume=args.resume, force=args.force,
                     command=["python", "-m", "mjx_grasp.sweep", *argv], say=say, on_chunk=on_chunk,
                     stop_after_chunks=stop_after_chunks, devices=devices,
-                    checkpoint_every_s=args.checkpoint_every, models_from=args.models_from)
+                    checkpoint_every_s=args.checkpoint_every, models_from=args.models_from,
+                    after_s=0.0 if args.no_render else RENDER_EXAMPLES * RENDER_EXAMPLE_S)
     if not args.no_render and jax_process_index() == 0:
-      say("rendering one success and one failure per object type into report.md (--no-render skips it)")
+      say(f"rendering one success and one failure per object type into report.md (about "
+          f"{_hms(RENDER_EXAMPLES * RENDER_EXAMPLE_S)} on a 2-core CPU; --no-render skips it)")
       render_examples(run, say)
     say(f"done in {_hms(time.time() - call_t0)}: {run.report_path}")
   except (UserError, RunExistsError, RunMismatchError, NotARunError) as e:
