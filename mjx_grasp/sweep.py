@@ -428,6 +428,7 @@ def load_test_cases(spec: SweepSpec):
   path = test_cases_path(spec.cases)
   test_set = cases_lib.load_test_cases(path) if path else cases_lib.generate_test_set()
   rows = select_test_cases(test_set, spec.test_objects, spec.test_cases)
+  available = len(_object_rows(test_set, spec.test_objects))
   full = test_set.to_grasp_cases(as_numpy=True)
   sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[rows], full)
   digest = hashlib.sha256()
@@ -437,6 +438,9 @@ def load_test_cases(spec: SweepSpec):
   info = {"source": source if path else "generated (cases.generate_test_set, seed 2022)", "set": spec.cases or "generated",
           "n_cases": int(len(rows)), "objects_per_type": spec.test_objects, "num_cases": spec.test_cases,
           "sha256": digest.hexdigest()}
+  if spec.test_cases is not None and spec.test_cases > available:
+    # An explicit --test-cases beyond the set is refused (check_test_selection); a preset's default is only noted.
+    info["note"] = (f"{spec.test_cases} test cases asked, the set holds {available}: all {available} are tested")
   return jax.tree_util.tree_map(jnp.asarray, sub), info
 
 
@@ -1764,6 +1768,8 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
   say(f"sweep: {len(spec.configs)} configuration(s) x {len(spec.seeds)} seed(s) in {len(groups)} group(s), "
       f"{cfgs[spec.configs[0]].sac.total_env_steps:,} steps per model, {cases_info['n_cases']} test cases, "
       f"{dev.count} {dev.devices[0].platform} device(s) -> {run.path}")
+  if cases_info.get("note"):
+    say(f"note: {cases_info['note']}")
 
   chunks_done = 0
   from mjx_grasp import evaluate, train

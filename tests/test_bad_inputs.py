@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import subprocess
 import sys
@@ -496,6 +497,14 @@ def test_select_test_cases_counts():
   assert mjx_grasp.sweep.objects_per_type(test_set) == {"box": 10, "cylinder": 10, "sphere": 10}
   mjx_grasp.sweep.check_test_selection(test_set, 10, 240)  # the whole set is allowed
   assert len(mjx_grasp.sweep.select_test_cases(test_set, 1, 24)) == 24
+
+
+def test_a_presets_test_cases_beyond_the_set_are_noted_not_silently_clamped():
+  spec = mjx_grasp.sweep.SweepSpec(configs=("eps_delta",), seeds=(0,), test_objects=1, test_cases=30)
+  _, info = mjx_grasp.sweep.load_test_cases(spec)
+  assert info["n_cases"] == 24 and "30 test cases asked, the set holds 24" in info["note"]
+  _, info = mjx_grasp.sweep.load_test_cases(dataclasses.replace(spec, test_cases=6))
+  assert info["n_cases"] == 6 and "note" not in info
 
 
 def test_sweep_out_is_a_file(capsys, no_training, files):
