@@ -434,8 +434,13 @@ def load_test_cases(spec: SweepSpec):
   digest = hashlib.sha256()
   for leaf in jax.tree_util.tree_leaves(sub):
     digest.update(np.ascontiguousarray(leaf).tobytes())
-  source = {"authors": f"the authors' 240 cases ({path.name}, packaged)"}.get(spec.cases, str(spec.cases))
-  info = {"source": source if path else "generated (cases.generate_test_set, seed 2022)", "set": spec.cases or "generated",
+  if path is None:
+    source = "generated (cases.generate_test_set, seed 2022)"
+  elif spec.cases == "authors":
+    source = f"the authors' 240 cases ({path.name}, packaged)"
+  else:
+    source = str(spec.cases)
+  info = {"source": source, "set": spec.cases or "generated",
           "n_cases": int(len(rows)), "objects_per_type": spec.test_objects, "num_cases": spec.test_cases,
           "sha256": digest.hexdigest()}
   if spec.test_cases is not None and spec.test_cases > available:

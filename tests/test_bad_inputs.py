@@ -505,6 +505,9 @@ def test_a_presets_test_cases_beyond_the_set_are_noted_not_silently_clamped():
   assert info["n_cases"] == 24 and "30 test cases asked, the set holds 24" in info["note"]
   _, info = mjx_grasp.sweep.load_test_cases(dataclasses.replace(spec, test_cases=6))
   assert info["n_cases"] == 6 and "note" not in info
+  for name, source in (("generated", "generated"), ("authors", "the authors' 240 cases")):
+    _, info = mjx_grasp.sweep.load_test_cases(dataclasses.replace(spec, cases=name))
+    assert info["set"] == name and info["source"].startswith(source) and info["n_cases"] == 24
 
 
 def test_sweep_out_is_a_file(capsys, no_training, files):
