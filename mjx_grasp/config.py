@@ -211,7 +211,7 @@ _CHOICES = {
 
 
 #: Contact-physics profiles that the sweep applies before its preset and ``--set`` (``--physics``), each a physics
-#: that holds a squeezed object (docs/fidelity.md, "Contact physics"; docs/bench/contact_physics_*.json):
+#: that holds a squeezed object (docs/fidelity.md, "Contact physics"; benchmarks/results/contact_physics_*.json):
 #: "gpu": MuJoCo Warp at dt 1/240 (the timestep study's bound), the SimConfig contact defaults;
 #: "cpu": the SimConfig defaults (MJX-JAX, dt 1/480).
 PHYSICS_PROFILES: dict[str, tuple[str, ...]] = {
