@@ -141,7 +141,7 @@ def main(argv=None) -> int:
   p.add_argument("--out", required=True)
   p.add_argument("--models-per-config", type=int, default=40)
   p.add_argument("--cases", type=int, default=240)
-  p.add_argument("--train-episodes", type=int, default=345037, help="Run 5 of docs/performance.md had 345,037")
+  p.add_argument("--train-episodes", type=int, default=345037, help="the full protocol of Run 5 (docs/journal/2026-12-14.md) had 345,037")
   p.add_argument("--chunks", type=int, default=12)
   p.add_argument("--repeats", type=int, default=1, help="timed passes (best per step is kept)")
   args = p.parse_args(argv)
