@@ -2,7 +2,7 @@
 
 Every number a user may sweep is a field here. ``apply_overrides(cfg, ["sac.learning_rate=3e-4"])`` returns a new
 config; an unknown key, a value that does not parse as the field's type, or one outside the allowed set or range
-(``validate``: choices, ``_RANGES``, ``_LIMITS``, a timestep dividing the 1/60 s tick, non-empty network widths; NaN
+(``validate``: choices, ``_LIMITS``, a timestep dividing the 1/60 s tick, non-empty network widths; NaN
 and inf are refused everywhere) raises ValueError naming the field, the value and what is allowed.
 """
 
@@ -250,20 +250,6 @@ _TUPLE_CHOICES = {
     "env.sensing.layout_frameworks": SENSING_FRAMEWORKS,
 }
 
-#: Numeric fields with a bounded range (inclusive).
-_RANGES: dict[str, tuple[float, float]] = {
-    "sim.warp_contacts_per_world": (1, 10_000),
-    "sim.cylinder_sides": (8, 128),
-    "sim.warp_constraints_per_world": (1, 100_000),
-    "sim.impratio": (1e-3, 1e3),
-    "sim.noslip_iterations": (0, 1000),
-    "env.close_tighten": (0.0, 3.55),
-    "env.close_increment": (1e-3, 3.55),
-    # At least one of a period's 20 ticks is a reward sample.
-    "env.reward.window_fraction": (0.05, 1.0),
-}
-
-
 @dataclasses.dataclass(frozen=True)
 class _Interval:
   """Allowed values of a numeric field: finite numbers from ``lo`` to ``hi`` (``hi`` may be inf: no upper bound)."""
@@ -292,9 +278,18 @@ def _above(lo: float) -> _Interval:
   return _Interval(lo, lo_open=True)
 
 
-#: Numeric fields that must lie in an interval (finite values only; NaN and inf are refused everywhere). Fields of
-#: :data:`_RANGES` are checked there; ``sim.timestep`` and ``sac.hidden_layers`` have checks of their own.
+#: Numeric fields that must lie in an interval (finite values only; NaN and inf are refused everywhere);
+#: ``sim.timestep`` and ``sac.hidden_layers`` have checks of their own.
 _LIMITS: dict[str, _Interval] = {
+    "sim.warp_contacts_per_world": _Interval(1, 10_000),
+    "sim.cylinder_sides": _Interval(8, 128),
+    "sim.warp_constraints_per_world": _Interval(1, 100_000),
+    "sim.impratio": _Interval(1e-3, 1e3),
+    "sim.noslip_iterations": _Interval(0, 1000),
+    "env.close_tighten": _Interval(0.0, 3.55),
+    "env.close_increment": _Interval(1e-3, 3.55),
+    # At least one of a period's 20 ticks is a reward sample.
+    "env.reward.window_fraction": _Interval(0.05, 1.0),
     "sim.iterations": _at_least(1),
     "sim.ls_iterations": _at_least(1),
     "sim.friction_hand_object": _at_least(0),
@@ -405,10 +400,6 @@ def validate(cfg: Config) -> Config:
   if layout and cfg.env.sensing.framework not in layout:
     raise ValueError(f"env.sensing.layout_frameworks must be empty or hold env.sensing.framework "
                      f"({cfg.env.sensing.framework!r}), got {tuple(layout)!r}")
-  for key, (lo, hi) in _RANGES.items():
-    value = get_field(cfg, key)
-    if not lo <= value <= hi:
-      raise ValueError(f"{key} must be in [{lo}, {hi}], got {value!r}")
   check_contact_physics(cfg.sim)
   return cfg
 

@@ -300,5 +300,5 @@ def test_padded_env_sizes_and_params():
 
 
 def test_reward_window_must_hold_a_sample():
-  with pytest.raises(ValueError, match=r"env.reward.window_fraction must be in \[0.05, 1.0\]"):
+  with pytest.raises(ValueError, match=r"env.reward.window_fraction must be a number in \[0.05, 1\]"):
     config_lib.apply_overrides(config_lib.default_config(), ["env.reward.window_fraction=0.01"])
