@@ -358,6 +358,20 @@ def _numeric_fields(obj: Any, prefix: str = "") -> list[tuple[str, Any]]:
   return out
 
 
+def check_timestep(dt: float) -> int:
+  """The physics steps per 1/60 s reward tick of timestep ``dt``.
+
+  Raises:
+    ValueError: ``dt`` is not a positive number dividing the tick (naming ``sim.timestep`` and the allowed values).
+  """
+  substeps = _TICK / dt if isinstance(dt, numbers.Real) and math.isfinite(dt) and dt > 0 else 0.0
+  if not (abs(substeps - round(substeps)) <= 1e-6 and round(substeps) >= 1):
+    allowed = ", ".join(f"1/{60 * n}" for n in (1, 2, 4, 5, 6, 8, 10))
+    raise ValueError(f"sim.timestep must be > 0 and divide the 1/60 s reward tick (1/(60 n) s: {allowed}, ...), "
+                     f"got {dt!r}")
+  return int(round(substeps))
+
+
 def _check_numbers(cfg: Config) -> None:
   """Raise ValueError naming the field, its value and the allowed values for a number of the wrong type, a NaN or
   inf, or one outside its interval (:data:`_LIMITS`), the timestep and the network widths."""
@@ -371,12 +385,7 @@ def _check_numbers(cfg: Config) -> None:
     limit = _LIMITS.get(key)
     if limit is not None and value not in limit:
       raise ValueError(f"{key} must be {kind} {limit}, got {value!r}")
-  dt = cfg.sim.timestep
-  substeps = _TICK / dt if dt > 0 else 0.0
-  if not (dt > 0 and abs(substeps - round(substeps)) <= 1e-6 and round(substeps) >= 1):
-    allowed = ", ".join(f"1/{60 * n}" for n in (1, 2, 4, 5, 6, 8, 10))
-    raise ValueError(f"sim.timestep must be > 0 and divide the 1/60 s reward tick (1/(60 n) s: {allowed}, ...), "
-                     f"got {dt!r}")
+  check_timestep(cfg.sim.timestep)
   layers = cfg.sac.hidden_layers
   if not (isinstance(layers, tuple) and len(layers) >= 1
           and all(isinstance(h, numbers.Integral) and not isinstance(h, bool) and h >= 1 for h in layers)):

@@ -22,6 +22,7 @@ from mujoco import mjx
 
 from mjx_grasp import _mjx_compat
 from mjx_grasp import cases as cases_lib
+from mjx_grasp import config as config_lib
 from mjx_grasp import hand, metrics, rewards, sensing, stages
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import Config
@@ -251,10 +252,7 @@ class GraspEnv:
       worlds: MuJoCo Warp only (``sim.impl``): the envs, over all models, that one batched call steps; it sizes the
         shared contact buffer (``model.build``). Ignored by MJX-JAX.
     """
-    substeps = TICK / cfg.sim.timestep
-    if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
-      allowed = ", ".join(f"1/{60 * n}" for n in (2, 4, 5, 6, 8, 10))
-      raise ValueError(f"sim.timestep must divide the 1/60 s reward tick, e.g. {allowed}; got {cfg.sim.timestep}")
+    config_lib.check_timestep(cfg.sim.timestep)
     return cls(cfg=cfg, scene=model_lib.build(cfg.sim, object_type=object_type, worlds=worlds))
 
   @property
