@@ -852,6 +852,10 @@ RENDER_EXAMPLE_S = 60.0
 RENDER_EXAMPLES = 6
 #: Estimated seconds of the analysis after the last test (tables, statistics, figures, report).
 ANALYSIS_S = 30.0
+#: How much faster the tests step env periods than training does (no learner; one batch of every model and case):
+#: 3.5x in the full protocol on an H100 (Run 5: 82k against 23k periods/s) and 2.7x in the smoke run on a 2-core CPU
+#: (compilation included).
+TEST_RATE_FACTOR = 3.0
 
 
 @dataclasses.dataclass
@@ -859,10 +863,9 @@ class CallEstimate:
   """The whole call's remaining time, from the training rate measured so far (what :attr:`ChunkProgress.call_eta`
   shows).
 
-  Testing is estimated at the training's env-period rate (every test episode runs ``evaluate.MAX_PERIODS``
-  periods; the tests step envs without learning, so this errs long), later groups' training at the current
-  group's policy-step rate, analysis and rendering by the constants :data:`ANALYSIS_S` and
-  :data:`RENDER_EXAMPLE_S`.
+  Testing is estimated at :data:`TEST_RATE_FACTOR` times the training's env-period rate (every test episode runs
+  ``evaluate.MAX_PERIODS`` periods), later groups' training at the current group's policy-step rate, analysis and
+  rendering by the constants :data:`ANALYSIS_S` and :data:`RENDER_EXAMPLE_S`.
 
   Attributes:
     test_periods: env periods of every group's tests, ``{group: models x cases x MAX_PERIODS}``.
@@ -886,7 +889,8 @@ class CallEstimate:
       self._seconds += prog.chunk_seconds
     if self._seconds <= 0 or self._periods <= 0:
       return None
-    period_rate, step_rate = self._periods / self._seconds, max(self._steps, 1) / self._seconds
+    period_rate = TEST_RATE_FACTOR * self._periods / self._seconds  # of the tests
+    step_rate = max(self._steps, 1) / self._seconds
     left = prog.eta + self.test_periods.get(prog.group, 0) / period_rate
     for g in self.budgets:
       if g != prog.group and g not in groups_done:

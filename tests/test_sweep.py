@@ -460,16 +460,17 @@ def test_cpu_lapack_warning_names_the_batch_and_the_remedy():
 
 
 def test_call_estimate_counts_training_testing_and_what_follows():
-  """The whole-call ETA: the group's training ETA, then every untested group's tests at the measured env-period
-  rate, later groups' training at the measured policy-step rate, the analysis and the caller's rendering."""
+  """The whole-call ETA: the group's training ETA, then every untested group's tests at a multiple of the measured
+  env-period rate, later groups' training at the measured policy-step rate, the analysis and the caller's rendering."""
   est = sweep.CallEstimate(test_periods={"a": 1000, "b": 3000}, budgets={"a": 500, "b": 2000}, after_s=60.0)
   base = dict(group="a", group_index=1, num_groups=2, chunk=1, max_chunks=9, iteration=10, env_steps=100,
               budget=500, grad_steps=0, episodes=0, chunk_env_steps=100, chunk_grad_steps=0, chunk_seconds=10.0,
               elapsed=10.0, eta=40.0, models_finished=0, num_models=2, chunk_env_periods=200)
   assert est.remaining(sweep.ChunkProgress(**base, compiled=True), []) is None  # compile time is not a rate
   prog = sweep.ChunkProgress(**{**base, "chunk": 2}, compiled=False)
-  # 20 periods/s, 10 steps/s: 40 + 1000/20 + (2000/10 + 3000/20) + analysis + rendering.
-  assert est.remaining(prog, []) == pytest.approx(40 + 50 + 200 + 150 + sweep.ANALYSIS_S + 60)
+  # Training at 20 periods/s (the tests at TEST_RATE_FACTOR times that) and 10 steps/s.
+  f = 20.0 * sweep.TEST_RATE_FACTOR
+  assert est.remaining(prog, []) == pytest.approx(40 + 1000 / f + 2000 / 10 + 3000 / f + sweep.ANALYSIS_S + 60)
   later = sweep.ChunkProgress(**{**base, "group": "b", "chunk": 3, "eta": 5.0}, compiled=False)
-  assert est.remaining(later, ["a"]) == pytest.approx(5 + 150 + sweep.ANALYSIS_S + 60)
+  assert est.remaining(later, ["a"]) == pytest.approx(5 + 3000 / f + sweep.ANALYSIS_S + 60)
   assert "whole call ETA ~0:01:15" in dataclasses.replace(prog, call_eta=75.0).line()
