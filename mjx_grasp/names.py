@@ -5,5 +5,9 @@
 #: ended), "moved_in_refine" (the object moved more than env.obj_shift_tol while refining), "joint_limit" (a proximal
 #: joint reached env.joint_limit while refining), "invalid" (knocked over on every retry), "nonfinite" (non-finite
 #: physics state) and "overflow" (MuJoCo Warp's buffers overflowed). The last three are not scored.
+#: Names of the per-sample reward terms (``rewards.reward_terms``; ``EnvState.reward_terms`` holds them in this order):
+#: the grasp metrics, the two reward components and the reward.
+TERM_NAMES: tuple[str, ...] = ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task", "eps", "delta", "reward")
+
 END_REASONS: tuple[str, ...] = ("unfinished", "held", "dropped_in_hold", "dropped_in_lift", "moved_in_refine",
                                 "joint_limit", "invalid", "nonfinite", "overflow")

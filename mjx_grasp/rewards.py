@@ -6,10 +6,8 @@ import jax
 import jax.numpy as jnp
 
 from mjx_grasp.config import RewardConfig
+from mjx_grasp.names import TERM_NAMES  # noqa: F401 -- the terms of reward_terms, re-exported
 from mjx_grasp.types import REWARD_FRAMEWORKS
-
-#: Names of the per-sample reward terms reported for logging, in the order of ``reward_terms``.
-TERM_NAMES = ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task", "eps", "delta", "reward")
 
 
 def framework_index(name: str) -> int:

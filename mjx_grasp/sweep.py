@@ -60,6 +60,7 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
 from mjx_grasp.assets import paper_test_cases_path
 from mjx_grasp.config import Config
+from mjx_grasp.names import TERM_NAMES
 from mjx_grasp.results import NotARunError, RunDir, RunExistsError, RunMismatchError
 
 FORMAT = "mjx_grasp.sweep.v1"
@@ -901,8 +902,8 @@ class CallEstimate:
 # ----------------------------------------------------------------------------------------------------------------
 # Training, evaluation and tables of one group.
 
-#: Reward terms whose per-episode means train_episodes.csv holds (``rewards.TERM_NAMES``; a test checks the copy).
-EPISODE_TERMS: tuple[str, ...] = ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task", "eps", "delta", "reward")
+#: Reward terms whose per-episode means train_episodes.csv holds (the reward terms of every step).
+EPISODE_TERMS: tuple[str, ...] = TERM_NAMES
 #: Columns of train_episodes.csv: ``mean_<term>`` is the term's mean over the episode's policy steps.
 TRAIN_COLUMNS: tuple[str, ...] = (
     "config", "reward", "sensing", "seed", "episode", "env_step", "object_type", "lift_success", "hold_success",

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from mjx_grasp import results as results_lib
+from mjx_grasp import rewards
 from mjx_grasp import stats as stats_lib
 from mjx_grasp import sweep
 
@@ -119,8 +120,7 @@ def test_train_episodes(full_run):
   header, rows = _rows(full_run / "train_episodes.csv")
   assert set(stats_lib.TRAIN_REQUIRED_COLUMNS) <= set(header)
   assert set(sweep.TRAIN_COLUMNS) == set(header)
-  from mjx_grasp import rewards
-  assert sweep.EPISODE_TERMS == rewards.TERM_NAMES
+  assert [c for c in header if c.startswith("mean_")] == [f"mean_{t}" for t in rewards.TERM_NAMES]
   # Per-episode term means: the reward's mean times the length is the return (beta adds its +1 outside the terms).
   shaped = [r for r in rows if r["config"] == "eps_delta" and r["nonfinite"] in ("0", "False") and int(r["length"]) > 0]
   assert shaped
