@@ -37,14 +37,15 @@ Table = dict[str, np.ndarray]
 #: Columns a test-results table must have (one row per (config, seed, case)).
 TEST_REQUIRED_COLUMNS: tuple[str, ...] = (
     "config", "seed", "case_id", "object_type", "wrist_case", "lift_success", "hold_success", "nonfinite")
-#: All columns the sweep writes to ``test_results.csv``; those not required are optional here.
-TEST_COLUMNS: tuple[str, ...] = (
+#: Columns of ``test_results.csv`` that the statistics read; those not required are optional here (the sweep writes
+#: more: ``sweep.TEST_KEY_COLUMNS`` and ``evaluate.records``).
+TEST_READ_COLUMNS: tuple[str, ...] = (
     "config", "reward", "sensing", "seed", "case_id", "object_type", "wrist_case", "lift_success", "hold_success",
     "episode_length", "nonfinite", "knocked_retries", "final_epsilon_f", "final_epsilon_tau", "final_delta")
 #: Columns a training-episodes table must have (one row per finished training episode).
 TRAIN_REQUIRED_COLUMNS: tuple[str, ...] = ("config", "seed", "episode", "object_type", "hold_success")
-#: All columns the sweep writes to ``train_episodes.csv``.
-TRAIN_COLUMNS: tuple[str, ...] = (
+#: Columns of ``train_episodes.csv`` that the statistics read (the sweep writes more: ``sweep.TRAIN_COLUMNS``).
+TRAIN_READ_COLUMNS: tuple[str, ...] = (
     "config", "seed", "episode", "env_step", "object_type", "lift_success", "hold_success", "return", "nonfinite")
 
 #: Columns always read as strings, even when every value looks like a number.
@@ -182,7 +183,7 @@ def _check_columns(table: Mapping[str, np.ndarray], required: Iterable[str], whe
 
 
 def load_test_results(path: str | os.PathLike) -> Table:
-  """Read ``test_results.csv`` (columns :data:`TEST_COLUMNS`; :data:`TEST_REQUIRED_COLUMNS` must be present)."""
+  """Read ``test_results.csv`` (columns :data:`TEST_READ_COLUMNS`; :data:`TEST_REQUIRED_COLUMNS` must be present)."""
   return load_table(path, TEST_REQUIRED_COLUMNS)
 
 
@@ -209,7 +210,7 @@ def end_reasons(results: Table) -> dict[str, Any]:
 
 
 def load_train_episodes(path: str | os.PathLike) -> Table:
-  """Read ``train_episodes.csv`` (columns :data:`TRAIN_COLUMNS`; :data:`TRAIN_REQUIRED_COLUMNS` must be present)."""
+  """Read ``train_episodes.csv`` (columns :data:`TRAIN_READ_COLUMNS`; :data:`TRAIN_REQUIRED_COLUMNS` must be present)."""
   return load_table(path, TRAIN_REQUIRED_COLUMNS)
 
 

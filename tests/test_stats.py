@@ -31,7 +31,7 @@ P_HOLD = {
 def make_results(seed: int = 0, p_nonfinite: float = 0.02, configs=tuple(P_HOLD)) -> dict[str, np.ndarray]:
   """Synthetic test_results table: configs x 3 seeds x 240 cases (30 objects x wrist cases A..H)."""
   rng = np.random.default_rng(seed)
-  cols: dict[str, list] = {c: [] for c in stats.TEST_COLUMNS}
+  cols: dict[str, list] = {c: [] for c in stats.TEST_READ_COLUMNS}
   for cfg in configs:
     for s in SEEDS:
       for i in range(N_CASES):
@@ -297,7 +297,7 @@ def make_episodes(seed=0, lengths=None):
   """Synthetic train_episodes: 2 configs x 3 seeds, improving success, unequal episode counts per seed."""
   rng = np.random.default_rng(seed)
   lengths = lengths or {0: 120, 1: 100, 2: 110}
-  cols: dict[str, list] = {c: [] for c in stats.TRAIN_COLUMNS}
+  cols: dict[str, list] = {c: [] for c in stats.TRAIN_READ_COLUMNS}
   for cfg, slope in (("eps_delta", 0.006), ("beta", 0.002)):
     for s, n in lengths.items():
       for e in range(n):
