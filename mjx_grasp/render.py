@@ -1107,6 +1107,24 @@ def render_report_examples(run_dir: str | os.PathLike, *, config: str | None = N
 # Command line.
 
 
+def output_dir_problem(path: str | os.PathLike) -> str | None:
+  """Why ``path`` cannot take the rendered files (a directory, created if absent), or None; checked before any
+  work."""
+  p = Path(path)
+  if p.exists():
+    if not p.is_dir():
+      return "is a file, not a directory"
+    return None if os.access(p, os.W_OK | os.X_OK) else "is not writable"
+  parent = p.absolute().parent
+  while not parent.exists() and parent != parent.parent:
+    parent = parent.parent
+  if not parent.is_dir():
+    return f"cannot be created: {parent} is a file, not a directory"
+  if not os.access(parent, os.W_OK | os.X_OK):
+    return f"cannot be created: {parent} is not writable"
+  return None
+
+
 class _Parser(argparse.ArgumentParser):
   def error(self, message: str):  # one line and exit code 2, like every other user error
     self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
@@ -1164,6 +1182,10 @@ def main(argv: Sequence[str] | None = None) -> int:
       raise UserError(f"--fps must be in (0, 60] (the env records 60 ticks per second), got {args.fps:g}")
     if args.per_case < 1:
       raise UserError(f"--per-case must be at least 1, got {args.per_case}")
+    if args.out:
+      problem = output_dir_problem(args.out)
+      if problem:
+        raise UserError(f"--out {args.out}: {problem}; choose another --out")
     fmt = args.format if args.format != "auto" else ("mp4" if ffmpeg_path() else "gif")
     if not args.report_examples:
       missing = [o for o, v in (("--config", args.config), ("--seed", args.seed), ("--cases", args.cases)) if v is None]

@@ -652,3 +652,33 @@ def test_heartbeat_speaks_while_a_long_call_is_silent_and_stops_after_it():
   assert n >= 3 and all(line.startswith("compiling the training program: ") for line in lines), lines
   time.sleep(0.3)
   assert len(lines) == n  # no line once the block is over
+
+
+# -- render ------------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("argv, fragments", [
+    (("--run", "{missing}", "--config", "eps_delta", "--seed", "0", "--cases", "A"), ("--run", "no such directory")),
+    (("--run", "{dir}", "--config", "eps_delta", "--seed", "0", "--cases", "A"), ("--run", "config.json")),
+    (("--run", "{dir}", "--config", "eps_delta", "--seed", "0", "--cases", "Z"), ("--cases", "'Z'", "A-H")),
+    (("--run", "{dir}", "--config", "eps_delta", "--seed", "0", "--cases", "A", "--objects", "cube"),
+     ("--objects", "'cube'", "box,cylinder,sphere")),
+    (("--run", "{dir}", "--config", "eps_delta", "--seed", "0", "--cases", "A", "--width", "-5"), ("--width", "-5")),
+    (("--run", "{dir}", "--config", "eps_delta", "--seed", "0", "--cases", "A", "--fps", "0"), ("--fps", "(0, 60]")),
+    (("--run", "{dir}", "--config", "eps_delta", "--cases", "A"), ("--seed", "required")),
+    (("--run", "{dir}", "--config", "eps_delta", "--seed", "0", "--cases", "A", "--out", "{regular}/renders"),
+     ("--out", "is a file, not a directory")),
+    (("--run", "{dir}", "--config", "eps_delta", "--seed", "0", "--cases", "A", "--out", "{regular}"),
+     ("--out", "is a file, not a directory")),
+])
+def test_render_refuses_bad_inputs_before_any_work(capsys, files, tmp_path, argv, fragments):
+  from mjx_grasp import render
+
+  names = {"missing": str(tmp_path / "no_run"), "dir": str(files["dir"]), "regular": str(files["regular"])}
+  code = render.main([a.format(**names) for a in argv])
+  err = capsys.readouterr().err
+  lines = err.strip().splitlines()
+  assert code == 2 and len(lines) == 1 and lines[0].startswith("python -m mjx_grasp.render: error: "), err
+  for fragment in fragments:
+    assert fragment in lines[0], (fragment, lines[0])
+  assert files["regular"].read_text() == "x\n" and list(files["dir"].iterdir()) == []
