@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.common import write_json
+
 
 #: Points below the paper's per-type hold success that still count as matching it (SPEC).
 TOLERANCE_POINTS = 3.0
@@ -37,7 +39,8 @@ TYPES = ("all", "box", "cylinder", "sphere")
 
 
 def light_info() -> dict[str, Any]:
-  """The card and versions, without initializing JAX in this process (the sweep's process must own the GPU)."""
+  """The card and versions, without initializing JAX's backends in this process (``benchmarks.common.device_info``
+  would: the sweep's process must own the GPU)."""
   import datetime
   import os
   import platform
@@ -56,11 +59,6 @@ def light_info() -> dict[str, Any]:
   except (OSError, subprocess.SubprocessError):
     info["gpu"] = None
   return info
-
-
-def write_json(out: Path, name: str, payload: dict) -> None:
-  out.mkdir(parents=True, exist_ok=True)
-  (out / name).write_text(json.dumps(payload, indent=2, default=float))
 
 
 def run_logged(cmd: list[str], log: Path) -> tuple[int, float]:

@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_grasp.names import CASE_SETS  # noqa: F401 -- the named test sets, re-exported
 from mjx_grasp.types import OBJECT_TYPES, WRIST_CASES, GraspCase
 
 __all__ = [
@@ -835,6 +836,28 @@ _MAX_CASE_FILE_BYTES = 64 << 20
 #: Byte-order marks of encodings other than UTF-8, longest first (UTF-32 LE starts like UTF-16 LE).
 _OTHER_BOMS = ((b"\xff\xfe\x00\x00", "UTF-32"), (b"\x00\x00\xfe\xff", "UTF-32"), (b"\xff\xfe", "UTF-16"),
                (b"\xfe\xff", "UTF-16"))
+
+
+
+def test_set_path(cases: str | None) -> Path | None:
+  """The CSV file of a test set named as in :data:`CASE_SETS` or given as a path; None for the generated set."""
+  if cases in (None, "generated"):
+    return None
+  if cases == "authors":
+    from mjx_grasp.assets import paper_test_cases_path
+
+    return paper_test_cases_path()
+  return Path(cases)
+
+
+def load_test_set(cases: str | None) -> TestSet:
+  """The test set named as in :data:`CASE_SETS` (None: the generated one) or read from a CSV file.
+
+  Raises:
+    ValueError: a malformed case file (:func:`load_test_cases`).
+  """
+  path = test_set_path(cases)
+  return load_test_cases(path) if path else generate_test_set()
 
 
 def _read_case_text(path: str | Path, source: str) -> str:

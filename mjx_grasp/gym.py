@@ -107,8 +107,7 @@ class GraspRefinementEnv(gymnasium.Env):
       raise RuntimeError("call reset() before step()")
     if bool(self._state.done) or bool(self._state.nonfinite):
       raise RuntimeError("the episode has ended; call reset()")
-    state = self._step(self._state, jnp.asarray(action, jnp.float32))
-    state = self._settle(state) if not bool(state.acting) else state
+    state = self._settle(self._step(self._state, jnp.asarray(action, jnp.float32)))
     self._state = state
     nonfinite = bool(state.nonfinite)
     terminated = bool(state.done) or nonfinite
@@ -135,10 +134,5 @@ def _test_cases(cases: str | None):
   if cases is None:
     return None
   from mjx_grasp import cases as cases_lib
-  from mjx_grasp.assets import paper_test_cases_path
 
-  if cases == "generated":
-    test_set = cases_lib.generate_test_set()
-  else:
-    test_set = cases_lib.load_test_cases(paper_test_cases_path() if cases == "authors" else cases)
-  return test_set.to_grasp_cases()
+  return cases_lib.load_test_set(cases).to_grasp_cases()

@@ -5,6 +5,10 @@
 #: ended), "moved_in_refine" (the object moved more than env.obj_shift_tol while refining), "joint_limit" (a proximal
 #: joint reached env.joint_limit while refining), "invalid" (knocked over on every retry), "nonfinite" (non-finite
 #: physics state) and "overflow" (MuJoCo Warp's buffers overflowed). The last three are not scored.
+#: Test sets named instead of a file (the sweep's ``--cases``): the authors' 240 cases (package data) or the
+#: project's generated set (``cases.load_test_set``).
+CASE_SETS: tuple[str, ...] = ("authors", "generated")
+
 #: Names of the per-sample reward terms (``rewards.reward_terms``; ``EnvState.reward_terms`` holds them in this order):
 #: the grasp metrics, the two reward components and the reward.
 TERM_NAMES: tuple[str, ...] = ("epsilon_f", "epsilon_tau", "delta_cur", "delta_task", "eps", "delta", "reward")

@@ -1111,18 +1111,11 @@ def output_dir_problem(path: str | os.PathLike) -> str | None:
   """Why ``path`` cannot take the rendered files (a directory, created if absent), or None; checked before any
   work."""
   p = Path(path)
-  if p.exists():
-    if not p.is_dir():
-      return "is a file, not a directory"
-    return None if os.access(p, os.W_OK | os.X_OK) else "is not writable"
-  parent = p.absolute().parent
-  while not parent.exists() and parent != parent.parent:
-    parent = parent.parent
-  if not parent.is_dir():
-    return f"cannot be created: {parent} is a file, not a directory"
-  if not os.access(parent, os.W_OK | os.X_OK):
-    return f"cannot be created: {parent} is not writable"
-  return None
+  if not p.exists():
+    return results_lib.creation_problem(p)
+  if not p.is_dir():
+    return "is a file, not a directory"
+  return None if os.access(p, os.W_OK | os.X_OK) else "is not writable"
 
 
 class _Parser(argparse.ArgumentParser):

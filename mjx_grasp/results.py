@@ -289,6 +289,26 @@ def differing_fields(stored: Mapping[str, Any], wanted: Mapping[str, Any],
   return out
 
 
+def describe_differences(diffs: Sequence[tuple[str, Any, Any]], shown: int = 8) -> str:
+  """``differing_fields``'s result in one phrase: the count, then the first ``shown`` fields with both values."""
+  text = "; ".join(f"{k}: stored {a!r}, asked {b!r}" for k, a, b in diffs[:shown])
+  more = f" (and {len(diffs) - shown} more)" if len(diffs) > shown else ""
+  return f"{len(diffs)} field(s) differ: {text}{more}"
+
+
+def creation_problem(path: str | os.PathLike) -> str | None:
+  """Why the absent directory ``path`` cannot be created (its nearest existing ancestor is a file, or is not
+  writable), as "cannot be created: ...", or None."""
+  parent = Path(path).absolute().parent
+  while not parent.exists() and parent != parent.parent:
+    parent = parent.parent
+  if not parent.is_dir():
+    return f"cannot be created: {parent} is a file, not a directory"
+  if not os.access(parent, os.W_OK | os.X_OK):
+    return f"cannot be created: {parent} is not writable"
+  return None
+
+
 class RunDir:
   """Paths and bookkeeping of one run directory (see the module docstring for the layout).
 
@@ -361,14 +381,8 @@ class RunDir:
     it is absent, an empty directory (leftover temporary files of an interrupted write aside) or holds a run of
     that format. A file, or a directory holding anything else, is never a run this layout may write into."""
     if not self.path.exists():
-      parent = self.path.absolute().parent
-      while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-      if not parent.is_dir():
-        return f"{self.path} cannot be created: {parent} is a file, not a directory"
-      if not os.access(parent, os.W_OK | os.X_OK):
-        return f"{self.path} cannot be created: {parent} is not writable"
-      return None
+      problem = creation_problem(self.path)
+      return None if problem is None else f"{self.path} {problem}"
     if not self.path.is_dir():
       return f"{self.path} is a file, not a run directory"
     if self.config_path.exists():
@@ -444,10 +458,8 @@ class RunDir:
       raise FileNotFoundError(f"{self.path} holds no run to resume ({CONFIG_JSON} is missing)")
     diffs = differing_fields(self.read_config(), run_config)
     if diffs:
-      shown = "; ".join(f"{k}: stored {a!r}, asked {b!r}" for k, a, b in diffs[:8])
-      more = f" (and {len(diffs) - 8} more)" if len(diffs) > 8 else ""
       raise RunMismatchError(
-          f"{self.path} holds a different run; {len(diffs)} field(s) differ: {shown}{more}. Resume with the "
+          f"{self.path} holds a different run; {describe_differences(diffs)}. Resume with the "
           f"options of the original run (its command is in {self.config_path}), or use --force to start over.")
 
   # -- checkpoints ------------------------------------------------------------------------------------------------

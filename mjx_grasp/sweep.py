@@ -58,9 +58,8 @@ import numpy as np
 # option errors answer without loading them.
 from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
-from mjx_grasp.assets import paper_test_cases_path
 from mjx_grasp.config import Config
-from mjx_grasp.names import TERM_NAMES
+from mjx_grasp.names import CASE_SETS, TERM_NAMES
 from mjx_grasp.results import NotARunError, RunDir, RunExistsError, RunMismatchError
 
 FORMAT = "mjx_grasp.sweep.v1"
@@ -402,17 +401,12 @@ def _object_rows(test_set: Any, objects_per_type: int | None) -> np.ndarray:
   return np.asarray(keep, dtype=np.int64)
 
 
-#: Test sets a run names instead of a file (``--cases``): the authors' 240 cases (package data) or the generated set.
-CASE_SETS = ("authors", "generated")
-
-
 def test_cases_path(cases: str | None) -> Path | None:
-  """The CSV file of a run's ``cases`` (a name of CASE_SETS or a path); None for the generated set."""
-  if cases in (None, "generated"):
-    return None
-  if cases == "authors":
-    return paper_test_cases_path()
-  return Path(cases)
+  """The CSV file of a run's ``cases`` (a name of CASE_SETS or a path); None for the generated set
+  (``cases.test_set_path``)."""
+  from mjx_grasp import cases as cases_lib
+
+  return cases_lib.test_set_path(cases)
 
 
 def load_test_cases(spec: SweepSpec):
@@ -427,7 +421,7 @@ def load_test_cases(spec: SweepSpec):
   from mjx_grasp import cases as cases_lib
 
   path = test_cases_path(spec.cases)
-  test_set = cases_lib.load_test_cases(path) if path else cases_lib.generate_test_set()
+  test_set = cases_lib.load_test_set(spec.cases)
   rows = select_test_cases(test_set, spec.test_objects, spec.test_cases)
   available = len(_object_rows(test_set, spec.test_objects))
   full = test_set.to_grasp_cases(as_numpy=True)
@@ -1595,10 +1589,8 @@ def check_models_from(models_from: str | os.PathLike, out: str | os.PathLike,
   ignore = set(results_lib.VOLATILE_KEYS) | {"cases", "models_from"}
   diffs = results_lib.differing_fields(source.read_config(), record, ignore=ignore)
   if diffs:
-    shown = "; ".join(f"{k}: stored {a!r}, asked {b!r}" for k, a, b in diffs[:8])
-    more = f" (and {len(diffs) - 8} more)" if len(diffs) > 8 else ""
-    raise UserError(f"--models-from {models_from}: its run trained other models; {len(diffs)} field(s) differ: "
-                    f"{shown}{more}. Give the options of that run (its command is in {source.config_path}) and "
+    raise UserError(f"--models-from {models_from}: its run trained other models; "
+                    f"{results_lib.describe_differences(diffs)}. Give the options of that run (its command is in {source.config_path}) and "
                     "change only --cases, --test-objects or --test-cases")
   for name in record["groups"]:
     if source.latest_checkpoint(name) is None:
@@ -1738,8 +1730,9 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
   source = None
   if models_from is not None:
     source = check_models_from(models_from, out, record)
-    record["models_from"] = {"path": str(Path(models_from).absolute()), "created": source.read_config()["created"],
-                             "cases": source.read_config()["cases"]}
+    stored = source.read_config()
+    record["models_from"] = {"path": str(Path(models_from).absolute()), "created": stored["created"],
+                             "cases": stored["cases"]}
   if jax.process_count() > 1:
     # Every process checks the directory before process 0 changes it, then all read the state it left.
     prepare_run(out, record, resume=resume, force=force, say=say, write=False)
@@ -2164,9 +2157,8 @@ def _check_test_options(args: argparse.Namespace) -> None:
   :func:`check_test_selection`); a bad case file is reported as one line."""
   from mjx_grasp import cases as cases_lib
 
-  path = test_cases_path(args.cases)
   try:
-    test_set = cases_lib.load_test_cases(path) if path else cases_lib.generate_test_set()
+    test_set = cases_lib.load_test_set(args.cases)
   except ValueError as e:
     raise UserError(str(e)) from e
   check_test_selection(test_set, args.test_objects, args.test_cases, name=f"--cases {args.cases}")
