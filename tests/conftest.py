@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import jax
@@ -15,6 +16,8 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
+sys.path.insert(0, os.path.dirname(__file__))
+
 
 @pytest.fixture(scope="session")
 def paper_cases_path() -> Path:
@@ -22,6 +25,19 @@ def paper_cases_path() -> Path:
   if not path.exists():
     pytest.skip("../shared/data/paper_test_cases.csv is not present")
   return path
+
+
+@pytest.fixture(scope="session")
+def tiny_sweep_run(tmp_path_factory) -> Path:
+  """The test sweep of tests/tiny_sweep.py, run once per session through ``sweep.main`` on one device, with no
+  checkpoint before the group's last chunk. tests/test_sweep.py (its artifacts, resume, tail, --models-from) and
+  tests/test_sharding.py (the sharded runs against it) read it; neither changes it."""
+  from mjx_grasp import sweep
+  from tiny_sweep import ARGS
+
+  out = tmp_path_factory.mktemp("tiny_sweep") / "single"
+  assert sweep.main([*ARGS, "--devices", "1", "--checkpoint-every", "1e9", "--out", str(out)]) == 0
+  return out
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -252,6 +252,13 @@ def test_contact_sensors_have_a_slot_for_every_contact_mjx_reports():
     model_lib.check_sensor_slots(m, dataclasses.replace(idx, sensor_slots=3), per_pair)
 
 
+@jax.jit
+def _run_20_steps(mx, d):
+  """20 MJX steps; the model is an argument, so the scene of every type compiles once for all three cases."""
+  d, _ = jax.lax.scan(lambda x, _: (mjx.step(mx, x), None), d, None, length=20)
+  return d.qpos, d.sensordata
+
+
 @pytest.mark.parametrize("object_type,size", [("box", (0.07, 0.065, 0.18)), ("cylinder", (0.04, 0.18, 0.0)),
                                               ("sphere", (0.07, 0.0, 0.0))])
 def test_scene_of_one_object_type_moves_like_the_scene_of_all(object_type, size):
@@ -264,12 +271,7 @@ def test_scene_of_one_object_type_moves_like_the_scene_of_all(object_type, size)
   for scene in (full, alone):
     mx = model_lib.apply_case(scene, case)
     d = mjx.make_data(mx).replace(qpos=jnp.asarray(d_c.qpos), qvel=jnp.asarray(d_c.qvel), ctrl=jnp.asarray(d_c.ctrl))
-
-    def run(d, mx=mx):
-      d, _ = jax.lax.scan(lambda x, _: (mjx.step(mx, x), None), d, None, length=20)
-      return d.qpos, d.sensordata
-
-    out.append(jax.jit(run)(d))
+    out.append(_run_20_steps(mx, d))
   idx = full.index
   contacts = [sensing.pad_contacts(sd, idx.pad_sensor_adr, idx.sensor_slots, jnp.tile(jnp.eye(3), (7, 1, 1)))
               for _, sd in out]

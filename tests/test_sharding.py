@@ -8,7 +8,7 @@ compile cache), and the subprocess compiles the sharded programs once for all it
 ``--devices 4``: 6 models do not divide 4 devices, so the group is padded to 8 models and the padding must stay out
 of every output.
 
-Runs compared with the one-device run (``single``):
+Runs compared with the one-device run (``single``: conftest's ``tiny_sweep_run``, the run tests/test_sweep.py checks):
   - ``sharded``: the whole sweep on 3 devices;
   - ``sharded_then_single``: interrupted after its first chunk on 3 devices, resumed here on 1 device.
 (A resume from 1 device onto 3 takes the same code path, restore then re-shard, and is left out to keep CI short.)
@@ -38,7 +38,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_sweep import ARGS, CONFIGS, GROUP  # noqa: E402
+from tiny_sweep import ARGS, CONFIGS, GROUP  # noqa: E402
 
 from mjx_grasp import results as results_lib  # noqa: E402
 from mjx_grasp import sweep  # noqa: E402
@@ -94,10 +94,9 @@ def _assert_same_results(a: Path, b: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory) -> dict:
+def runs(tmp_path_factory, tiny_sweep_run) -> dict:
   base = tmp_path_factory.mktemp("sharding")
-  out: dict = {"base": base}
-  out["single"] = sweep.main([*ARGS, "--devices", "1", "--out", str(base / "single")])
+  out: dict = {"base": base, "single": tiny_sweep_run}
   out["too_many_here"] = sweep.main([*ARGS, "--devices", "2", "--out", str(base / "never")])
   env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={FORCED_DEVICES}", JAX_PLATFORMS="cpu")
   proc = subprocess.run(
@@ -113,7 +112,6 @@ def runs(tmp_path_factory) -> dict:
 
 
 def test_exit_codes(runs):
-  assert runs["single"] == 0
   assert runs["sub"]["devices"] == FORCED_DEVICES
   assert runs["sub"]["sharded"] == 0 and runs["sub"]["interrupt"] == 130
   assert runs["resume_here"] == 0
@@ -127,13 +125,13 @@ def test_devices_option_errors(runs, capsys):
 
 
 def test_sharded_equals_single(runs):
-  _assert_same_results(runs["base"] / "single", runs["base"] / "sharded")
+  _assert_same_results(runs["single"], runs["base"] / "sharded")
 
 
 def test_resume_across_device_counts(runs):
   run = results_lib.RunDir(runs["base"] / "sharded_then_single")
   assert run.is_finished()
-  _assert_same_results(runs["base"] / "single", run.path)
+  _assert_same_results(runs["single"], run.path)
   # A resume on another device count is accepted: config.json keeps the first call's devices.
   assert run.read_config()["devices"]["count"] == SHARDED
 
@@ -153,5 +151,5 @@ def test_padding_never_reported(runs):
   assert {(r["config"], r["seed"]) for r in train_rows} <= seeds
   # The episode counter covers the group's 6 models only.
   assert done["train_episodes"] == len(train_rows) == done["groups"][GROUP]["episodes"]
-  single = json.loads(results_lib.RunDir(runs["base"] / "single").done_path.read_text())
+  single = json.loads(results_lib.RunDir(runs["single"]).done_path.read_text())
   assert single["groups"][GROUP]["env_steps"] == done["groups"][GROUP]["env_steps"]

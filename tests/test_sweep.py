@@ -1,10 +1,9 @@
 """The sweep CLI end to end on CPU: one tiny sweep, the same sweep interrupted and resumed, and the user errors.
 
-Every sweep here runs in this process through ``sweep.main`` with the same sizes, so the jitted training and test
-programs are compiled once (``sweep.programs`` keeps them per static configuration) and reused by the interrupted
-and resumed runs. The sizes are the smallest that still end at least one training episode per model: 3
-configurations of one group (eps_delta and beta with full sensing, none with the joints alone, on one padded
-observation) x 2 seeds, one env per model, a 3-step refine stage and 3 test cases, one of each object type.
+Every sweep here runs in this process through ``sweep.main`` with the sizes of tests/tiny_sweep.py, so the jitted
+training and test programs are compiled once (``sweep.programs`` keeps them per static configuration) and reused by
+the interrupted and resumed runs. The uninterrupted run is conftest's ``tiny_sweep_run``, shared with
+tests/test_sharding.py.
 """
 
 from __future__ import annotations
@@ -13,6 +12,8 @@ import csv
 import dataclasses
 import json
 import math
+import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -22,24 +23,8 @@ from mjx_grasp import rewards
 from mjx_grasp import stats as stats_lib
 from mjx_grasp import sweep
 
-CONFIGS = ("eps_delta", "beta", "none")
-GROUP = "eps_delta+beta+none"
-REWARD = {"eps_delta": "eps_delta", "beta": "beta", "none": "eps_delta"}
-SENSING = {"eps_delta": "full", "beta": "full", "none": "none"}
-SEEDS = 2
-TEST_CASES = 3
-CHUNK = 8
-STEPS = 8
-
-# The smoke preset made smaller still: one env per model, an 8-step budget, a 3-step refine stage and a 2-step lift
-# and hold, and physics at 1/120 s (a quarter of the paper's rate; the CPU cost is almost all physics).
-ARGS = [
-    "--preset", "smoke", "--configs", ",".join(CONFIGS), "--seeds", str(SEEDS), "--steps", str(STEPS),
-    "--envs-per-model", "1", "--test-cases", str(TEST_CASES),
-    "--set", "sim.timestep=1/120", "--set", "env.refine_steps=3", "--set", "env.lift_steps=2",
-    "--set", "env.hold_steps=2", "--set", f"sac.checkpoint_every_iters={CHUNK}", "--set", "sac.max_iterations=64",
-    "--set", "sac.learning_starts=4", "--set", "sac.batch_size=8", "--no-render",
-]
+sys.path.insert(0, os.path.dirname(__file__))
+from tiny_sweep import ARGS, CHUNK, CONFIGS, GROUP, REWARD, SEEDS, SENSING, STEPS, TEST_CASES  # noqa: E402,F401
 
 
 def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
@@ -49,11 +34,10 @@ def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
 
 
 @pytest.fixture(scope="module")
-def full_run(tmp_path_factory) -> Path:
-  out = tmp_path_factory.mktemp("sweep") / "full"
-  # No checkpoint before the group's last chunk (the resumed run below checkpoints every chunk: results must agree).
-  assert sweep.main([*ARGS, "--checkpoint-every", "1e9", "--out", str(out)]) == 0
-  return out
+def full_run(tiny_sweep_run) -> Path:
+  """The test sweep, uninterrupted (conftest's ``tiny_sweep_run``: no checkpoint before the group's last chunk; the
+  resumed run below checkpoints every chunk, and the results must agree)."""
+  return tiny_sweep_run
 
 
 @pytest.fixture(scope="module")

@@ -224,7 +224,7 @@ def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
   import json
   import subprocess
 
-  from test_sweep import ARGS, GROUP
+  from tiny_sweep import ARGS, GROUP
 
   runs = {}
   for name, share in (("tail", "0.34"), ("base", "0")):
