@@ -48,7 +48,6 @@ def test_case_outcomes_bad_input(tmp_path, capsys):
     case_outcomes.case_outcomes({}, "reward")
   with pytest.raises(SystemExit, match="no test results"):
     case_outcomes.main([str(tmp_path)])
-  _write(tmp_path / "test_results.csv", [])
   (tmp_path / "test_results.csv").write_text("config,case_id\neps_delta,0\n")
   assert case_outcomes.main([str(tmp_path)]) == 2
   assert "case_outcomes:" in capsys.readouterr().err
