@@ -1,6 +1,7 @@
 """Timestep / solver study: scripted close-lift-hold on the test cases at several (dt, iterations) settings.
 
     python -m benchmarks.timestep --out DIR [--candidates 1/240:4,1/480:4,1/1920:10] [--cases PATH]
+                                  [--set sim.impl=warp ...]
 
 The last candidate is the fine reference. For each other setting: the fraction of cases whose hold outcome agrees
 with the reference (target >= 95%), non-finite episodes, lift/hold rates, and wall time per setting.
@@ -21,8 +22,10 @@ def main(argv=None) -> int:
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--out", required=True)
   p.add_argument("--candidates", default="1/240:4,1/480:4,1/1920:10", help="dt:iterations, comma separated")
-  p.add_argument("--cases", default=None)
+  p.add_argument("--cases", default=None, help="a test set (authors, generated) or a CSV file (default: generated)")
   p.add_argument("--limit", type=int, default=0, help="use only the first N cases (0 = all)")
+  p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                 help="a config override for every candidate (e.g. sim.impl=warp)")
   args = p.parse_args(argv)
   cases = scripted.load_cases(args.cases)
   if args.limit:
@@ -34,7 +37,7 @@ def main(argv=None) -> int:
   results = []
   for cand in args.candidates.split(","):
     dt, iters = cand.split(":")
-    cfg = scripted.scripted_config([f"sim.timestep={dt}", f"sim.iterations={iters}"])
+    cfg = scripted.scripted_config([*args.set, f"sim.timestep={dt}", f"sim.iterations={iters}"])
     t0 = time.time()
     rows = scripted.run_scripted(cfg, cases, progress=False)
     wall = time.time() - t0
@@ -59,7 +62,8 @@ def main(argv=None) -> int:
                     "hold_by_object": {o: float(rows["hold_success"][rows["object_type"] == o].mean())
                                        for o in ("box", "cylinder", "sphere")}})
     print(summary[-1], flush=True)
-  write_json(args.out, "timestep.json", {"info": info, "n_cases": int(len(ref["case_id"])), "summary": summary,
+  write_json(args.out, "timestep.json", {"info": info, "n_cases": int(len(ref["case_id"])), "cases": args.cases,
+                                          "overrides": list(args.set), "summary": summary,
                                           "reference": results[-1]["dt_label"],
                                           "hold": {r["dt_label"] + f":{r['iterations']}": r["rows"]["hold_success"].tolist()
                                                    for r in results}})

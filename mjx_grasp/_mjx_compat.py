@@ -122,6 +122,11 @@ def quiet_solver_limits(mx: mjx.Model) -> mjx.Model:
   return mx.tree_replace({"opt._impl.warn_overflow": bits})
 
 
+def warp_warn_overflow(mx: mjx.Model) -> int:
+  """The ``opt.warn_overflow`` bits of a Warp model: MuJoCo Warp compiles them into its kernels (a static)."""
+  return int(mx.opt._impl.warn_overflow)
+
+
 def buffer_overflow(d: mjx.Data) -> jax.Array:
   """() bool per world: MuJoCo Warp dropped contacts or constraint rows of this world in the last step (its
   buffers, sized by ``naconmax`` and ``njmax``, were too small); always False for MJX-JAX, whose sizes are static.

@@ -39,8 +39,9 @@ def scripted_config(overrides=()) -> config_lib.Config:
 
 
 def load_cases(path: str | None):
-  ts = cases_lib.load_test_cases(path) if path else cases_lib.generate_test_set()
-  return ts.to_grasp_cases()
+  """The grasp cases of a test set named as in ``cases.CASE_SETS`` ("authors", "generated") or a CSV file (None:
+  the generated set)."""
+  return cases_lib.load_test_set(path).to_grasp_cases()
 
 
 def cpu_batch_limit_applies(impl: str, backend: str, jaxlib_version: str) -> bool:

@@ -1024,10 +1024,30 @@ def tail_program(group: Group, progs: Programs, devices: Devices, ts_like, param
   return TailProgram(tail, size, chunk_plan(group.cfg.sac)[0], ts_like, params_like)
 
 
+#: The longest wait for the child that compiles MuJoCo Warp's kernels (then the first step compiles what is left).
+WARP_KERNELS_TIMEOUT_S = 1800.0
+
+
+def start_warp_kernels(progs: Programs, threads: int | None = None):
+  """A :class:`warp_kernels.Background` build of the kernels of every MuJoCo Warp scene of ``progs`` (training,
+  test, and each object type's), or None when none of them runs on Warp."""
+  from mjx_grasp import warp_kernels
+
+  envs = [progs.train_env, progs.env] + [e for e, _ in (progs.typed or ())]
+  specs, seen = [], set()
+  for env in envs:
+    scene = env.scene
+    if scene.impl == "warp" and id(scene) not in seen:
+      seen.add(id(scene))
+      specs.append(warp_kernels.scene_spec(scene))
+  return warp_kernels.Background(specs, workers=threads) if specs else None
+
+
 def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, group_index: int, num_groups: int,
                 say: Callable[[str], None], on_chunk: Callable[[ChunkProgress], None] | None = None,
                 devices: Devices | None = None, write: bool = True, checkpoint_every_s: float = 0.0,
-                background_final: bool = False, call_eta: Callable[[ChunkProgress], float | None] | None = None):
+                background_final: bool = False, call_eta: Callable[[ChunkProgress], float | None] | None = None,
+                kernels: Any = None):
   """Train (or continue training) every model of a group; write episodes after each chunk, and checkpoints.
 
   Args:
@@ -1051,6 +1071,9 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       and calls ``on_chunk`` for the last chunk (``finish(notify=False)``: waits only). It must be called before
       anything that depends on the checkpoint (the group's test results). Ignored with several processes.
     call_eta: gives each chunk's :attr:`ChunkProgress.call_eta` (the whole call's remaining time), or None.
+    kernels: a :class:`warp_kernels.Background` build of the group's MuJoCo Warp kernels (:func:`start_warp_kernels`),
+      or None. With one, the training program is compiled ahead (``lower().compile()``) while the kernels build,
+      and the first chunk starts once both are done.
 
   Returns:
     ``(train_state, chunks, info)``: the final model-batched TrainState (on the devices, padded to
@@ -1120,6 +1143,8 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       tail_prog = None
     t0 = time.time()
     if index is None:
+      if compiled is not None:
+        return (*compiled(ts, params_d), t0, None)
       return (*progs.batched.run_chunk(ts, chunk_iters, params_d), t0, None)
     if tail_prog.chunks == 0:
       say(f"[{group_index}/{num_groups} {group.name}] the last {int(np.sum(counts['env_steps'] < model_budget))} "
@@ -1150,7 +1175,19 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
   last_checkpoint = time.time()
   work = None
   label = f"[{group_index}/{num_groups} {group.name}]"
-  with heartbeat(say, f"{label} compiling and starting the training program" if first else f"{label} starting"):
+  compiled = None
+  if kernels is not None and not group_done():
+    # MuJoCo Warp's kernels compile in their child process while the training program compiles here; the first
+    # chunk starts once both are done (its first physics step would otherwise compile the kernels one by one).
+    with heartbeat(say, f"{label} compiling the training program"):
+      compiled = progs.batched.run_chunk.lower(ts, chunk_iters, params_d).compile()
+    with heartbeat(say, f"{label} compiling MuJoCo Warp's kernels in {kernels.workers} threads"):
+      report = kernels.wait(timeout=WARP_KERNELS_TIMEOUT_S)
+    say(f"{label} " + (report.line() if report is not None else
+                       f"note: the parallel build of MuJoCo Warp's kernels failed ({kernels.error}); the first "
+                       "step compiles them"))
+  starting = "compiling and starting the training program" if first and compiled is None else "starting"
+  with heartbeat(say, f"{label} {starting}"):
     pending = dispatch(ts)
   try:
     while pending is not None:
@@ -1670,7 +1707,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
               on_chunk: Callable[[ChunkProgress], None] | None = None,
               stop_after_chunks: int | None = None, devices: Devices | int | None = None,
               checkpoint_every_s: float = DEFAULT_CHECKPOINT_EVERY_S,
-              models_from: str | os.PathLike | None = None, after_s: float = 0.0) -> RunDir:
+              models_from: str | os.PathLike | None = None, after_s: float = 0.0,
+              warp_kernel_threads: int | None = None) -> RunDir:
   """Run (or resume) a sweep and write every artifact into ``out``.
 
   Args:
@@ -1696,6 +1734,9 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
       the same models, and only the tests run.
     after_s: estimated seconds of the caller's work after this call (rendering), counted in the progress lines'
       whole-call ETA.
+    warp_kernel_threads: on a GPU under MuJoCo Warp, the first group's Warp kernels compile in a child process in
+      this many threads (:mod:`mjx_grasp.warp_kernels`) while its training program compiles here; None: the
+      machine's cores (at most ``warp_kernels.MAX_WORKERS``); 0: none, the first step compiles them one by one.
 
   Returns:
     The run directory.
@@ -1710,6 +1751,9 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
   """
   if resume and force:
     raise UserError("--resume and --force exclude each other")
+  if warp_kernel_threads is not None and (isinstance(warp_kernel_threads, bool) or not isinstance(
+      warp_kernel_threads, (int, np.integer)) or warp_kernel_threads < 0):
+    raise UserError(f"warp_kernel_threads must be None or an integer >= 0, got {warp_kernel_threads!r}")
   check_out_dir(out, resume=resume)
   import jax
 
@@ -1751,7 +1795,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
   try:
     return _sweep_groups(run, spec, cfgs, groups, cases, cases_info, dev, writer, say=say, on_chunk=on_chunk,
                          stop_after_chunks=stop_after_chunks, checkpoint_every_s=checkpoint_every_s,
-                         after_s=after_s)
+                         after_s=after_s, warp_kernel_threads=warp_kernel_threads)
   except BaseException:
     # A run this call started that stopped before its first checkpoint leaves nothing to resume: its config.json
     # (and any episode file) goes, so that the same command, or a corrected one, starts it again.
@@ -1764,7 +1808,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
 def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], groups: Sequence[Group], cases,
                   cases_info: Mapping[str, Any], dev: Devices, writer: bool, *, say: Callable[[str], None],
                   on_chunk: Callable[[ChunkProgress], None] | None, stop_after_chunks: int | None,
-                  checkpoint_every_s: float, after_s: float = 0.0) -> RunDir:
+                  checkpoint_every_s: float, after_s: float = 0.0,
+                  warp_kernel_threads: int | None = None) -> RunDir:
   """Train, test and analyse every group of a prepared run directory (the body of :func:`run_sweep`)."""
   import jax
   t0 = time.time()
@@ -1792,6 +1837,7 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
       raise SweepInterrupted(f"stopped after {chunks_done} chunk(s) as asked")
 
   group_info: dict[str, Any] = {}
+  kernels_started = False  # MuJoCo Warp's kernels are built once per process: every group steps the same scene
   for gi, group in enumerate(groups, start=1):
     test_path = run.group_test_path(group.name)
     latest = run.latest_checkpoint(group.name)
@@ -1801,6 +1847,10 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
       continue
     per_device, n_cases = dev.padded(group.num_models) // dev.count, int(np.shape(cases.mass)[0])
     progs = programs(group.cfg, dev.mesh, num_models=per_device, num_cases=n_cases)
+    kernels = None
+    if not kernels_started and warp_kernel_threads != 0 and dev.mesh is None and jax.default_backend() == "gpu":
+      kernels = start_warp_kernels(progs, warp_kernel_threads)
+      kernels_started = kernels is not None
     keys = model_keys(spec.base_seed, group.model_seeds)
     params = group_params(group)
     pad = dev.padded(group.num_models) - group.num_models
@@ -1824,7 +1874,7 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
       ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups),
                                      say=say, on_chunk=counting, devices=dev, write=writer,
                                      checkpoint_every_s=checkpoint_every_s, background_final=True,
-                                     call_eta=lambda prog: estimate.remaining(prog, groups_done))
+                                     call_eta=lambda prog: estimate.remaining(prog, groups_done), kernels=kernels)
     except BaseException:
       with contextlib.suppress(Exception):
         ahead.join()
@@ -1927,6 +1977,16 @@ def _seed(text: str) -> int:
   return v
 
 
+def _nonnegative_int(text: str) -> int:
+  try:
+    v = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+  if v < 0:
+    raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
+  return v
+
+
 def _nonnegative_seconds(text: str) -> float:
   try:
     v = float(text)
@@ -2012,6 +2072,10 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--compile-cache", default=None, metavar="DIR",
                  help="JAX persistent compilation cache ('off' to disable; default $MJX_GRASP_JAX_CACHE or "
                       "~/.cache/mjx_grasp/jax)")
+  p.add_argument("--warp-kernel-threads", type=_nonnegative_int, default=None, metavar="N",
+                 help="on a GPU under MuJoCo Warp, compile Warp's kernels in a child process in N threads while "
+                      "the training program compiles (default: the machine's cores, at most 16; 0: let the first "
+                      "physics step compile them one by one)")
   p.add_argument("--no-render", action="store_true",
                  help="do not render one test success and one failure per object type into report.md")
   p.add_argument("--quiet", action="store_true", help="print only warnings and the final line")
@@ -2137,7 +2201,8 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
                     command=["python", "-m", "mjx_grasp.sweep", *argv], say=say, on_chunk=on_chunk,
                     stop_after_chunks=stop_after_chunks, devices=devices,
                     checkpoint_every_s=args.checkpoint_every, models_from=args.models_from,
-                    after_s=0.0 if args.no_render else RENDER_EXAMPLES * RENDER_EXAMPLE_S)
+                    after_s=0.0 if args.no_render else RENDER_EXAMPLES * RENDER_EXAMPLE_S,
+                    warp_kernel_threads=args.warp_kernel_threads)
     if not args.no_render and jax_process_index() == 0:
       say(f"rendering one success and one failure per object type into report.md (about "
           f"{_hms(RENDER_EXAMPLES * RENDER_EXAMPLE_S)} on a 2-core CPU; --no-render skips it)")
