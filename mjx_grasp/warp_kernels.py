@@ -106,7 +106,7 @@ def scene_spec(scene) -> SceneSpec:
 
 
 @contextlib.contextmanager
-def _recording(record: Callable[[Any, Any], None], occupancy: str) -> Iterator[None]:
+def _recording(record: Callable[..., None], occupancy: str) -> Iterator[None]:
   """``warp.launch`` and its relatives record ``(kernel, block_dim)`` instead of launching, in this block.
 
   ``occupancy`` is how ``wp.get_suggested_block_size`` answers: "record" (record the kernel at its module's default
@@ -139,7 +139,7 @@ def _recording(record: Callable[[Any, Any], None], occupancy: str) -> Iterator[N
   def suggested(kernel, device=None):
     if occupancy == "query":
       return saved["get_suggested_block_size"](kernel, device)
-    record(kernel, None)
+    record(kernel, None, launched=False)
     return 256, 1
 
   wp.launch, wp.launch_tiled = launch, launch
@@ -153,8 +153,8 @@ def _recording(record: Callable[[Any, Any], None], occupancy: str) -> Iterator[N
 
 def kernel_modules(spec: SceneSpec, device: str, occupancy: str = "record") -> dict[tuple[int, Any], tuple[Any, Any]]:
   """The kernel modules one MuJoCo Warp step of ``spec``'s scene launches on ``device``, found without launching:
-  ``{(id(module), block_dim): (module, block_dim)}`` (``block_dim`` as the launch asks for it; None: the module's
-  default)."""
+  ``{(id(module), block_dim): (module, block_dim)}`` (``block_dim`` as ``warp.Module.load`` takes it: a launch's
+  resolved block size, or None for the module's default, which an occupancy query loads)."""
   import warp as wp
   from mujoco.mjx.third_party import mujoco_warp as mjw
 
@@ -164,14 +164,27 @@ def kernel_modules(spec: SceneSpec, device: str, occupancy: str = "record") -> d
       m.opt.warn_overflow = int(spec.warn_overflow)
     d = mjw.make_data(spec.mj_model, nworld=1, naconmax=spec.naconmax, njmax=spec.njmax)
     found: dict[tuple[int, Any], tuple[Any, Any]] = {}
+    dev = wp.get_device(device)
 
-    def record(kernel, block_dim):
+    def record(kernel, block_dim, launched=True):
+      # A launch loads its module at the block size it resolves (one thread per block on the CPU, 256 by default on
+      # a GPU); an occupancy query at the module's own default (None). The binary, and its hash, depend on it.
       module = kernel.module
-      found[(id(module), block_dim)] = (module, block_dim)
+      dim = _launch_block_dim(dev, block_dim) if launched else None
+      found[(id(module), dim)] = (module, dim)
 
     with _recording(record, occupancy):
       mjw.step(m, d)
   return found
+
+
+def _launch_block_dim(device, block_dim: int | None) -> int:
+  """``block_dim`` as ``warp.launch`` resolves it on ``device``."""
+  try:
+    from warp._src.context import _resolve_launch_block_dim  # pylint: disable=import-outside-toplevel
+  except ImportError:  # another Warp layout: its rule as of Warp 1.18
+    return 1 if device.is_cpu else (block_dim if block_dim and block_dim > 0 else 256)
+  return int(_resolve_launch_block_dim(device, block_dim))
 
 
 def _load_all(found: dict, device: str, workers: int) -> int:
