@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import math
 import os
 import shutil
 import subprocess
@@ -47,7 +46,10 @@ import numpy as np
 # first imported, and --help and option errors answer without loading it.
 from mjx_grasp import results as results_lib
 from mjx_grasp.results import RunDir
-from mjx_grasp.sweep import UserError
+from mjx_grasp.study import plan as study_plan
+from mjx_grasp.study import programs as study_programs
+from mjx_grasp.study.plan import UserError
+from mjx_grasp.study.progress import hms
 from mjx_grasp.types import OBJECT_TYPES, PADS, WRIST_CASES
 
 #: The env's reward tick (``mjx_grasp.env.TICK``; that module imports MuJoCo).
@@ -235,8 +237,6 @@ def open_run(run_dir: str | os.PathLike) -> RunInfo:
   Raises:
     UserError: not a run directory, or its test cases cannot be rebuilt as they were.
   """
-  from mjx_grasp import sweep
-
   run = RunDir(run_dir)
   if not run.path.is_dir():
     raise UserError(f"--run {run.path}: no such directory")
@@ -246,7 +246,7 @@ def open_run(run_dir: str | os.PathLike) -> RunInfo:
   record = run.read_config()
   cases_info = record.get("cases") or {}
   source = str(cases_info.get("source", ""))
-  spec = sweep.SweepSpec(
+  spec = study_plan.SweepSpec(
       configs=tuple(record["configs"]), seeds=tuple(int(s) for s in record["seeds"]),
       base_seed=int(record.get("base_seed", 0)), overrides=tuple(record.get("overrides", ())),
       # "set" names a packaged set ("authors", "generated") or the file; runs before it recorded the file as source.
@@ -256,7 +256,7 @@ def open_run(run_dir: str | os.PathLike) -> RunInfo:
       # A run recorded before sensing frameworks shared groups had one group per sensing framework.
       sensing_groups=record.get("sensing_groups", "separate"))
   try:
-    cases, info = sweep.load_test_cases(spec)
+    cases, info = study_plan.load_test_cases(spec)
   except (OSError, ValueError) as e:
     raise UserError(f"cannot rebuild the test cases of {run.path}: {e}") from e
   if cases_info.get("sha256") and info["sha256"] != cases_info["sha256"]:
@@ -301,9 +301,7 @@ def resolve_model(info: RunInfo, config: str, seed: int) -> tuple[str, int]:
   Raises:
     UserError: the configuration or the seed is not in the run (the message lists the run's).
   """
-  from mjx_grasp import sweep
-
-  name = sweep.ALIASES.get(config.strip(), config.strip())
+  name = study_plan.ALIASES.get(config.strip(), config.strip())
   if name not in info.configs:
     raise UserError(f"--config: unknown configuration {config!r} for this run; choose from {info.configs}")
   if seed not in info.seeds:
@@ -496,13 +494,11 @@ class _Model:
 
 
 def _group_of(info: RunInfo, config: str):
-  from mjx_grasp import sweep
-
   try:
-    cfgs = {n: sweep.build_config(n, info.spec.overrides) for n in info.configs}
+    cfgs = {n: study_plan.build_config(n, info.spec.overrides) for n in info.configs}
   except ValueError as e:
     raise UserError(f"cannot rebuild the configurations of {info.run.path}: {e}") from e
-  return cfgs, next(g for g in sweep.make_groups(cfgs, info.seeds, info.spec.shared_sensing) if config in g.configs)
+  return cfgs, next(g for g in study_plan.make_groups(cfgs, info.seeds, info.spec.shared_sensing) if config in g.configs)
 
 
 def check_checkpoints(info: RunInfo, configs: Sequence[str]) -> None:
@@ -523,15 +519,15 @@ def load_model(info: RunInfo, config: str, seed: int, say: Callable[[str], None]
   """
   import jax
 
-  from mjx_grasp import sweep, train
+  from mjx_grasp import train
 
   config, seed = resolve_model(info, config, seed)
   check_checkpoints(info, [config])
   cfgs, group = _group_of(info, config)
   latest = info.run.latest_checkpoint(group.name)
-  progs = sweep.programs(group.cfg)
-  keys = sweep.model_keys(info.spec.base_seed, group.model_seeds)
-  like = jax.eval_shape(progs.batched.init, keys, sweep.group_params(group))
+  progs = study_programs.programs(group.cfg)
+  keys = study_programs.model_keys(info.spec.base_seed, group.model_seeds)
+  like = jax.eval_shape(progs.batched.init, keys, study_programs.group_params(group))
   try:
     ts, _ = train.load_checkpoint(latest[1], like, expected_meta={"group": group.name, "configs": list(group.configs),
                                                                    "seeds": list(group.seeds)})
@@ -549,11 +545,11 @@ def simulate(info: RunInfo, model: _Model, ep: EpisodeSpec, say: Callable[[str],
   import jax
   import jax.numpy as jnp
 
-  from mjx_grasp import evaluate, sweep
+  from mjx_grasp import evaluate
 
   prog = _program(model.cfg, model.policy_fn)
   case = jax.tree_util.tree_map(lambda x: jnp.asarray(x[ep.index]), info.cases)
-  reset_key = jax.random.split(jax.random.fold_in(model.key, sweep._EVAL_STREAM), info.num_cases)[ep.index]
+  reset_key = jax.random.split(jax.random.fold_in(model.key, study_plan.EVAL_STREAM), info.num_cases)[ep.index]
   params = prog.env.make_params(model.reward, model.sensing)
   prog.recorder.clear()
   state = prog.reset(reset_key, case, params)
@@ -985,7 +981,7 @@ def render_episodes(info: RunInfo, episodes: Sequence[EpisodeSpec], out_dir: str
   t0 = time.time()
   for n, ep in enumerate(episodes, start=1):
     elapsed = time.time() - t0
-    eta = f", ETA {_hms(elapsed / (n - 1) * (len(episodes) - n + 1))}" if n > 1 else ""
+    eta = f", ETA {hms(elapsed / (n - 1) * (len(episodes) - n + 1))}" if n > 1 else ""
     say(f"[{n}/{len(episodes)}] {ep.name}{eta}")
     key = (ep.config, ep.seed)
     if key not in models:
@@ -1019,14 +1015,6 @@ def write_manifest(out_dir: Path, rendered: Sequence[RenderedEpisode]) -> Path:
         "recorded_outcome": r.recorded_outcome, "matches_record": r.matches_record}
   results_lib.write_json(path, {"episodes": sorted(entries.values(), key=lambda e: e["name"])})
   return path
-
-
-def _hms(seconds: float) -> str:
-  """Seconds as H:MM:SS."""
-  if not math.isfinite(seconds) or seconds < 0:
-    return "?"
-  s = int(round(seconds))
-  return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -1187,9 +1175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
       letters, objects = _parse_letters(args.cases), _parse_objects(args.objects)
     else:
       letters = objects = None
-    from mjx_grasp import sweep
-
-    sweep._setup_compile_cache(args.compile_cache)
+    study_programs.setup_compile_cache(args.compile_cache)
     if args.report_examples:
       info = open_run(args.run)
       check_checkpoints(info, {ep.config for items in pick_examples(info, args.config).values() for _, ep in items})

@@ -22,7 +22,7 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import evaluate
 from mjx_grasp.env import GraspEnv
 # sweep imports no module of the package at its top but config and results, and never scripted: no import cycle.
-from mjx_grasp.sweep import CPU_LAPACK_SAFE_BATCH, cpu_lapack_warning
+from mjx_grasp.study.driver import CPU_LAPACK_SAFE_BATCH, cpu_lapack_warning
 from mjx_grasp.types import OBJECT_TYPES, WRIST_CASES
 
 

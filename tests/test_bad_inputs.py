@@ -18,6 +18,7 @@ import pytest
 
 import mjx_grasp
 from mjx_grasp import cases, plots, scripted, stats
+from mjx_grasp.study import run as study_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -386,7 +387,7 @@ def no_training(monkeypatch):
   def refuse(*args, **kwargs):
     raise AssertionError("the sweep got past its checks and would have trained")
 
-  monkeypatch.setattr(sweep, "_sweep_groups", refuse)
+  monkeypatch.setattr(study_run, "_sweep_groups", refuse)
   return sweep
 
 
@@ -590,11 +591,11 @@ def test_sweep_failure_before_a_checkpoint_leaves_nothing(capsys, monkeypatch, t
     raise RuntimeError("a fault in the first chunk")
 
   out = tmp_path / "run"
-  monkeypatch.setattr(sweep, "_sweep_groups", fail)
+  monkeypatch.setattr(study_run, "_sweep_groups", fail)
   with pytest.raises(RuntimeError, match="first chunk"):
     sweep.main([*SWEEP, "--out", str(out)])
   assert not out.exists()
-  monkeypatch.setattr(sweep, "_sweep_groups", lambda run, *args, **kwargs: run)
+  monkeypatch.setattr(study_run, "_sweep_groups", lambda run, *args, **kwargs: run)
   assert sweep.main([*SWEEP, "--out", str(out)]) == 0
   assert (out / "config.json").is_file()
   capsys.readouterr()
@@ -608,7 +609,7 @@ def test_sweep_interrupted_before_the_first_checkpoint(capsys, monkeypatch, tmp_
 
   out = tmp_path / "run"
   out.mkdir()
-  monkeypatch.setattr(sweep, "_sweep_groups", interrupt)
+  monkeypatch.setattr(study_run, "_sweep_groups", interrupt)
   assert sweep.main([*SWEEP, "--out", str(out)]) == 130
   line = capsys.readouterr().err.strip()
   assert "\n" not in line and "()" not in line, line

@@ -59,7 +59,7 @@ def _write_run(path: Path, *, checkpoint: bool) -> Path:
     like = jax.eval_shape(progs.batched.init, keys, sweep.group_params(group))
     policy = jax.vmap(progs.fns.networks.policy_network.init)(jax.random.split(jax.random.PRNGKey(7), len(SEEDS)))
     ts = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), like).replace(policy_params=policy)
-    train.save_checkpoint(run.checkpoint_path(group.name, 1), ts, sweep._checkpoint_meta(group, 1, True))
+    train.save_checkpoint(run.checkpoint_path(group.name, 1), ts, sweep.checkpoint_meta(group, 1, True))
   # Seed 0: the sphere held, the box dropped; seed 1: not scored. So the report examples are seed 0's 2 episodes.
   rows = []
   ids, types = np.asarray(cases.case_id), np.asarray(cases.object_type)

@@ -313,7 +313,7 @@ def test_merge_case_columns_puts_each_type_back_in_case_order():
   rows_a, rows_b = np.array([0, 3]), np.array([1, 2, 4])
   a = {"x": np.array([[10, 13], [20, 23]]), "t": np.zeros((2, 2, 2))}
   b = {"x": np.array([[11, 12, 14], [21, 22, 24]]), "t": np.ones((2, 3, 2))}
-  out = sweep._merge_case_columns([(rows_a, a), (rows_b, b)], 5)
+  out = sweep.merge_case_columns([(rows_a, a), (rows_b, b)], 5)
   np.testing.assert_array_equal(out["x"], [[10, 11, 12, 13, 14], [20, 21, 22, 23, 24]])
   np.testing.assert_array_equal(out["t"][:, :, 0], [[0, 1, 1, 0, 1]] * 2)
 
@@ -389,9 +389,9 @@ def test_sensing_groups_shared_or_separate():
 def test_background_write_reraises_its_error():
   """The thread that writes a group's last checkpoint hands its error to whoever waits for it."""
   done = []
-  sweep._start_thread(lambda: done.append(1)).join()
+  sweep.start_thread(lambda: done.append(1)).join()
   assert done == [1]
-  t = sweep._start_thread(lambda: 1 / 0)
+  t = sweep.start_thread(lambda: 1 / 0)
   with pytest.raises(ZeroDivisionError):
     t.join()
 
@@ -424,7 +424,7 @@ def test_device_copy_survives_the_donation_of_its_source():
   import numpy as np
 
   x = {"a": jnp.arange(6.0), "b": jnp.ones((3, 2), jnp.int32)}
-  c = sweep._device_copy(x)
+  c = sweep.device_copy(x)
   jax.jit(lambda t: jax.tree_util.tree_map(lambda v: v * 2, t), donate_argnums=0)(x)
   assert not c["a"].is_deleted() and not c["b"].is_deleted()
   np.testing.assert_array_equal(np.asarray(c["a"]), np.arange(6.0))
