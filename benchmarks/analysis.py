@@ -40,7 +40,7 @@ def protocol_spec(out: Path, models_per_config: int):
 def synthetic_tables(out: Path, group, cases: int, train_episodes: int, chunks: int,
                      seed: int = 0) -> tuple[list[Path], list[Path]]:
   """Write one test table and ``chunks`` episode files the way the sweep writes them (``evaluate.records`` and
-  ``sweep._episode_table`` shape the rows); returns (test parts, episode parts)."""
+  ``sweep.episode_table`` shape the rows); returns (test parts, episode parts)."""
   from mjx_grasp import evaluate, results, sweep
   from mjx_grasp.rewards import TERM_NAMES
   from mjx_grasp.types import END_REASONS, OBJECT_TYPES, WRIST_CASES
@@ -79,7 +79,7 @@ def synthetic_tables(out: Path, group, cases: int, train_episodes: int, chunks: 
                    **{f"mean_{t}": float(rng.random()) for t in sweep.EPISODE_TERMS}})
     written += len(rows)
     path = out / "parts" / f"episodes_{k:03d}.csv"
-    results.write_csv(path, sweep._episode_table(rows, group, offsets), sweep.TRAIN_COLUMNS)
+    results.write_csv(path, sweep.episode_table(rows, group, offsets), sweep.TRAIN_COLUMNS)
     parts.append(path)
   return [test_part], parts
 

@@ -246,15 +246,7 @@ def open_run(run_dir: str | os.PathLike) -> RunInfo:
   record = run.read_config()
   cases_info = record.get("cases") or {}
   source = str(cases_info.get("source", ""))
-  spec = study_plan.SweepSpec(
-      configs=tuple(record["configs"]), seeds=tuple(int(s) for s in record["seeds"]),
-      base_seed=int(record.get("base_seed", 0)), overrides=tuple(record.get("overrides", ())),
-      # "set" names a packaged set ("authors", "generated") or the file; runs before it recorded the file as source.
-      cases=cases_info.get("set") or (None if source.startswith("generated") or not source else source),
-      test_objects=cases_info.get("objects_per_type"), test_cases=cases_info.get("num_cases"),
-      preset=record.get("preset", "paper"),
-      # A run recorded before sensing frameworks shared groups had one group per sensing framework.
-      sensing_groups=record.get("sensing_groups", "separate"))
+  spec = study_plan.SweepSpec.from_record(record)
   try:
     cases, info = study_plan.load_test_cases(spec)
   except (OSError, ValueError) as e:

@@ -82,6 +82,13 @@ def test_artifacts(full_run):
                                    "sensing": [SENSING[c] for c in CONFIGS], "layout_frameworks": ["full", "none"]}}
 
 
+def test_the_spec_comes_back_from_config_json(full_run):
+  """config.json holds the run's whole spec: ``SweepSpec.from_record`` gives back the one the command line made
+  (render and --models-from read a run through it)."""
+  spec = sweep.spec_from_args(sweep.build_parser().parse_args([*ARGS, "--out", str(full_run)]))
+  assert sweep.SweepSpec.from_record(results_lib.RunDir(full_run).read_config()) == spec
+
+
 def test_test_results_schema(full_run):
   header, rows = _rows(full_run / "test_results.csv")
   expected = ["config", "reward", "sensing", "seed", "case_id", "object_type", "wrist_case", "lift_success",

@@ -146,6 +146,22 @@ class SweepSpec:
     """Configurations of different sensing frameworks share a group (padded observations)."""
     return self.sensing_groups == "shared"
 
+  @classmethod
+  def from_record(cls, record: Mapping[str, Any]) -> SweepSpec:
+    """The spec a run's config.json record (:func:`run_config`) was written from; records of older runs give the
+    settings those runs had (test cases named by file, one group per sensing framework)."""
+    cases_info = record.get("cases") or {}
+    source = str(cases_info.get("source", ""))
+    return cls(
+        configs=tuple(record["configs"]), seeds=tuple(int(s) for s in record["seeds"]),
+        base_seed=int(record.get("base_seed", 0)), overrides=tuple(record.get("overrides", ())),
+        # "set" names a packaged set ("authors", "generated") or the file; runs before it recorded the file as source.
+        cases=cases_info.get("set") or (None if source.startswith("generated") or not source else source),
+        test_objects=cases_info.get("objects_per_type"), test_cases=cases_info.get("num_cases"),
+        experiments=tuple(record.get("experiments", ("rewards", "sensing"))), preset=record.get("preset", "paper"),
+        # A run recorded before sensing frameworks shared groups had one group per sensing framework.
+        sensing_groups=record.get("sensing_groups", "separate"))
+
 
 def resolve_config_name(name: str) -> str:
   """Canonical configuration name of ``name`` (aliases resolved).
