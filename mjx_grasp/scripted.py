@@ -22,7 +22,7 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import evaluate
 from mjx_grasp.env import GraspEnv
 # sweep imports no module of the package at its top but config and results, and never scripted: no import cycle.
-from mjx_grasp.study.driver import CPU_LAPACK_SAFE_BATCH, cpu_lapack_warning
+from mjx_grasp.model import CPU_LAPACK_SAFE_BATCH, cpu_lapack_warning
 from mjx_grasp.types import OBJECT_TYPES, WRIST_CASES
 
 
@@ -45,7 +45,7 @@ def load_cases(path: str | None):
 
 
 def cpu_batch_limit_applies(impl: str, backend: str, jaxlib_version: str) -> bool:
-  """Whether an MJX-JAX batch above :data:`~mjx_grasp.sweep.CPU_LAPACK_SAFE_BATCH` envs may deadlock here: MJX-JAX
+  """Whether an MJX-JAX batch above :data:`~mjx_grasp.model.CPU_LAPACK_SAFE_BATCH` envs may deadlock here: MJX-JAX
   (``impl``, as resolved by the scene) on the CPU under jaxlib before 0.11 (see that constant)."""
   return cpu_lapack_warning(CPU_LAPACK_SAFE_BATCH + 1, impl, backend, jaxlib_version) is not None
 
@@ -97,7 +97,7 @@ def run_scripted(cfg: config_lib.Config, cases, seed: int = 0, progress: bool = 
       batched, so the rows do not depend on the batching.
     progress: print the evaluation's progress lines.
     batch: the most envs per batch (always applied); None: automatic, i.e. at most
-      :data:`~mjx_grasp.sweep.CPU_LAPACK_SAFE_BATCH` where MJX-JAX on the CPU under jaxlib before 0.11 could
+      :data:`~mjx_grasp.model.CPU_LAPACK_SAFE_BATCH` where MJX-JAX on the CPU under jaxlib before 0.11 could
       deadlock above that, else every case in one batch.
     env: the env (``make_env(cfg, N, batch)``; built here by default).
     say: receives the notice printed when the cases are split.

@@ -103,7 +103,6 @@ from mjx_grasp.study.progress import (  # noqa: F401
     heartbeat,
 )
 from mjx_grasp.study.driver import (  # noqa: F401
-    CPU_LAPACK_SAFE_BATCH,
     EPISODE_TERMS,
     TEST_KEY_COLUMNS,
     TRAIN_COLUMNS,
@@ -115,7 +114,6 @@ from mjx_grasp.study.driver import (  # noqa: F401
     merge_case_columns,
     start_thread,
     chunk_plan,
-    cpu_lapack_warning,
     evaluate_group,
     precompile_tests,
     start_warp_kernels,

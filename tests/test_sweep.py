@@ -439,11 +439,13 @@ def test_device_copy_survives_the_donation_of_its_source():
 
 
 def test_cpu_lapack_warning_names_the_batch_and_the_remedy():
-  warn = sweep.cpu_lapack_warning
-  msg = warn(sweep.CPU_LAPACK_SAFE_BATCH + 1, "jax", "cpu", "0.10.2")
-  assert msg is not None and f"{sweep.CPU_LAPACK_SAFE_BATCH + 1} envs" in msg and "jax 0.11" in msg
+  from mjx_grasp import model
+
+  warn = model.cpu_lapack_warning
+  msg = warn(model.CPU_LAPACK_SAFE_BATCH + 1, "jax", "cpu", "0.10.2")
+  assert msg is not None and f"{model.CPU_LAPACK_SAFE_BATCH + 1} envs" in msg and "jax 0.11" in msg
   assert "sac.num_envs" in msg and "--test-cases" in msg
-  assert warn(sweep.CPU_LAPACK_SAFE_BATCH, "jax", "cpu", "0.10.2") is None  # small enough
+  assert warn(model.CPU_LAPACK_SAFE_BATCH, "jax", "cpu", "0.10.2") is None  # small enough
   assert warn(240, "jax", "cpu", "0.11.2") is None  # jaxlib 0.11 runs the batch inline
   assert warn(240, "jax", "gpu", "0.10.2") is None  # cuSOLVER, not LAPACK
   assert warn(240, "warp", "cpu", "0.10.2") is None  # MuJoCo Warp factorizes in its own kernels

@@ -473,29 +473,6 @@ def _counters(ts) -> dict[str, Any]:
           "iteration": ts.iteration}
 
 
-#: Largest MJX-JAX batch (envs stepped together) seen to run on the CPU under jaxlib before 0.11. Those versions run
-#: a batched LAPACK call (MJX-JAX's Cholesky factorizations) by fanning the batch out over XLA's CPU thread pool and
-#: waiting inside that pool; when several such calls run at once every worker can end up waiting, and the program
-#: never returns (on 2 cores, jaxlib 0.10.2: the test step of 128 or 240 cases hung, of 64 ran). jaxlib 0.11 (Python
-#: 3.12 and later) runs the batch inline.
-CPU_LAPACK_SAFE_BATCH = 64
-
-
-def cpu_lapack_warning(batch: int, impl: str, backend: str, jaxlib_version: str) -> str | None:
-  """A warning for an MJX-JAX batch that may hang on the CPU under jaxlib before 0.11 (see
-  :data:`CPU_LAPACK_SAFE_BATCH`), or None."""
-  try:
-    major_minor = tuple(int(p) for p in jaxlib_version.split(".")[:2])
-  except ValueError:
-    return None
-  if backend != "cpu" or impl != "jax" or major_minor >= (0, 11) or batch <= CPU_LAPACK_SAFE_BATCH:
-    return None
-  return (f"WARNING: {batch} envs in one MJX-JAX batch on the CPU with jaxlib {jaxlib_version}: jaxlib before 0.11 "
-          f"can deadlock its CPU thread pool in batched Cholesky factorizations above about "
-          f"{CPU_LAPACK_SAFE_BATCH} envs (the run then stops making progress without an error). Use Python 3.12+ with "
-          "jax 0.11, or fewer models, envs per model (sac.num_envs) or test cases (--test-cases)")
-
-
 def evaluate_group(group: Group, progs: Programs, ts, keys, params, cases, say: Callable[[str], None],
                    devices: Devices | None = None, fns=None) -> dict[str, np.ndarray]:
   """Test every model of a group on every case with its deterministic policy (one batch over models and cases).

@@ -21,7 +21,7 @@ from mjx_grasp.results import NotARunError, RunDir, RunExistsError
 from mjx_grasp.study.plan import build_config, DEFAULT_CHECKPOINT_EVERY_S, FORMAT, Group, load_test_cases, make_groups, run_config, SweepInterrupted, SweepSpec, UserError
 from mjx_grasp.study.programs import Devices, group_params, model_keys, programs, select_devices
 from mjx_grasp.study.progress import hms, CallEstimate, ChunkProgress
-from mjx_grasp.study.driver import start_thread, cpu_lapack_warning, evaluate_group, precompile_tests, start_warp_kernels, TEST_KEY_COLUMNS, TRAIN_COLUMNS, train_group
+from mjx_grasp.study.driver import start_thread, evaluate_group, precompile_tests, start_warp_kernels, TEST_KEY_COLUMNS, TRAIN_COLUMNS, train_group
 from mjx_grasp.study.analysis import write_analysis
 
 
@@ -294,6 +294,8 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
                   warp_kernel_threads: int | None = None) -> RunDir:
   """Train, test and analyse every group of a prepared run directory (the body of :func:`run_sweep`)."""
   import jax
+
+  from mjx_grasp.model import cpu_lapack_warning
   t0 = time.time()
   say(f"sweep: {len(spec.configs)} configuration(s) x {len(spec.seeds)} seed(s) in {len(groups)} group(s), "
       f"{cfgs[spec.configs[0]].sac.total_env_steps:,} steps per model, {cases_info['n_cases']} test cases, "
