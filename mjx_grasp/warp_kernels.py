@@ -339,10 +339,11 @@ def main(argv: Sequence[str] | None = None) -> int:
   from mjx_grasp import config as config_lib
   from mjx_grasp import model
 
-  cfg = config_lib.apply_overrides(config_lib.Config(), args.set)
-  sim = dataclasses.replace(cfg.sim, impl="warp")
+  if args.worlds is not None and args.worlds < 1:
+    parser.error(f"--worlds must be a positive number of worlds, got {args.worlds}")
   try:
-    scene = model.build(sim, worlds=args.worlds)
+    cfg = config_lib.validate(config_lib.apply_overrides(config_lib.Config(), args.set))
+    scene = model.build(dataclasses.replace(cfg.sim, impl="warp"), worlds=args.worlds)
   except ValueError as e:
     parser.error(str(e))
   build([scene_spec(scene)], device=args.device, workers=args.workers, say=print)

@@ -90,9 +90,14 @@ def test_a_failed_build_reports_why_and_bad_input_is_refused(spec, capsys):
   for bad in (0, -1, 2.5, True):
     with pytest.raises(ValueError, match="workers"):
       warp_kernels.default_workers(bad)
-  with pytest.raises(SystemExit):
-    warp_kernels.main(["--workers", "0"])
-  assert "--workers must be a positive" in capsys.readouterr().err
+  for argv, fragment in ((["--workers", "0"], "--workers must be a positive"),
+                         (["--worlds", "0"], "--worlds must be a positive"),
+                         (["--set", "sim.cone=square"], "sim.cone must be one of"),
+                         (["--set", "sim.bogus=1"], "unknown config field 'sim.bogus'")):
+    with pytest.raises(SystemExit) as exit_info:
+      warp_kernels.main(argv)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and fragment in err and "Traceback" not in err, err
   with pytest.raises(ValueError, match="scene.impl"):
     warp_kernels.scene_spec(model_lib.build(SimConfig(impl="jax")))
 
