@@ -456,6 +456,11 @@ class _Program:
 _PROGRAMS: dict[Any, _Program] = {}
 
 
+def release_programs() -> None:
+  """Forget the rendering programs this process keeps (the env's jitted reset and recording step per setting)."""
+  _PROGRAMS.clear()
+
+
 def _program(cfg, policy_fn: Callable) -> _Program:
   """Jitted one-env reset and traced step for a static Config (built once per process)."""
   key = cfg

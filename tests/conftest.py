@@ -43,7 +43,7 @@ def tiny_sweep_run(tmp_path_factory) -> Path:
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
   """After each test module, the process lets go of its compiled programs: JAX's caches and the project's caches of
-  programs (``study.programs._PROGRAMS``, ``study.driver._TESTS_AHEAD``, ``render._PROGRAMS``). Every program XLA compiles for the
+  programs (``study.driver.release_programs``, ``render.release_programs``). Every program XLA compiles for the
   CPU holds memory mappings of its code while it is cached (about 210 more per batched MuJoCo Warp step program,
   counted in /proc/self/maps; clearing the caches gave them back). Without this, the whole suite in one process was
   aborted by XLA late in the run (SIGABRT inside a compile or a cache write, in whichever test came late enough,
@@ -54,10 +54,9 @@ def _release_compiled_programs():
   import gc
   import sys
 
-  for name, attr in (("mjx_grasp.study.programs", "_PROGRAMS"), ("mjx_grasp.study.driver", "_TESTS_AHEAD"),
-                     ("mjx_grasp.render", "_PROGRAMS")):
+  for name in ("mjx_grasp.study.driver", "mjx_grasp.render"):
     module = sys.modules.get(name)
     if module is not None:
-      getattr(module, attr).clear()
+      module.release_programs()
   jax.clear_caches()
   gc.collect()

@@ -19,6 +19,7 @@ from mjx_grasp import results as results_lib
 from mjx_grasp.names import TERM_NAMES
 from mjx_grasp.results import RunDir, RunMismatchError
 from mjx_grasp.study.plan import EVAL_STREAM, Group, ITERATION_CAP_FACTOR
+from mjx_grasp.study import programs as programs_lib
 from mjx_grasp.study.programs import Devices, Programs, programs
 from mjx_grasp.study.progress import ChunkProgress, heartbeat
 
@@ -563,6 +564,14 @@ def precompile_tests(progs: Programs, keys, params, cases, devices: Devices | No
 
 _TESTS_AHEAD: dict[Any, Any] = {}
 _TESTS_AHEAD_LOCK = threading.Lock()
+
+
+def release_programs() -> None:
+  """Forget every compiled program of the study this process keeps: the group programs
+  (:func:`mjx_grasp.study.programs.release_programs`) and the test programs compiled ahead (:func:`precompile_tests`)."""
+  programs_lib.release_programs()
+  with _TESTS_AHEAD_LOCK:
+    _TESTS_AHEAD.clear()
 
 
 def merge_case_columns(parts: Sequence[tuple[np.ndarray, Any]], n_cases: int) -> Any:

@@ -98,6 +98,13 @@ class Programs:
 _PROGRAMS: dict[tuple[Any, ...], Programs] = {}
 
 
+def release_programs() -> None:
+  """Forget the group programs this process keeps (:func:`programs`); a later call builds and compiles them again
+  (or reads them from the persistent compile cache). With ``jax.clear_caches()`` this gives back the memory
+  mappings of their compiled code."""
+  _PROGRAMS.clear()
+
+
 def programs(cfg: Config, mesh: Any = None, num_models: int | None = None, num_cases: int | None = None) -> Programs:
   """Env and jitted functions for a group's static Config (over ``mesh``'s devices), built once per process.
 
