@@ -134,14 +134,23 @@ from mjx_grasp.study.run import (  # noqa: F401
 )
 
 
-def _positive(text: str) -> int:
-  try:
-    v = int(text)
-  except ValueError:
-    raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-  if v < 1:
-    raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-  return v
+def _integer_at_least(lo: int, what: str) -> Callable[[str], int]:
+  """An argparse type: an integer >= ``lo``, refused as "expected <what>, got ..." otherwise."""
+
+  def parse(text: str) -> int:
+    try:
+      v = int(text)
+    except ValueError:
+      raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if v < lo:
+      raise argparse.ArgumentTypeError(f"expected {what}, got {v}")
+    return v
+
+  return parse
+
+
+_positive = _integer_at_least(1, "a positive integer")
+_nonnegative_int = _integer_at_least(0, "an integer >= 0")
 
 
 #: Range of ``--base-seed`` (``jax.random.PRNGKey`` takes a signed 64-bit seed).
@@ -155,16 +164,6 @@ def _seed(text: str) -> int:
     raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
   if not SEED_RANGE[0] <= v <= SEED_RANGE[1]:
     raise argparse.ArgumentTypeError(f"expected an integer from -2**63 to 2**63 - 1, got {v}")
-  return v
-
-
-def _nonnegative_int(text: str) -> int:
-  try:
-    v = int(text)
-  except ValueError:
-    raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-  if v < 0:
-    raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
   return v
 
 

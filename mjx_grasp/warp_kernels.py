@@ -33,7 +33,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -195,14 +194,9 @@ def _load_all(found: dict, device: str, workers: int) -> int:
   dev = wp.get_device(device)
   cache_dir = Path(wp.config.kernel_cache_dir)
   before = set(os.listdir(cache_dir)) if cache_dir.is_dir() else set()
-  jobs = list(found.values())
-  if workers <= 1:
-    for module, block_dim in jobs:
-      module.load(dev, block_dim=block_dim)
-  else:
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-      for future in [pool.submit(module.load, dev, block_dim=block_dim) for module, block_dim in jobs]:
-        future.result()
+  with ThreadPoolExecutor(max_workers=workers) as pool:
+    for future in [pool.submit(module.load, dev, block_dim=block_dim) for module, block_dim in found.values()]:
+      future.result()
   after = set(os.listdir(cache_dir)) if cache_dir.is_dir() else set()
   return len(after - before)
 
@@ -274,36 +268,33 @@ class Background:
       json.dump({"scenes": scenes, "device": device, "workers": self.workers}, f)
     self._log = open(os.path.join(self._dir.name, "build.log"), "w+")
     env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_PYTHON_CLIENT_PREALLOCATE="false")
-    self.started = time.time()
     self._proc = subprocess.Popen([sys.executable, "-m", "mjx_grasp.warp_kernels", "--scene-dir", self._dir.name],
                                   stdout=self._log, stderr=subprocess.STDOUT, env=env)
-    self._lock = threading.Lock()
     self.report: BuildReport | None = None
     self.error: str | None = None
 
   def wait(self, timeout: float | None = None) -> BuildReport | None:
     """Wait for the child (at most ``timeout`` s; then it is stopped); its report, or None with ``error`` set."""
-    with self._lock:
-      if self._proc is None:
-        return self.report
-      try:
-        rc = self._proc.wait(timeout=timeout)
-      except subprocess.TimeoutExpired:
-        self._proc.kill()
-        rc = self._proc.wait()
-        self.error = f"stopped after {timeout:.0f} s"
-      self._proc = None
-      report_path = os.path.join(self._dir.name, "report.json")
-      if rc == 0 and os.path.exists(report_path):
-        with open(report_path) as f:
-          self.report = BuildReport(**json.load(f))
-      elif self.error is None:
-        self._log.seek(0)
-        tail = self._log.read()[-2000:].strip()
-        self.error = f"exit status {rc}" + (f": {tail.splitlines()[-1]}" if tail else "")
-      self._log.close()
-      self._dir.cleanup()
+    if self._proc is None:
       return self.report
+    try:
+      rc = self._proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+      self._proc.kill()
+      rc = self._proc.wait()
+      self.error = f"stopped after {timeout:.0f} s"
+    self._proc = None
+    report_path = os.path.join(self._dir.name, "report.json")
+    if rc == 0 and os.path.exists(report_path):
+      with open(report_path) as f:
+        self.report = BuildReport(**json.load(f))
+    elif self.error is None:
+      self._log.seek(0)
+      tail = self._log.read()[-2000:].strip()
+      self.error = f"exit status {rc}" + (f": {tail.splitlines()[-1]}" if tail else "")
+    self._log.close()
+    self._dir.cleanup()
+    return self.report
 
 
 def _build_from_dir(scene_dir: str) -> BuildReport:

@@ -66,7 +66,8 @@ def test_a_build_leaves_nothing_for_the_step_to_compile(spec, tmp_path, monkeypa
 
 
 # A fresh process steps the scene for real on the CPU (MuJoCo Warp directly, as the sweep's physics call does), against
-# the kernel cache of $WARP_CACHE_PATH. Warp prints one line per module load, ending "(compiled)" or "(cached)": the step's own account of what it built.
+# the kernel cache of $WARP_CACHE_PATH. Warp prints one line per module load, ending "(compiled)" or "(cached)": the
+# step's own account of what it built.
 _STEP_AND_COUNT_LOG = """
 import sys, mujoco, warp as wp
 from mujoco.mjx.third_party import mujoco_warp as mjw

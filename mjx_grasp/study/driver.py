@@ -304,11 +304,13 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
   work = None
   label = f"[{group_index}/{num_groups} {group.name}]"
   compiled = None
-  if kernels is not None and not group_done():
+  if kernels is not None:
     # MuJoCo Warp's kernels compile in their child process while the training program compiles here; the first
-    # chunk starts once both are done (its first physics step would otherwise compile the kernels one by one).
-    with heartbeat(say, f"{label} compiling the training program"):
-      compiled = progs.batched.run_chunk.lower(ts, chunk_iters, params_d).compile()
+    # chunk (or, for a group with nothing left to train, its tests) starts once both are done: its first physics
+    # step would otherwise compile the kernels one by one.
+    if not group_done():
+      with heartbeat(say, f"{label} compiling the training program"):
+        compiled = progs.batched.run_chunk.lower(ts, chunk_iters, params_d).compile()
     with heartbeat(say, f"{label} compiling MuJoCo Warp's kernels in {kernels.workers} threads"):
       report = kernels.wait(timeout=WARP_KERNELS_TIMEOUT_S)
     say(f"{label} " + (report.line() if report is not None else
@@ -568,7 +570,8 @@ _TESTS_AHEAD_LOCK = threading.Lock()
 
 def release_programs() -> None:
   """Forget every compiled program of the study this process keeps: the group programs
-  (:func:`mjx_grasp.study.programs.release_programs`) and the test programs compiled ahead (:func:`precompile_tests`)."""
+  (:func:`mjx_grasp.study.programs.release_programs`) and the test programs compiled ahead
+  (:func:`precompile_tests`)."""
   programs_lib.release_programs()
   with _TESTS_AHEAD_LOCK:
     _TESTS_AHEAD.clear()

@@ -18,11 +18,13 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
 from mjx_grasp.config import Config
 from mjx_grasp.results import NotARunError, RunDir, RunExistsError
-from mjx_grasp.study.plan import build_config, DEFAULT_CHECKPOINT_EVERY_S, FORMAT, Group, load_test_cases, make_groups, run_config, SweepInterrupted, SweepSpec, UserError
-from mjx_grasp.study.programs import Devices, group_params, model_keys, programs, select_devices
-from mjx_grasp.study.progress import hms, CallEstimate, ChunkProgress
-from mjx_grasp.study.driver import start_thread, evaluate_group, precompile_tests, start_warp_kernels, TEST_KEY_COLUMNS, TRAIN_COLUMNS, train_group
 from mjx_grasp.study.analysis import write_analysis
+from mjx_grasp.study.driver import (TEST_KEY_COLUMNS, TRAIN_COLUMNS, evaluate_group, precompile_tests, start_thread,
+                                    start_warp_kernels, train_group)
+from mjx_grasp.study.plan import (DEFAULT_CHECKPOINT_EVERY_S, FORMAT, Group, SweepInterrupted, SweepSpec, UserError,
+                                  build_config, load_test_cases, make_groups, run_config)
+from mjx_grasp.study.programs import Devices, group_params, model_keys, programs, select_devices
+from mjx_grasp.study.progress import CallEstimate, ChunkProgress, hms
 
 
 def prepare_run(out: str | os.PathLike, record: Mapping[str, Any], *, resume: bool, force: bool,
