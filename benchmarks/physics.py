@@ -69,6 +69,7 @@ def physics_fn(env: GraspEnv, nsteps: int):
 
   def one(d, case):
     mx = model_lib.apply_case(scene, case)
+    d = model_lib.place_world_geoms(scene, mx, d)
     d, _ = jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=nsteps)
     return d
 

@@ -339,6 +339,7 @@ class GraspEnv:
     # No mjx.forward: the first mjx.step of the episode computes every derived quantity from these inputs (qpos,
     # qvel, ctrl, warm start), and nothing reads a derived one before it, so the episode is the one a forwarded
     # state gives (tests/test_env.py checks it bit for bit), without a forward pass per reset slot and retry.
+    d = model_lib.place_world_geoms(self.scene, mx, d)
     return d.replace(qpos=qpos, ctrl=self._ctrl(pose, jnp.zeros(3)))
 
   def _physics_reset(self, key: jax.Array, case: GraspCase, retries: jax.Array) -> dict:

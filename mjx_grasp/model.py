@@ -451,14 +451,38 @@ def apply_case(scene: Scene, case: GraspCase) -> mjx.Model:
   geom_pos = mx.geom_pos.at[idx.mount_geoms].set(
       jnp.asarray(idx.mount_pos, jnp.float32) + jnp.array([0.0, 0.0, 1.0]) * mount_dz)
   inertia = object_inertia(t, size, case.mass, scene.sim.inertia_scaling)
+  # The constraint solver scales each contact's regularization by the inverse weights of its two bodies at qpos0
+  # (MuJoCo's body_invweight0; dof_invweight0 per dof), which MuJoCo computes when it compiles a model. The object is
+  # a free body with its centre of mass at its origin and principal axes along its frame, so its weights are 1 / mass
+  # (translation) and the mean of 1 / inertia (rotation), as MuJoCo C computes them for the case's own model.
+  tran, rot = 1.0 / case.mass, jnp.mean(1.0 / inertia)
+  dof = idx.object_dof
   mx = mx.replace(
       geom_size=geom_size, geom_rbound=rbound, geom_pos=geom_pos, geom_aabb=aabb,
       body_mass=mx.body_mass.at[idx.object_body].set(case.mass),
       body_inertia=mx.body_inertia.at[idx.object_body].set(inertia),
+      body_invweight0=mx.body_invweight0.at[idx.object_body].set(jnp.stack([tran, rot])),
+      dof_invweight0=mx.dof_invweight0.at[dof:dof + 6].set(jnp.concatenate([jnp.full(3, tran), jnp.full(3, rot)])),
   )
   if warp or scene.object_type not in (None, "cylinder"):
     return mx  # no cylinder mesh in a Warp scene; in a box or sphere scene it takes part in no collision
   return _mjx_compat.with_mesh_vertices(mx, idx.cylinder_mesh, vert)
+
+
+def place_world_geoms(scene: Scene, mx: mjx.Model, d: mjx.Data) -> mjx.Data:
+  """``d`` with the poses of the case's world geoms (the sphere mount's boards) taken from ``mx`` (``apply_case``).
+
+  MuJoCo Warp treats geoms of the world body as static: it computes their ``geom_xpos`` once, in ``make_data``, and
+  its kinematics never rewrites them, so a per-world ``geom_pos`` of a world geom does not move it. The scene's data
+  is made from the sphere model, whose mount stands at its true place; without this, the boards that ``apply_case``
+  parks under the ground for boxes and cylinders stay in place under Warp, and the palm (which has contact pairs with
+  them) rests on them whenever the hand is low. The world frame is the identity, so a world geom's pose is its
+  ``geom_pos``. MJX-JAX recomputes every geom pose in its kinematics; ``d`` is returned unchanged there.
+  """
+  if scene.impl != "warp":
+    return d
+  mount = jnp.asarray(scene.index.mount_geoms)
+  return d.replace(geom_xpos=d.geom_xpos.at[mount].set(mx.geom_pos[mount]))
 
 
 def case_from_object(object_type: str, size, mass: float, wrist_error=(0, 0, 0, 0, 0, 0)) -> GraspCase:

@@ -18,6 +18,7 @@ from mujoco import mjx
 
 from mjx_grasp import _mjx_compat, scripted
 from mjx_grasp import env as env_lib
+from mjx_grasp import hand as hand_lib
 from mjx_grasp import config as config_lib
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import SimConfig
@@ -55,6 +56,52 @@ def test_warp_scene_cylinder_is_a_primitive_and_a_case_is_data():
     # MuJoCo C's compiled bounds of the active shape: Warp's broadphase reads them.
     np.testing.assert_allclose(np.asarray(mx.geom_rbound)[g], m.geom_rbound[g], rtol=1e-5)
     np.testing.assert_allclose(np.asarray(mx.geom_aabb)[g].reshape(-1), m.geom_aabb[g], atol=1e-6)
+    # The object's inverse weights at qpos0 (the contact regularization), as MuJoCo C compiles them for the case.
+    np.testing.assert_allclose(np.asarray(mx.body_invweight0)[b], m.body_invweight0[b], rtol=1e-5)
+    dof = idx.object_dof
+    np.testing.assert_allclose(np.asarray(mx.dof_invweight0)[dof:dof + 6], m.dof_invweight0[dof:dof + 6], rtol=1e-5)
+
+
+def _low_palm_qpos(scene, qpos: np.ndarray) -> np.ndarray:
+  """``qpos`` with the hand in the grasp orientation beside the object (world x 0.13 m, clear of it) and its palm's
+  lower edge 26 mm above the ground, i.e. inside the sphere mount's boards where they stand."""
+  idx = scene.index
+  pose = np.asarray(env_lib.euler_sxyz(jnp.asarray(hand_lib.GRASP_RPY)))
+  q = np.array(qpos, np.float64)
+  q[idx.wrist_qpos] = np.concatenate([[0.13, 0.2, 0.068], np.asarray(env_lib.matrix_rpy(jnp.asarray(pose)))[::-1]])
+  return q
+
+
+def test_warp_moves_the_world_geoms_of_a_case():
+  """MuJoCo Warp computes the poses of world geoms once, when data is made (from the sphere model, mount in place),
+  so the env writes the case's mount pose into the data: the boards are parked under the ground for boxes and
+  cylinders. MuJoCo C, the oracle, on each case's own model: a palm low beside the object touches the boards of the
+  sphere's mount and nothing in a box's scene, and Warp's constraint forces on the box's state equal C's."""
+  env = env_lib.GraspEnv.create(config_lib.apply_overrides(config_lib.default_config(), ["sim.impl=warp"]), worlds=1)
+  scene, idx = env.scene, env.scene.index
+  mount = np.asarray(idx.mount_geoms)
+  fwd = jax.jit(mjx.forward)
+  for object_type, size, mass in [BOX, ("sphere", (0.072, 0.0, 0.0), 0.3)]:
+    case = model_lib.case_from_object(object_type, size, mass)
+    state = env.reset(jax.random.PRNGKey(0), case)
+    parked = object_type != "sphere"
+    want = np.asarray(idx.mount_pos) - np.array([0.0, 0.0, model_lib.MOUNT_PARK_DEPTH if parked else 0.0])
+    np.testing.assert_allclose(np.asarray(state.data.geom_xpos)[mount], want, atol=1e-6)
+
+    m = model_lib.load_mj_model(object_type, size, mass, sim=env.cfg.sim, impl="warp")
+    d = mujoco.MjData(m)
+    d.qpos[:] = _low_palm_qpos(scene, state.data.qpos)
+    mujoco.mj_forward(m, d)
+    boards = {m.geom(f"mount_board_{k}").id for k in range(4)}
+    palm_on_boards = [c for c in d.contact[:d.ncon] if {c.geom1, c.geom2} & boards]
+    assert bool(palm_on_boards) == (not parked), object_type
+    if not parked:
+      continue  # the pose reaches the sphere's boards (above); what the env must get right is the parked mount
+    mx = model_lib.apply_case(scene, case)
+    dx = model_lib.place_world_geoms(scene, mx, scene.warp_data)
+    dx = fwd(mx, dx.replace(qpos=jnp.asarray(d.qpos, jnp.float32)))
+    wrist = np.asarray(idx.wrist_dof)
+    np.testing.assert_allclose(np.asarray(dx.qfrc_constraint)[wrist], d.qfrc_constraint[wrist], rtol=0.02, atol=0.05)
 
 
 def test_sim_impl_choices_and_auto():

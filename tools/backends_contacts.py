@@ -69,7 +69,7 @@ def mjx_forward_fn(env: GraspEnv):
   def one(case, fields):
     mx = model_lib.apply_case(env.scene, case)
     d = mjx.make_data(mx) if env.scene.warp_data is None else env.scene.warp_data
-    d = d.replace(**fields)
+    d = model_lib.place_world_geoms(env.scene, mx, d).replace(**fields)
     d = mjx.forward(mx, d)
     return d.sensordata, d.xmat
   return jax.jit(jax.vmap(one))
