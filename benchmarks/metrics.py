@@ -16,15 +16,17 @@ sizes), the device, versions and date. Writes DIR/metrics.json and prints a tabl
 Every combination of ``--select`` (how candidate facets are formed) and search formulation is timed in the same run:
 ``all`` (every triple at once) and ``chunked`` (a scan over blocks of triples) once for each ``--chunk`` and
 ``--reduce``, ``wrap`` (one pair of candidate planes per point pair) once for each ``--wrap-chunk`` and ``--reduce``
-(it forms no triples, so ``--select`` does not apply and it runs once); see mjx_grasp.metrics._TRIPLE_SELECT,
-_TRIPLE_SEARCH, _SEARCH_CHUNK, _WRAP_CHUNK and _SEARCH_REDUCE. Each row records its formulation and the largest
-difference of its own epsilons from qhull on the grasps the two share.
+(it forms no triples, so ``--select`` does not apply and it runs once); each is passed to the metrics as a
+``mjx_grasp.metrics.HullOptions`` (fields select, search, chunk, wrap_chunk and reduce). Each row records its
+formulation and the largest difference of its own epsilons from qhull on the grasps the two share.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
+import functools
 import os
 import platform
 import statistics
@@ -56,13 +58,13 @@ def random_grasps(batch: int, seed: int = 0) -> dict[str, np.ndarray]:
   return dict(positions=pos, normals=nrm, forces=forces, mask=mask, center=center, wrenches=wrench)
 
 
-def _epsilons(pos, nrm, mask, center):
-  return (M.epsilon_f(nrm, mask, num_edges=NUM_EDGES),
-          M.epsilon_tau(pos, nrm, mask, center, num_edges=NUM_EDGES))
+def _epsilons(pos, nrm, mask, center, options: M.HullOptions | None = None):
+  return (M.epsilon_f(nrm, mask, num_edges=NUM_EDGES, options=options),
+          M.epsilon_tau(pos, nrm, mask, center, num_edges=NUM_EDGES, options=options))
 
 
-def _quality(pos, nrm, frc, mask, center, wrenches):
-  return M.grasp_quality(pos, nrm, frc, mask, center, wrenches, num_edges=NUM_EDGES)
+def _quality(pos, nrm, frc, mask, center, wrenches, options: M.HullOptions | None = None):
+  return M.grasp_quality(pos, nrm, frc, mask, center, wrenches, num_edges=NUM_EDGES, options=options)
 
 
 def _device_arrays(g: dict, dtype) -> dict:
@@ -100,30 +102,28 @@ def _estimated_bytes_per_grasp(itemsize: int, matmul: bool, chunk: int = 0, wrap
 
 def _search_variants(searches: list[str], chunks: list[int | None], wrap_chunks: list[int | None],
                      reduces: list[str]) -> list[dict]:
-  """The module options of each requested search formulation, with its label; duplicates dropped.
-
-  ``options`` is (_TRIPLE_SEARCH, _SEARCH_CHUNK, _WRAP_CHUNK, _SEARCH_REDUCE).
-  """
+  """The HullOptions of each requested search formulation, with its label; duplicates (after resolving "auto" for
+  the default backend) dropped. A chunk size goes to the search that reads it (chunk: "chunked", wrap_chunk: "wrap";
+  both to "auto")."""
   out, seen = [], set()
   for search in searches:
-    for chunk in chunks if search != "all" else [None]:
-      for wrap_chunk in wrap_chunks:
+    for chunk in chunks if search in ("chunked", "auto") else [None]:
+      for wrap_chunk in wrap_chunks if search in ("wrap", "auto") else [None]:
         for reduce in reduces if search != "all" else ["auto"]:
-          M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._WRAP_CHUNK, M._SEARCH_REDUCE = search, chunk, wrap_chunk, reduce
-          cfg = M._hull_search()
-          key = (cfg.wrap, cfg.chunk, cfg.two_pass if (cfg.chunk or cfg.wrap) else None)
+          options = M.HullOptions(search=search, chunk=chunk, wrap_chunk=wrap_chunk, reduce=reduce)
+          r = M.resolve_options(options)
+          kind = r.search
+          block = {"all": None, "chunked": r.chunk, "wrap": r.wrap_chunk}[kind]
+          key = (kind, block, None if kind == "all" else r.reduce)
           if key in seen:
             continue
           seen.add(key)
-          reduce_name = "two_pass" if cfg.two_pass else "one_pass"
-          if cfg.wrap:
-            kind, label = "wrap", f"wrap/{cfg.chunk or 'all'}/{reduce_name}"
-          elif cfg.chunk:
-            kind, label = "chunked", f"chunked/{cfg.chunk}/{reduce_name}"
+          if kind == "all":
+            label = "all"
           else:
-            kind, label = "all", "all"
-          out.append({"options": (search, chunk, wrap_chunk, reduce), "search": kind, "chunk": cfg.chunk or None,
-                      "reduce": reduce_name if (cfg.chunk or cfg.wrap) else None, "formulation": label})
+            label = f"{kind}/{block or 'all'}/{r.reduce}"
+          out.append({"options": options, "search": kind, "chunk": block,
+                      "reduce": None if kind == "all" else r.reduce, "formulation": label})
   return out
 
 
@@ -196,16 +196,16 @@ def main(argv: list[str] | None = None) -> dict:
   parser.add_argument("--repeats", type=int, default=5, help="timed calls per batch size (after one warm-up)")
   parser.add_argument("--qhull-grasps", type=int, default=2000, help="grasps for the qhull peer")
   parser.add_argument("--select", nargs="+", default=["gather", "matmul"], choices=["auto", "gather", "matmul"],
-                      help="how candidate facets are formed (see mjx_grasp.metrics._TRIPLE_SELECT)")
+                      help="how candidate facets are formed (mjx_grasp.metrics.HullOptions.select)")
   parser.add_argument("--search", nargs="+", default=["all", "chunked", "wrap"],
                       choices=["auto", "all", "chunked", "wrap"],
-                      help="search formulations (see mjx_grasp.metrics._TRIPLE_SEARCH); each one is timed")
+                      help="search formulations (mjx_grasp.metrics.HullOptions.search); each one is timed")
   parser.add_argument("--chunk", type=int, nargs="+", default=[None],
-                      help="triples per step of the chunked search (default: the module's, per backend)")
+                      help="triples per step of the chunked search (default: HullOptions' per backend)")
   parser.add_argument("--wrap-chunk", type=int, nargs="+", default=[None],
-                      help="pairs per block of the wrap search, 0 for all in one (default: the module's)")
+                      help="pairs per block of the wrap search, 0 for all in one (the default)")
   parser.add_argument("--reduce", nargs="+", default=["auto"], choices=["auto", "one_pass", "two_pass"],
-                      help="how the chunked and wrap searches reduce a block (see mjx_grasp.metrics._SEARCH_REDUCE)")
+                      help="how the chunked and wrap searches reduce a block (mjx_grasp.metrics.HullOptions.reduce)")
   parser.add_argument("--no-quality", action="store_true", help="skip the full grasp_quality timing")
   parser.add_argument("--x64", action="store_true", help="run JAX in float64")
   args = parser.parse_args(argv)
@@ -236,67 +236,61 @@ def main(argv: list[str] | None = None) -> dict:
         f"epsilon_tau {accuracy['max_abs_diff_epsilon_tau']:.2e}", flush=True)
 
   results = []
-  saved = (M._TRIPLE_SELECT, M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._WRAP_CHUNK, M._SEARCH_REDUCE)
-  try:
-    auto_search = M._hull_search()._asdict()
-    auto_matmul = auto_search["matmul"]
-    wrap_chunks = [None if c == 0 else c for c in args.wrap_chunk]
-    variants = _search_variants(args.search, args.chunk, wrap_chunks, args.reduce)
-    # The wrap search forms no triples: one row for it, under the first --select.
-    runs = [(s, v) for s in args.select for v in variants if v["search"] != "wrap" or s == args.select[0]]
-    for select, v in runs:
-      M._TRIPLE_SELECT = select
-      M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._WRAP_CHUNK, M._SEARCH_REDUCE = v["options"]
-      matmul = M._use_matmul_select()
-      wrap = v["search"] == "wrap"
-      form = {"select": None if wrap else select, "uses_matmul": None if wrap else matmul, "search": v["search"],
-              "chunk": v["chunk"], "reduce": v["reduce"], "formulation": v["formulation"]}
-      name = f"{'-' if wrap else select:6s} {v['formulation']:20s}"
-      for batch in batches:
-        d = _device_arrays({k: v[:batch] for k, v in g.items()}, dtype)
-        eps_args = (d["positions"], d["normals"], d["mask"], d["center"])
+  auto = M.resolve_options()
+  wrap_chunks = [None if c == 0 else c for c in args.wrap_chunk]
+  variants = _search_variants(args.search, args.chunk, wrap_chunks, args.reduce)
+  # The wrap search forms no triples: one row for it, under the first --select.
+  runs = [(s, v) for s in args.select for v in variants if v["search"] != "wrap" or s == args.select[0]]
+  for select, v in runs:
+    options = v["options"].replace(select=select)
+    matmul = M.resolve_options(options).select == "matmul"
+    wrap = v["search"] == "wrap"
+    form = {"select": None if wrap else select, "uses_matmul": None if wrap else matmul, "search": v["search"],
+            "chunk": v["chunk"], "reduce": v["reduce"], "formulation": v["formulation"]}
+    name = f"{'-' if wrap else select:6s} {v['formulation']:20s}"
+    for batch in batches:
+      d = _device_arrays({k: v[:batch] for k, v in g.items()}, dtype)
+      eps_args = (d["positions"], d["normals"], d["mask"], d["center"])
+      try:
+        r = time_fn(jax.vmap(functools.partial(_epsilons, options=options)), eps_args, args.repeats)
+      except Exception as err:  # noqa: BLE001 - e.g. out of device memory: record it and go on
+        results.append({**form, "batch": batch, "metric": "epsilon_f+epsilon_tau", "error": repr(err)})
+        print(f"  {name} batch {batch:7d}: failed: {err!r}"[:300], flush=True)
+        continue
+      shared = min(batch, n)
+      own_diff = {f"max_abs_diff_vs_qhull_{k}": float(np.max(np.abs(np.asarray(x[:shared], np.float64)
+                                                                   - peer["epsilons"][:shared, q])))
+                  for q, (k, x) in enumerate(zip(("epsilon_f", "epsilon_tau"), r["out"]))}
+      row = {**form, "batch": batch, "metric": "epsilon_f+epsilon_tau",
+             "compile_s": r["compile_s"], "median_s": r["median_s"], "best_s": r["best_s"],
+             "grasps_per_s": batch / r["median_s"], "speedup_vs_qhull_1core": batch / r["median_s"]
+             / peer["grasps_per_s"], **_memory(r["compiled"], batch),
+             "estimated_bytes_per_grasp": _estimated_bytes_per_grasp(np.dtype(dtype).itemsize, matmul,
+                                                                     v["chunk"] or 0, wrap),
+             "qhull_grasps_compared": shared, **own_diff}
+      results.append(row)
+      print(f"  {name} batch {batch:7d}: {row['grasps_per_s']:12.0f} grasps/s  "
+            f"x{row['speedup_vs_qhull_1core']:8.1f} vs qhull  compile {r['compile_s']:.1f} s  "
+            f"temp {row.get('temp_bytes_per_grasp', float('nan')) / 1e3:.1f} kB/grasp  "
+            f"|d qhull| {max(own_diff.values()):.1e}", flush=True)
+      if not args.no_quality:
+        q_args = (d["positions"], d["normals"], d["forces"], d["mask"], d["center"], d["wrenches"])
         try:
-          r = time_fn(jax.vmap(_epsilons), eps_args, args.repeats)
-        except Exception as err:  # noqa: BLE001 - e.g. out of device memory: record it and go on
-          results.append({**form, "batch": batch, "metric": "epsilon_f+epsilon_tau", "error": repr(err)})
-          print(f"  {name} batch {batch:7d}: failed: {err!r}"[:300], flush=True)
+          rq = time_fn(jax.vmap(functools.partial(_quality, options=options)), q_args, args.repeats)
+        except Exception as err:  # noqa: BLE001
+          results.append({**form, "batch": batch, "metric": "grasp_quality", "error": repr(err)})
+          print(f"  {name} batch {batch:7d}: grasp_quality failed: {err!r}"[:300], flush=True)
           continue
-        shared = min(batch, n)
-        own_diff = {f"max_abs_diff_vs_qhull_{k}": float(np.max(np.abs(np.asarray(x[:shared], np.float64)
-                                                                     - peer["epsilons"][:shared, q])))
-                    for q, (k, x) in enumerate(zip(("epsilon_f", "epsilon_tau"), r["out"]))}
-        row = {**form, "batch": batch, "metric": "epsilon_f+epsilon_tau",
-               "compile_s": r["compile_s"], "median_s": r["median_s"], "best_s": r["best_s"],
-               "grasps_per_s": batch / r["median_s"], "speedup_vs_qhull_1core": batch / r["median_s"]
-               / peer["grasps_per_s"], **_memory(r["compiled"], batch),
-               "estimated_bytes_per_grasp": _estimated_bytes_per_grasp(np.dtype(dtype).itemsize, matmul,
-                                                                       v["chunk"] or 0, wrap),
-               "qhull_grasps_compared": shared, **own_diff}
-        results.append(row)
-        print(f"  {name} batch {batch:7d}: {row['grasps_per_s']:12.0f} grasps/s  "
-              f"x{row['speedup_vs_qhull_1core']:8.1f} vs qhull  compile {r['compile_s']:.1f} s  "
-              f"temp {row.get('temp_bytes_per_grasp', float('nan')) / 1e3:.1f} kB/grasp  "
-              f"|d qhull| {max(own_diff.values()):.1e}", flush=True)
-        if not args.no_quality:
-          q_args = (d["positions"], d["normals"], d["forces"], d["mask"], d["center"], d["wrenches"])
-          try:
-            rq = time_fn(jax.vmap(_quality), q_args, args.repeats)
-          except Exception as err:  # noqa: BLE001
-            results.append({**form, "batch": batch, "metric": "grasp_quality", "error": repr(err)})
-            print(f"  {name} batch {batch:7d}: grasp_quality failed: {err!r}"[:300], flush=True)
-            continue
-          results.append({**form, "batch": batch, "metric": "grasp_quality",
-                          "compile_s": rq["compile_s"], "median_s": rq["median_s"], "best_s": rq["best_s"],
-                          "grasps_per_s": batch / rq["median_s"], **_memory(rq["compiled"], batch)})
-          print(f"  {name} batch {batch:7d}: {batch / rq['median_s']:12.0f} grasps/s  (full grasp_quality)",
-                flush=True)
-  finally:
-    M._TRIPLE_SELECT, M._TRIPLE_SEARCH, M._SEARCH_CHUNK, M._WRAP_CHUNK, M._SEARCH_REDUCE = saved
+        results.append({**form, "batch": batch, "metric": "grasp_quality",
+                        "compile_s": rq["compile_s"], "median_s": rq["median_s"], "best_s": rq["best_s"],
+                        "grasps_per_s": batch / rq["median_s"], **_memory(rq["compiled"], batch)})
+        print(f"  {name} batch {batch:7d}: {batch / rq['median_s']:12.0f} grasps/s  (full grasp_quality)",
+              flush=True)
 
   payload = {"benchmark": "metrics", "device_info": device_info(), "dtype": np.dtype(dtype).name,
              "contacts": NUM_CONTACTS, "edges": NUM_EDGES, **M.hull_primitive_count(NUM_CONTACTS, NUM_EDGES),
-             "repeats": args.repeats, "auto_select_uses_matmul": auto_matmul,
-             "default_search": auto_search, "accuracy": accuracy,
+             "repeats": args.repeats, "auto_select_uses_matmul": auto.select == "matmul",
+             "default_options": dataclasses.asdict(auto), "accuracy": accuracy,
              "qhull_peer": {k: v for k, v in peer.items() if k != "epsilons"}, "results": results}
   path = write_json(args.out, "metrics.json", payload)
   print(f"wrote {path}")

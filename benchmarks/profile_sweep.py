@@ -17,8 +17,8 @@
 4. ``--variant NAME`` (repeatable) times the same chunk under other settings in the same run, each with its own
    compile: ``no_learn`` (``sac.grad_steps_per_iter=0``: the learner's share), ``resets_cap`` (at most 4 resets per
    model and iteration, ``sac.resets_per_step=4``: the share of computing a reset for every env in every
-   iteration), ``pinv_qr`` / ``pinv_svd`` (delta_task's pseudoinverse method, ``metrics._PINV_METHOD``), or any
-   ``KEY=VALUE[;KEY=VALUE]`` of config overrides.
+   iteration), or any ``KEY=VALUE[;KEY=VALUE]`` of config overrides. Every variant is config overrides: the
+   chunk's programs are built from the config alone.
 
 Writes DIR/profile_sweep.json (the raw trace under DIR/trace, the optimized HLO in DIR/hlo.txt.gz) and prints a table. Times are device kernel time per
 iteration; they sum to the busy time, and busy plus idle is the wall time of the traced chunk.
@@ -51,8 +51,6 @@ SCOPES = (env_lib.SCOPE_PHYSICS, env_lib.SCOPE_SENSING, env_lib.SCOPE_METRICS, e
 _SCOPE_RE = re.compile("|".join(re.escape(x) + r"(?![\w.])" for x in SCOPES))
 
 VARIANTS = {"no_learn": ("sac.grad_steps_per_iter=0",), "resets_cap": ("sac.resets_per_step=4",)}
-#: Variants that set a static option of mjx_grasp.metrics (read when the chunk is traced) instead of the config.
-MODULE_VARIANTS = {"pinv_qr": ("_PINV_METHOD", "qr"), "pinv_svd": ("_PINV_METHOD", "svd")}
 
 _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=\s*(.*)$")
 _COMP = re.compile(r"^\s*(?:ENTRY\s+)?%?([\w.\-]+)\s*\(.*\)\s*->.*\{\s*$")
@@ -289,9 +287,11 @@ def main(argv=None) -> int:
   p.add_argument("--set", action="append", default=[], help="KEY=VALUE config overrides, e.g. sim.impl=warp")
   p.add_argument("--no-trace", action="store_true", help="time the chunks only (no profile)")
   p.add_argument("--variant", action="append", default=[],
-                 help=f"also time: {', '.join((*VARIANTS, *MODULE_VARIANTS))}, or 'KEY=VALUE[;KEY=VALUE]' overrides "
-                      "(repeatable)")
+                 help=f"also time: {', '.join(VARIANTS)}, or 'KEY=VALUE[;KEY=VALUE]' overrides (repeatable)")
   args = p.parse_args(argv)
+  for v in args.variant:
+    if v not in VARIANTS and not all("=" in part for part in v.split(";") if part):
+      p.error(f"--variant {v!r}: not one of {', '.join(VARIANTS)}, nor KEY=VALUE[;KEY=VALUE] config overrides")
   sweep_argv = shlex.split(args.sweep_args)
   info = device_info()
   print(info, flush=True)
@@ -340,26 +340,10 @@ def main(argv=None) -> int:
 def _variants(args, sweep_argv, out, t, say) -> int:
   """Time each ``--variant`` in the same process (each with its own compile)."""
   out["variants"] = {}
-  from mjx_grasp import metrics
-
   for v in args.variant:
-    option = MODULE_VARIANTS.get(v)
-    overrides = [] if option else list(VARIANTS.get(v, tuple(s for s in v.split(";") if s)))
-    saved = getattr(metrics, option[0]) if option else None
-    try:
-      if option:
-        # The option is read when the chunk is traced: drop the sweep's programs and jax's traces of them.
-        setattr(metrics, *option)
-        sweep_lib._PROGRAMS.clear()
-        jax.clear_caches()
-      c = Chunk(sweep_argv, args.set + overrides, args.iters)
-      out["variants"][v] = {"overrides": overrides or [f"metrics.{option[0]}={option[1]}"],
-                            **timed_chunks(c, args.warmup, args.repeats, say)}
-    finally:
-      if option:
-        setattr(metrics, option[0], saved)
-        sweep_lib._PROGRAMS.clear()
-        jax.clear_caches()
+    overrides = list(VARIANTS.get(v, tuple(s for s in v.split(";") if s)))
+    c = Chunk(sweep_argv, args.set + overrides, args.iters)
+    out["variants"][v] = {"overrides": overrides, **timed_chunks(c, args.warmup, args.repeats, say)}
     r = out["variants"][v]
     say(f"variant {v} ({'; '.join(r['overrides'])}): {r['s_per_iteration'] * 1e3:.1f} ms per iteration "
         f"(full: {t['s_per_iteration'] * 1e3:.1f}), compile {r['compile_s']:.1f} s")

@@ -21,6 +21,10 @@ Metrics:
     minimised over the task wrenches (paper eq. 4).
   * :func:`grasp_quality`: all four at once, with the flags that say why a value is 0.
 
+How the hulls are searched and delta_task's pseudoinverse is computed is a static, keyword-only ``options``
+argument, a :class:`HullOptions` (None: the defaults); :func:`resolve_options` says what its "auto" values choose on
+a backend.
+
 This module imports only jax, numpy and the standard library, so it can be used without MuJoCo.
 """
 
@@ -39,6 +43,7 @@ from jax.typing import ArrayLike
 __all__ = [
     "STANDARD_GRAVITY",
     "GraspQuality",
+    "HullOptions",
     "contact_frames",
     "delta_cur",
     "delta_task",
@@ -50,6 +55,7 @@ __all__ = [
     "grasp_quality",
     "gravity_wrench",
     "hull_primitive_count",
+    "resolve_options",
 ]
 
 #: Gravitational acceleration used by the original code for the weight task wrench, m/s^2.
@@ -210,6 +216,7 @@ def _tangent_basis(n: jax.Array) -> tuple[jax.Array, jax.Array]:
   return t1, t2
 
 
+@jax.jit
 def contact_frames(normals: ArrayLike) -> jax.Array:
   """Contact frames R_i whose columns are (unit normal, t1, t2).
 
@@ -229,13 +236,12 @@ def contact_frames(normals: ArrayLike) -> jax.Array:
     >>> (R[0].round(3) + 0.0).tolist()  # columns: n = x, t1 = -z, t2 = y
     [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
   """
-  return _contact_frames(normals)
-
-
-@jax.jit
-def _contact_frames(normals):
   normals = jnp.asarray(normals)
-  normals = normals.astype(_float_dtype(normals))
+  return _frames(normals.astype(_float_dtype(normals)))
+
+
+def _frames(normals: jax.Array) -> jax.Array:
+  """contact_frames of float (n, 3) normals."""
   _check_points("normals", normals)
   unit, ok = _unit_normals(normals)
   t1, t2 = _tangent_basis(unit)
@@ -255,6 +261,7 @@ def _cone_edges(unit: jax.Array, mu: jax.Array, num_edges: int) -> jax.Array:
   return cos_b * unit[:, None, :] + sin_b * tangential
 
 
+@functools.partial(jax.jit, static_argnames="num_edges")
 def friction_cone_edges(normals: ArrayLike, *, mu: ArrayLike = 1.0, num_edges: int = 4) -> jax.Array:
   """Unit edge directions of the discretized Coulomb friction cone around each normal.
 
@@ -279,11 +286,6 @@ def friction_cone_edges(normals: ArrayLike, *, mu: ArrayLike = 1.0, num_edges: i
     ((1, 4, 3), True)
   """
   _check_num_edges(num_edges)
-  return _friction_cone_edges(normals, mu, num_edges)
-
-
-@functools.partial(jax.jit, static_argnums=2)
-def _friction_cone_edges(normals, mu, num_edges):
   normals = jnp.asarray(normals)
   dtype = _float_dtype(normals, mu)
   normals = normals.astype(dtype)
@@ -310,62 +312,146 @@ def hull_primitive_count(num_contacts: int, num_edges: int = 4) -> dict[str, int
 # Exact distance from the origin to the nearest facet of a 3-D convex hull.
 
 
-#: How the triple differences are formed: "gather" (index the points), "matmul" (multiply by constant +-1 selection
-#: matrices) or "auto" (matmul on CPU, where XLA emits gathers element by element and they dominate the run time;
-#: gather elsewhere, where it fuses into the consumer and avoids writing the differences to memory). Read at trace
-#: time. Both give the same differences (the products are by 0 and +-1), so results agree to rounding.
-_TRIPLE_SELECT = "auto"
-
-#: How the search over candidate facets is laid out: "all" (every triple of the hull at once as (3, T) arrays, then
-#: one argmin; under vmap XLA keeps several (batch, T) intermediates alive, 220 to 300 kB per grasp for both hulls at
-#: T = 3276 in float32, so the kernel is memory-bound and large batches run out of memory), "chunked" (a lax.scan over
-#: blocks of _SEARCH_CHUNK triples: each step computes its block's candidates completely and folds them into a running
-#: best value and triple per hull, so only O(_SEARCH_CHUNK) is live per grasp: 4 to 12 kB for both hulls), "wrap"
-#: (one candidate pair of planes per point PAIR instead of one plane per triple, found by gift-wrapping around the
-#: pair's line: C(N, 2) = 378 pairs instead of 3276 triples, in blocks of _WRAP_CHUNK pairs; see _search_wrap) or
-#: "auto" (see _AUTO_SEARCH). "all" and "chunked" take the first minimum of the same candidate values, so they pick the
-#: same triple and agree bit for bit, up to the compiler fusing (and so rounding) differently; "wrap" finds the same
-#: nearest facet through a different triple of its points, so it agrees with them to rounding. Read at trace time.
-_TRIPLE_SEARCH = "auto"
-
-#: Triples per step of the chunked search: a positive int, or None for 64 on CPU (the fastest of 32 to 256 there) and
-#: 256 elsewhere (fewer, larger steps for a GPU). Read at trace time. The last block is padded with triples whose
-#: difference vectors are exactly 0: they are degenerate and never win.
-_SEARCH_CHUNK = None
-
-#: Pairs per block of the wrap search: None for all pairs in one block (the fastest on CPU: XLA fuses the whole search
-#: into one pass that writes only the pair frames and one candidate per pair), or a positive int for blocks of that
-#: many pairs, searched one after the other (unrolled, not a lax.scan, which XLA:CPU ran 3 times slower) and folded
-#: into a running first minimum. The last block is padded with pairs of a point with itself: degenerate, they never
-#: win. Read at trace time.
-_WRAP_CHUNK = None
-
-#: How a block's first minimum is found in the chunked and wrap searches: "one_pass" (one variadic reduction over
-#: (value, key) pairs, so a GPU can fuse the candidates into it and never store them), "two_pass" (min of the values,
-#: then min of the keys where a value equals it: plain reductions, which XLA:CPU vectorizes, unlike variadic ones; 3
-#: times faster there) or "auto" (two_pass on CPU, one_pass elsewhere). Same results. Read at trace time.
-_SEARCH_REDUCE = "auto"
-
 #: Methods of :func:`grasp_pinv`.
 PINV_METHODS = ("svd", "qr")
 
-#: How delta_task's grasp-matrix pseudoinverse is computed (:func:`grasp_pinv`): "svd", "qr" or "auto" (see
-#: _AUTO_PINV). Same results to rounding. Read at trace time.
-_PINV_METHOD = "auto"
+# The values the string fields of HullOptions take besides "auto".
+_SEARCHES = ("all", "chunked", "wrap")
+_SELECTS = ("gather", "matmul")
+_REDUCES = ("one_pass", "two_pass")
 
-#: What _PINV_METHOD = "auto" resolves to, (on CPU, elsewhere). benchmarks/pinv.py at the sweep's batch (125,440
-#: grasp matrices of 7 contacts): the QR route takes 0.70x the SVD's time on a 2-core CPU, 1.12x on an H100 (25.6 ms
-#: against 28.8 ms; docs/performance.md).
-_AUTO_PINV = ("svd", "qr")
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class HullOptions:
+  """How the hull metrics (epsilon_f, epsilon_tau) and delta_task's pseudoinverse are computed.
+
+  A frozen, hashable value: the functions that take it (:func:`epsilon_f`, :func:`epsilon_tau`, :func:`delta_task`,
+  :func:`grasp_quality`) treat it as a static argument, so each distinct value compiles once. Every choice computes
+  the same metrics, to rounding; they differ in speed and memory, and the best one depends on the backend. "auto"
+  (and None for ``chunk``) is resolved by :func:`resolve_options` for the backend the call is traced on. All fields
+  are keyword-only; a value outside the allowed ones raises ValueError naming the field.
+
+  Attributes:
+    search: How the search over candidate facets is laid out. "all": every triple of the hull at once as (3, T)
+      arrays, then one argmin; under vmap XLA keeps several (batch, T) intermediates alive, 220 to 300 kB per grasp
+      for both hulls at T = 3276 in float32, so the kernel is memory-bound and large batches run out of memory.
+      "chunked": a lax.scan over blocks of ``chunk`` triples; each step computes its block's candidates completely
+      and folds them into a running best value and triple per hull, so only O(chunk) is live per grasp: 4 to 12 kB
+      for both hulls. "wrap": one candidate pair of planes per point PAIR instead of one plane per triple, found by
+      gift-wrapping around the pair's line: C(N, 2) = 378 pairs instead of 3276 triples, in blocks of
+      ``wrap_chunk`` pairs (see _search_wrap). "auto": "wrap" on every backend. It agrees with the triple searches
+      to rounding and was the fastest measured (benchmarks/metrics.py, epsilon_f + epsilon_tau): 2.5 to 3.3 times
+      the chunked triple search on a 2-core CPU (batches of 1024 and 4096), and on an H100 8.5 times at batch
+      65,536 and 30 times at 1,048,576 (9.3M and 13.1M grasps/s), with 23 to 40 kB of temporaries per grasp against
+      7 to 11 kB. "all" and "chunked" take the first minimum of the same candidate values, so they pick the same
+      triple and agree bit for bit, up to the compiler fusing (and so rounding) differently; "wrap" finds the same
+      nearest facet through a different triple of its points, so it agrees with them to rounding.
+    select: How the triple differences of the triple searches ("all", "chunked") are formed: "gather" (index the
+      points), "matmul" (multiply by constant +-1 selection matrices) or "auto": matmul on CPU, where XLA emits
+      gathers element by element and they dominate the run time; gather elsewhere, where it fuses into the consumer
+      and avoids writing the differences to memory. Both give the same differences (the products are by 0 and
+      +-1), so results agree to rounding. The wrap search forms no triples and ignores it.
+    chunk: Triples per step of the chunked search: a positive int, or None for 64 on CPU (the fastest of 32 to 256
+      there) and 256 elsewhere (fewer, larger steps for a GPU). The last block is padded with triples whose
+      difference vectors are exactly 0: they are degenerate and never win. Only the chunked search reads it.
+    wrap_chunk: Pairs per block of the wrap search: None for all pairs in one block (on every backend; the fastest
+      on CPU: XLA fuses the whole search into one pass that writes only the pair frames and one candidate per pair),
+      or a positive int for blocks of that many pairs, searched one after the other (unrolled, not a lax.scan, which
+      XLA:CPU ran 3 times slower) and folded into a running first minimum. The last block is padded with pairs of a
+      point with itself: degenerate, they never win. Only the wrap search reads it.
+    reduce: How a block's first minimum is found in the chunked and wrap searches: "one_pass" (one variadic
+      reduction over (value, key) pairs, so a GPU can fuse the candidates into it and never store them),
+      "two_pass" (min of the values, then min of the keys where a value equals it: plain reductions, which XLA:CPU
+      vectorizes, unlike variadic ones; 3 times faster there) or "auto": two_pass on CPU, one_pass elsewhere. Same
+      results.
+    pinv: How delta_task's grasp-matrix pseudoinverse is computed (:func:`grasp_pinv`): "svd", "qr" or "auto": the
+      SVD on CPU, the QR route elsewhere. benchmarks/pinv.py: at the sweep's batch (125,440 grasp matrices of 7
+      contacts) the QR route ran 1.12x as fast as the SVD on an H100 (25.6 ms against 28.8 ms), and on a 2-core CPU
+      (batch 20,000) 0.70x as fast (118.3 ms against 82.8 ms; docs/performance.md). Same results to rounding.
+
+  Example:
+    >>> HullOptions(search="chunked", chunk=128)
+    HullOptions(search='chunked', select='auto', chunk=128, wrap_chunk=None, reduce='auto', pinv='auto')
+    >>> resolve_options(HullOptions(search="chunked"), backend="cpu").chunk
+    64
+  """
+
+  search: str = "auto"
+  select: str = "auto"
+  chunk: int | None = None
+  wrap_chunk: int | None = None
+  reduce: str = "auto"
+  pinv: str = "auto"
+
+  def __post_init__(self) -> None:
+    for name, choices in (("search", _SEARCHES), ("select", _SELECTS), ("reduce", _REDUCES), ("pinv", PINV_METHODS)):
+      value = getattr(self, name)
+      allowed = ("auto",) + choices
+      if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"HullOptions.{name} must be one of {allowed}, got {value!r}")
+    for name in ("chunk", "wrap_chunk"):
+      value = getattr(self, name)
+      if value is None:
+        continue
+      if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)) or value < 1:
+        raise ValueError(f"HullOptions.{name} must be a positive int or None, got {value!r}")
+      object.__setattr__(self, name, int(value))  # numpy ints hash and compare as the int
+
+  def replace(self, **changes: Any) -> "HullOptions":
+    """Returns a copy with the given fields replaced (validated again)."""
+    return dataclasses.replace(self, **changes)
+
+
+def resolve_options(options: HullOptions | None = None, backend: str | None = None) -> HullOptions:
+  """The options with "auto" (and ``chunk=None``) replaced by the choice for ``backend``.
+
+  The one place that decides what "auto" means (see :class:`HullOptions` for the measurements behind it):
+
+  ========== ============ ============================
+  field      on "cpu"     elsewhere ("gpu", "tpu", ...)
+  ========== ============ ============================
+  search     "wrap"       "wrap"
+  select     "matmul"     "gather"
+  chunk      64           256
+  reduce     "two_pass"   "one_pass"
+  pinv       "svd"        "qr"
+  ========== ============ ============================
+
+  ``wrap_chunk`` is kept as given (None: all pairs in one block, on every backend). Explicit values are kept.
+
+  Args:
+    options: the options to resolve; None for the defaults, ``HullOptions()``.
+    backend: a JAX platform name such as "cpu" or "gpu"; None for ``jax.default_backend()`` (what the metric
+      functions use, when they are traced).
+
+  Returns:
+    A :class:`HullOptions` without "auto"; resolving it again, for any backend, returns it unchanged.
+
+  Example:
+    >>> resolve_options(None, backend="gpu")
+    HullOptions(search='wrap', select='gather', chunk=256, wrap_chunk=None, reduce='one_pass', pinv='qr')
+  """
+  if options is None:
+    options = HullOptions()
+  elif not isinstance(options, HullOptions):
+    raise TypeError(f"options must be a HullOptions or None, got {type(options).__name__}: {options!r}")
+  if backend is None:
+    backend = jax.default_backend()
+  if backend == "cpu":
+    auto = {"search": "wrap", "select": "matmul", "chunk": 64, "reduce": "two_pass", "pinv": "svd"}
+  else:
+    auto = {"search": "wrap", "select": "gather", "chunk": 256, "reduce": "one_pass", "pinv": "qr"}
+  unset = lambda name: getattr(options, name) is None if name == "chunk" else getattr(options, name) == "auto"
+  return dataclasses.replace(options, **{name: value for name, value in auto.items() if unset(name)})
 
 
 class _HullSearch(NamedTuple):
-  """The static choices of the hull search (part of the compile key).
+  """The static choices of the hull search, from resolved :class:`HullOptions` (see _hull_search).
 
-  matmul: the triples are formed by selection matrices (see _TRIPLE_SELECT); chunk: triples per step of the chunked
-  search, 0 for the all-at-once search (see _TRIPLE_SEARCH), or for the wrap search pairs per block, 0 for all in one
-  (see _WRAP_CHUNK); two_pass: how a block is reduced (see _SEARCH_REDUCE); wrap: the pair search of _search_wrap;
-  pinv: delta_task's pseudoinverse method (see _PINV_METHOD), which grasp_quality compiles with the search.
+  matmul: the triples are formed by selection matrices (HullOptions.select); chunk: triples per step of the chunked
+  search, 0 for the all-at-once search (HullOptions.search, HullOptions.chunk), or for the wrap search pairs per
+  block, 0 for all in one (HullOptions.wrap_chunk); two_pass: how a block is reduced (HullOptions.reduce); wrap: the
+  pair search of _search_wrap; pinv: delta_task's pseudoinverse method (HullOptions.pinv).
   """
 
   matmul: bool
@@ -414,60 +500,16 @@ def _triple_selector_chunks(num_points: int, chunk: int, dtype_name: str) -> np.
   return out.reshape(3, num_points, n_chunks, chunk).transpose(2, 0, 1, 3).copy()
 
 
-def _resolve_option(name: str, value: str, choices: tuple[str, ...], on_cpu: str, elsewhere: str) -> str:
-  """A static module option: one of ``choices``, or "auto" for ``on_cpu`` / ``elsewhere`` by the default backend."""
-  if value not in ("auto",) + choices:
-    raise ValueError(f"{name} must be one of {('auto',) + choices}, got {value!r}")
-  if value == "auto":
-    return on_cpu if jax.default_backend() == "cpu" else elsewhere
-  return value
-
-
-def _use_matmul_select() -> bool:
-  return _resolve_option("_TRIPLE_SELECT", _TRIPLE_SELECT, ("gather", "matmul"), "matmul", "gather") == "matmul"
-
-
-#: What _TRIPLE_SEARCH = "auto" resolves to, (on CPU, elsewhere): the wrap search on both. It agrees with the triple
-#: searches to rounding and was the fastest measured (benchmarks/metrics.py, epsilon_f + epsilon_tau): 2.5 to 3.3 times
-#: the chunked triple search on a 2-core CPU (batches of 1024 and 4096), and on an H100 8.5 times at batch 65,536 and
-#: 30 times at 1,048,576 (9.3M and 13.1M grasps/s), with 23 to 40 kB of temporaries per grasp against 7 to 11 kB.
-_AUTO_SEARCH = ("wrap", "wrap")
-
-
-def _search_kind() -> str:
-  return _resolve_option("_TRIPLE_SEARCH", _TRIPLE_SEARCH, ("all", "chunked", "wrap"), *_AUTO_SEARCH)
-
-
-def _positive_chunk(name: str, chunk: Any) -> int:
-  if not isinstance(chunk, (int, np.integer)) or isinstance(chunk, bool) or chunk < 1:
-    raise ValueError(f"{name} must be a positive int or None, got {chunk!r}")
-  return int(chunk)
-
-
-def _pinv_method() -> str:
-  return _resolve_option("_PINV_METHOD", _PINV_METHOD, PINV_METHODS, *_AUTO_PINV)
-
-
-def _use_two_pass_reduce() -> bool:
-  return _resolve_option("_SEARCH_REDUCE", _SEARCH_REDUCE, ("one_pass", "two_pass"), "two_pass",
-                         "one_pass") == "two_pass"
-
-
-def _hull_search() -> _HullSearch:
-  """The module's search options, resolved for the default backend (the wrappers pass it as a static argument)."""
-  matmul = _use_matmul_select()
-  kind = _search_kind()
-  pinv = _pinv_method()
-  on_cpu = jax.default_backend() == "cpu"
-  if kind == "all":
-    return _HullSearch(matmul, 0, False, pinv=pinv)
-  if kind == "wrap":
-    chunk = 0 if _WRAP_CHUNK is None else _positive_chunk("_WRAP_CHUNK", _WRAP_CHUNK)
-    return _HullSearch(matmul, chunk, _use_two_pass_reduce(), True, pinv)
-  chunk = _SEARCH_CHUNK
-  if chunk is None:
-    chunk = 64 if on_cpu else 256
-  return _HullSearch(matmul, _positive_chunk("_SEARCH_CHUNK", chunk), _use_two_pass_reduce(), pinv=pinv)
+def _hull_search(options: HullOptions | None) -> _HullSearch:
+  """The hull search of ``options``, resolved for the default backend (called when a metric is traced)."""
+  o = resolve_options(options)
+  matmul = o.select == "matmul"
+  two_pass = o.reduce == "two_pass"
+  if o.search == "all":
+    return _HullSearch(matmul, 0, False, pinv=o.pinv)
+  if o.search == "wrap":
+    return _HullSearch(matmul, o.wrap_chunk or 0, two_pass, True, o.pinv)
+  return _HullSearch(matmul, o.chunk, two_pass, pinv=o.pinv)
 
 
 def _hull_margin(points: jax.Array, valid: jax.Array, search: _HullSearch) -> tuple[jax.Array, jax.Array]:
@@ -489,7 +531,7 @@ def _hull_margin(points: jax.Array, valid: jax.Array, search: _HullSearch) -> tu
   Args:
     points: (N, 3) finite points, rows not valid are ignored.
     valid: (N,) bool.
-    search: how the candidate facets are formed and searched (static, see _TRIPLE_SELECT and _TRIPLE_SEARCH).
+    search: how the candidate facets are formed and searched (static, see HullOptions.select and .search).
 
   Returns:
     (margin, inside): margin = min over candidate facets of the origin's distance to them (negative when the origin is
@@ -572,7 +614,7 @@ def _facet_candidates(points: jax.Array, valid: jax.Array, scale: jax.Array,
                       matmul: bool) -> tuple[jax.Array, jax.Array]:
   """Per point triple t with unit normal u_t: (min(h(u_t), h(-u_t)), or +inf if degenerate; h(u_t) <= h(-u_t)).
 
-  ``matmul`` selects how the triples are formed (see _TRIPLE_SELECT). All T triples at once (the "all" search).
+  ``matmul`` selects how the triples are formed (see HullOptions.select). All T triples at once (the "all" search).
   """
   num = points.shape[0]
   pt = points.T  # (3, N)
@@ -655,7 +697,7 @@ def _search_chunked(points: jax.Array, valid: jax.Array, scale: jax.Array, matmu
   Equal to ``t = argmin(cand); (cand[t], t, use_hi[t])`` (NaN first, ties to the first triple; t = 0 if every triple
   is degenerate), but a lax.scan whose carry is two scalars, the best value and the key 2 t + use_hi of its triple:
   each step forms its block of triples, computes their candidates completely, finds the block's first minimum
-  (``two_pass`` picks how, see _SEARCH_REDUCE) and folds it in with a strict comparison, so earlier blocks win ties.
+  (``two_pass`` picks how, see HullOptions.reduce) and folds it in with a strict comparison, so earlier blocks win ties.
   """
   num = points.shape[0]
   dtype = points.dtype
@@ -897,9 +939,9 @@ def _torque_points(edges: jax.Array, positions: jax.Array, center: jax.Array) ->
 # --------------------------------------------------------------------------------------------------------------
 # Shared preprocessing of one grasp.
 #
-# Each public function is a thin wrapper over a jitted implementation: an eager call then compiles once per input
-# shape instead of dispatching a few hundred small operations, and inside a caller's jit the inner jit is inlined.
-# The wrappers resolve the static choices (num_edges, how triples are formed) so that they are part of the compile key.
+# Each public metric is jitted itself, its static choices (num_edges, options) static arguments: an eager call then
+# compiles once per input shape and choice instead of dispatching a few hundred small operations, and inside a
+# caller's jit it is inlined. The helpers below carry no jit of their own.
 
 
 @dataclasses.dataclass(frozen=True)
@@ -982,7 +1024,9 @@ def _epsilons(prep: _Prepared, mu: jax.Array, num_edges: int, *, force: bool, to
   return out_f[0], out_t[0], out_f[1], out_t[1], enough
 
 
-def epsilon_f(normals: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0, num_edges: int = 4) -> jax.Array:
+@functools.partial(jax.jit, static_argnames=("num_edges", "options"))
+def epsilon_f(normals: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0, num_edges: int = 4,
+              options: HullOptions | None = None) -> jax.Array:
   """Force epsilon of Mirtich and Canny (paper eq. 1).
 
   eps_f = min_{f in boundary(W_f)} |f|,  W_f = ConvexHull(U_i {f_i1, ..., f_im}),
@@ -1002,6 +1046,7 @@ def epsilon_f(normals: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0, num_e
     mask: (n,) bool, which slots hold a contact.
     mu: friction coefficient (cone half-angle atan(mu)).
     num_edges: m, edges per friction cone (static).
+    options: how the hull is searched (static, :class:`HullOptions`); None for the defaults.
 
   Returns:
     () float, >= 0, dimensionless (edges are unit vectors).
@@ -1014,17 +1059,14 @@ def epsilon_f(normals: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0, num_e
     0.5
   """
   _check_num_edges(num_edges)
-  return _epsilon_f(normals, mask, mu, num_edges, _hull_search())
-
-
-@functools.partial(jax.jit, static_argnums=(3, 4))
-def _epsilon_f(normals, mask, mu, num_edges, search):
+  search = _hull_search(options)
   prep = _prepare(normals, mask, extra=(mu,))
   return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=True, torque=False, search=search)[0]
 
 
+@functools.partial(jax.jit, static_argnames=("num_edges", "options"))
 def epsilon_tau(positions: ArrayLike, normals: ArrayLike, mask: ArrayLike, center: ArrayLike, *,
-                mu: ArrayLike = 1.0, num_edges: int = 4) -> jax.Array:
+                mu: ArrayLike = 1.0, num_edges: int = 4, options: HullOptions | None = None) -> jax.Array:
   """Torque epsilon of Mirtich and Canny (paper eq. 2).
 
   eps_tau = min_{tau in boundary(W_tau)} |tau|,  W_tau = ConvexHull(U_ij {(p_i - c) x f_ij}),
@@ -1039,6 +1081,7 @@ def epsilon_tau(positions: ArrayLike, normals: ArrayLike, mask: ArrayLike, cente
     center: (3,) reference point of the torques (object centre of mass), m.
     mu: friction coefficient.
     num_edges: m, edges per friction cone (static).
+    options: how the hull is searched (static, :class:`HullOptions`); None for the defaults.
 
   Returns:
     () float, >= 0, in m (torque per unit edge force).
@@ -1053,11 +1096,7 @@ def epsilon_tau(positions: ArrayLike, normals: ArrayLike, mask: ArrayLike, cente
     True
   """
   _check_num_edges(num_edges)
-  return _epsilon_tau(positions, normals, mask, center, mu, num_edges, _hull_search())
-
-
-@functools.partial(jax.jit, static_argnums=(5, 6))
-def _epsilon_tau(positions, normals, mask, center, mu, num_edges, search):
+  search = _hull_search(options)
   prep = _prepare(normals, mask, positions=positions, center=center, extra=(mu,))
   return _epsilons(prep, _mu(mu, prep.dtype), num_edges, force=False, torque=True, search=search)[1]
 
@@ -1073,6 +1112,7 @@ def _skew(r: jax.Array) -> jax.Array:
   return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2)
 
 
+@jax.jit
 def grasp_matrix(positions: ArrayLike, normals: ArrayLike, center: ArrayLike, *,
                  mask: ArrayLike | None = None) -> jax.Array:
   """Hard-finger grasp matrix of Prattichizzo and Trinkle.
@@ -1101,15 +1141,9 @@ def grasp_matrix(positions: ArrayLike, normals: ArrayLike, center: ArrayLike, *,
   normals = jnp.asarray(normals)
   if mask is None:
     mask = jnp.ones(normals.shape[:1], bool)
-  return _grasp_matrix(positions, normals, center, mask)
-
-
-@jax.jit
-def _grasp_matrix(positions, normals, center, mask):
-  normals = jnp.asarray(normals)
   prep = _prepare(normals, mask, positions=positions, center=center)
   keep = prep.active & _rows_finite(jnp.asarray(positions).astype(prep.dtype))
-  frames = _contact_frames(normals.astype(prep.dtype))
+  frames = _frames(normals.astype(prep.dtype))
   r = prep.positions - prep.center[None, :]
   # HIGHEST everywhere a matmul touches metric data: on GPUs the default may round float32 operands to TF32.
   blocks = jnp.concatenate([frames, jnp.matmul(_skew(r), frames, precision=_HIGHEST)], axis=1)  # (n, 6, 3)
@@ -1131,6 +1165,7 @@ def _delta(unit: jax.Array, forces: jax.Array, active: jax.Array, mu: jax.Array)
   return scale * jnp.where(pos, num / jnp.where(pos, den, 1), 0)
 
 
+@jax.jit
 def delta_cur(normals: ArrayLike, forces: ArrayLike, mask: ArrayLike, *, mu: ArrayLike = 1.0) -> jax.Array:
   """Slip margin of the current contact forces (paper eq. 3, original ``getSlipMargin``).
 
@@ -1157,11 +1192,6 @@ def delta_cur(normals: ArrayLike, forces: ArrayLike, mask: ArrayLike, *, mu: Arr
     >>> round(float(delta_cur(n, f, jnp.array([True, True]))), 4)
     1.0
   """
-  return _delta_cur(normals, forces, mask, mu)
-
-
-@jax.jit
-def _delta_cur(normals, forces, mask, mu):
   prep = _prepare(normals, mask, forces=forces, extra=(mu,))
   d = _delta(prep.unit_normals, prep.forces, prep.active, _mu(mu, prep.dtype))
   return jnp.where(prep.finite, d, 0)
@@ -1235,8 +1265,9 @@ def _as_task_wrenches(task_wrenches: ArrayLike, dtype: Any) -> jax.Array:
   return w
 
 
+@functools.partial(jax.jit, static_argnames="options")
 def delta_task(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, mask: ArrayLike, center: ArrayLike,
-               task_wrenches: ArrayLike, *, mu: ArrayLike = 1.0) -> jax.Array:
+               task_wrenches: ArrayLike, *, mu: ArrayLike = 1.0, options: HullOptions | None = None) -> jax.Array:
   """Slip margin after the contacts take up the task wrenches (paper eq. 4).
 
   f_add = G^+ w,  f_task,i = f_cur,i + f_add,i,  delta_task = min_{w in T} delta(f_task),
@@ -1254,6 +1285,8 @@ def delta_task(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, mask
     task_wrenches: (k, 6) or (6,) wrenches (force N, torque N m about ``center``) the contacts must apply to the
       object, e.g. ``gravity_wrench(mass)``.
     mu: friction coefficient.
+    options: static :class:`HullOptions`; only its ``pinv`` (the pseudoinverse method) applies here. None for the
+      defaults.
 
   Returns:
     () float, N.
@@ -1267,11 +1300,7 @@ def delta_task(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, mask
     >>> round(float(d), 3)  # each contact takes half the 1.962 N weight
     4.019
   """
-  return _delta_task_jit(positions, normals, forces, mask, center, task_wrenches, mu, _pinv_method())
-
-
-@functools.partial(jax.jit, static_argnums=7)
-def _delta_task_jit(positions, normals, forces, mask, center, task_wrenches, mu, pinv):
+  pinv = resolve_options(options).pinv
   prep = _prepare(normals, mask, positions=positions, forces=forces, center=center,
                   extra=(mu, task_wrenches))
   mu = _mu(mu, prep.dtype)
@@ -1306,8 +1335,10 @@ def gravity_wrench(mass: ArrayLike, g: ArrayLike = STANDARD_GRAVITY) -> jax.Arra
   return jnp.stack([z, z, fz, z, z, z], axis=-1)[..., None, :]
 
 
+@functools.partial(jax.jit, static_argnames=("num_edges", "options"))
 def grasp_quality(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, mask: ArrayLike, center: ArrayLike,
-                  task_wrenches: ArrayLike, *, mu: ArrayLike = 1.0, num_edges: int = 4) -> GraspQuality:
+                  task_wrenches: ArrayLike, *, mu: ArrayLike = 1.0, num_edges: int = 4,
+                  options: HullOptions | None = None) -> GraspQuality:
   """All metrics of one grasp, sharing the preprocessing and cone edges.
 
   Args:
@@ -1319,6 +1350,8 @@ def grasp_quality(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, m
     task_wrenches: (k, 6) or (6,) task wrenches for delta_task.
     mu: friction coefficient (cones of the epsilons and margins of the deltas).
     num_edges: edges per friction cone (static).
+    options: how the hulls are searched and the pseudoinverse computed (static, :class:`HullOptions`); None for the
+      defaults.
 
   Returns:
     :class:`GraspQuality` of scalars; equal to calling each metric on its own.
@@ -1332,12 +1365,7 @@ def grasp_quality(positions: ArrayLike, normals: ArrayLike, forces: ArrayLike, m
     (3, True, True)
   """
   _check_num_edges(num_edges)
-  return _grasp_quality(positions, normals, forces, mask, center, task_wrenches, mu, num_edges,
-                        _hull_search())
-
-
-@functools.partial(jax.jit, static_argnums=(7, 8))
-def _grasp_quality(positions, normals, forces, mask, center, task_wrenches, mu, num_edges, search):
+  search = _hull_search(options)
   prep = _prepare(normals, mask, positions=positions, forces=forces, center=center,
                   extra=(mu, task_wrenches))
   mu = _mu(mu, prep.dtype)

@@ -6,7 +6,7 @@ it found it, so other test modules keep JAX's float32 default.
 
 from __future__ import annotations
 
-import contextlib
+import dataclasses
 import doctest
 import functools
 import itertools
@@ -193,57 +193,48 @@ def _standardize(g: dict) -> tuple[dict, int]:
   return g, batch
 
 
-# The hull search formulations the qhull checks run with (mjx_grasp.metrics._TRIPLE_SEARCH); the helpers below take
-# search=None for the module's default ("auto").
+# The hull search formulations the qhull checks run with (HullOptions.search); the helpers below take a search name,
+# a whole M.HullOptions, or None for the defaults (every field "auto").
 SEARCHES = ("chunked", "wrap")
 
 
-@contextlib.contextmanager
-def hull_search(search: str | None):
-  """Sets mjx_grasp.metrics._TRIPLE_SEARCH for the calls (and so the traces) inside, then restores it."""
-  saved = M._TRIPLE_SEARCH
-  if search is not None:
-    M._TRIPLE_SEARCH = search
-  try:
-    yield
-  finally:
-    M._TRIPLE_SEARCH = saved
+def hull_options(search: str | M.HullOptions | None) -> M.HullOptions | None:
+  return M.HullOptions(search=search) if isinstance(search, str) else search
 
 
-# The option is read when a function is traced, so each search has its own jitted functions.
+# Each distinct options value is a static argument, so it has its own compiled functions.
 @functools.cache
-def _quality_fn(search: str | None = None):
-  f = lambda p, n, fr, m, c, w, mu: M.grasp_quality(p, n, fr, m, c, w, mu=mu)
+def _quality_fn(options: M.HullOptions | None = None):
+  f = lambda p, n, fr, m, c, w, mu: M.grasp_quality(p, n, fr, m, c, w, mu=mu, options=options)
   return jax.jit(jax.vmap(f, in_axes=(0, 0, 0, 0, 0, 0, None)))
 
 
-def _objective(pos, nrm, frc, center, wrenches, mu, mask, weights):
-  q = M.grasp_quality(pos, nrm, frc, mask, center, wrenches, mu=mu)
+def _objective(pos, nrm, frc, center, wrenches, mu, mask, weights, options=None):
+  q = M.grasp_quality(pos, nrm, frc, mask, center, wrenches, mu=mu, options=options)
   return weights @ jnp.stack([getattr(q, name) for name in METRICS])
 
 
 @functools.cache
-def _grad_fn(search: str | None = None):
-  vg = jax.value_and_grad(_objective, argnums=(0, 1, 2, 3, 4, 5))
+def _grad_fn(options: M.HullOptions | None = None):
+  vg = jax.value_and_grad(functools.partial(_objective, options=options), argnums=(0, 1, 2, 3, 4, 5))
   return jax.jit(jax.vmap(vg, in_axes=(0, 0, 0, 0, 0, None, 0, None)))
 
 
-def quality(g: dict, dtype=np.float32, mu: float = 1.0, search: str | None = None) -> M.GraspQuality:
+def quality(g: dict, dtype=np.float32, mu: float = 1.0, search: str | M.HullOptions | None = None) -> M.GraspQuality:
   """grasp_quality of a batch of grasps (dict of numpy arrays with a leading batch axis), with the hull search
-  ``search`` (see SEARCHES)."""
+  ``search`` (a name of SEARCHES, or HullOptions)."""
   gs, batch = _standardize(g)
   p, n, f, m, c, w = as_jax(gs, dtype)
-  with hull_search(search):
-    q = _quality_fn(search)(p, n, f, m, c, w, jnp.asarray(mu, dtype))
+  q = _quality_fn(hull_options(search))(p, n, f, m, c, w, jnp.asarray(mu, dtype))
   return jax.tree_util.tree_map(lambda x: np.asarray(x)[:batch], q)
 
 
-def gradients(g: dict, dtype=np.float32, mu: float = 1.0, weights=(1.0, 10.0, 0.1, 0.1), search: str | None = None):
+def gradients(g: dict, dtype=np.float32, mu: float = 1.0, weights=(1.0, 10.0, 0.1, 0.1),
+              search: str | M.HullOptions | None = None):
   """(value, (d/dpositions, d/dnormals, d/dforces, d/dcenter, d/dwrenches, d/dmu)) of sum_k weights_k metric_k."""
   gs, batch = _standardize(g)
   p, n, f, m, c, w = as_jax(gs, dtype)
-  with hull_search(search):
-    val, grads = _grad_fn(search)(p, n, f, c, w, jnp.asarray(mu, dtype), m, jnp.asarray(weights, dtype))
+  val, grads = _grad_fn(hull_options(search))(p, n, f, c, w, jnp.asarray(mu, dtype), m, jnp.asarray(weights, dtype))
   grads = [np.asarray(x)[:batch] for x in grads]
   slots = g["mask"].shape[1]
   grads[:3] = [x[:, :slots] for x in grads[:3]]
@@ -668,7 +659,7 @@ def test_delta_task_pinch_example_and_force_balance():
 
 
 @pytest.mark.parametrize("method", [m for m in M.PINV_METHODS if m != "svd"])
-def test_pinv_methods_match_numpy_and_svd_values_and_gradients(monkeypatch, method):
+def test_pinv_methods_match_numpy_and_svd_values_and_gradients(method):
   """Every pseudoinverse method gives numpy's pinv (rank 0, 3, 5 and 6 grasp matrices), delta_task's values and its
   gradients as the SVD does, finite on rank-deficient G."""
   from benchmarks.pinv import grasp_batch
@@ -685,13 +676,13 @@ def test_pinv_methods_match_numpy_and_svd_values_and_gradients(monkeypatch, meth
     assert np.all(np.abs(got - ref) <= tol * scale), (dtype, np.max(np.abs(got - ref) / scale))
   with pytest.raises(ValueError, match="method must be one of"):
     M.grasp_pinv(jnp.zeros((6, 9)), rtol=1e-6, method="lu")
-  # delta_task through the module option: the same values and gradients as the SVD, finite everywhere.
+  # delta_task through HullOptions.pinv: the same values and gradients as the SVD, finite everywhere.
   grasps = random_grasps(62, 40, kmin=1, garbage=False)
   out = {}
   for m in ("svd", method):
-    monkeypatch.setattr(M, "_PINV_METHOD", m)
+    options = M.HullOptions(pinv=m)
     f = jax.jit(jax.vmap(jax.value_and_grad(
-        lambda p, nn, fr, msk, c, w: M.delta_task(p, nn, fr, msk, c, w), argnums=(0, 1, 2, 4, 5)),
+        lambda p, nn, fr, msk, c, w: M.delta_task(p, nn, fr, msk, c, w, options=options), argnums=(0, 1, 2, 4, 5)),
         in_axes=(0, 0, 0, 0, 0, 0)))
     gs, b = _standardize(grasps)
     with jax.enable_x64(True):
@@ -783,12 +774,14 @@ def test_scalar_vmap_and_jit_agree(search):
   g = random_grasps(41, 1, kmin=3)
   vm = quality(g, search=search)
   one = [a[0] for a in as_jax(g, np.float32)]
-  with hull_search(search):
-    eager = M.grasp_quality(*one)
-    jitted = jax.jit(lambda *a: M.grasp_quality(*a))(*one)  # a new function: traced with this search
-    pos, nrm, frc, mask, c, w = one
-    standalone = dict(epsilon_f=M.epsilon_f(nrm, mask), epsilon_tau=M.epsilon_tau(pos, nrm, mask, c),
-                      delta_cur=M.delta_cur(nrm, frc, mask), delta_task=M.delta_task(pos, nrm, frc, mask, c, w))
+  opts = hull_options(search)
+  eager = M.grasp_quality(*one, options=opts)
+  jitted = jax.jit(lambda *a: M.grasp_quality(*a, options=opts))(*one)
+  pos, nrm, frc, mask, c, w = one
+  standalone = dict(epsilon_f=M.epsilon_f(nrm, mask, options=opts),
+                    epsilon_tau=M.epsilon_tau(pos, nrm, mask, c, options=opts),
+                    delta_cur=M.delta_cur(nrm, frc, mask),
+                    delta_task=M.delta_task(pos, nrm, frc, mask, c, w, options=opts))
   assert vm.epsilon_f[0] > 0 and vm.epsilon_tau[0] > 0
   for name in METRICS + ("num_contacts", "force_origin_inside", "torque_origin_inside"):
     ref = getattr(vm, name)[0]
@@ -798,17 +791,17 @@ def test_scalar_vmap_and_jit_agree(search):
       assert np.allclose(float(standalone[name]), ref, rtol=1e-6, atol=1e-7), name
 
 
-def test_gather_and_matmul_triple_selection_agree(monkeypatch):
+def test_gather_and_matmul_triple_selection_agree():
+  # The selection applies to the triple searches (the wrap search forms no triples).
   g = random_grasps(42, 50)
   args = as_jax(g, np.float32)
   out = {}
   for mode in ("gather", "matmul"):
-    monkeypatch.setattr(M, "_TRIPLE_SELECT", mode)
-    out[mode] = np.asarray(jax.jit(jax.vmap(M.epsilon_tau))(args[0], args[1], args[3], args[4]))
+    options = M.HullOptions(search="chunked", select=mode)
+    eps_tau = lambda p, n, m, c: M.epsilon_tau(p, n, m, c, options=options)
+    out[mode] = np.asarray(jax.jit(jax.vmap(eps_tau))(args[0], args[1], args[3], args[4]))
+  assert np.mean(out["matmul"] > 0) > 0.2
   np.testing.assert_allclose(out["gather"], out["matmul"], rtol=1e-6, atol=1e-9)
-  monkeypatch.setattr(M, "_TRIPLE_SELECT", "bogus")
-  with pytest.raises(ValueError, match="_TRIPLE_SELECT"):
-    M.epsilon_f(args[1][0], args[3][0])
 
 
 def _padded(g: dict) -> dict:
@@ -885,18 +878,20 @@ def test_first_min_reductions_follow_argmin():
     np.testing.assert_array_equal(k, np.take_along_axis(keys, t[:, None], 1)[:, 0])
 
 
-def _epsilon_value_and_grad():
+def _epsilon_value_and_grad(options: M.HullOptions | None):
   def f(pos, nrm, mask, center, mu):
-    return M.epsilon_f(nrm, mask, mu=mu) + 10 * M.epsilon_tau(pos, nrm, mask, center, mu=mu)
+    return (M.epsilon_f(nrm, mask, mu=mu, options=options)
+            + 10 * M.epsilon_tau(pos, nrm, mask, center, mu=mu, options=options))
 
   def both(pos, nrm, mask, center, mu):
-    vals = (M.epsilon_f(nrm, mask, mu=mu), M.epsilon_tau(pos, nrm, mask, center, mu=mu))
+    vals = (M.epsilon_f(nrm, mask, mu=mu, options=options),
+            M.epsilon_tau(pos, nrm, mask, center, mu=mu, options=options))
     return vals, jax.grad(f, argnums=(0, 1, 3, 4))(pos, nrm, mask, center, mu)
 
   return jax.jit(jax.vmap(both, in_axes=(0, 0, 0, 0, None)))
 
 
-def test_search_layouts_and_formulations_agree(monkeypatch):
+def test_search_layouts_and_formulations_agree():
   # Every triple layout picks the same triple as "all" (first minimum of the same values), so values and gradients
   # agree to rounding everywhere. The wrap search reaches the same nearest facet through another triple of its
   # points: the same values, and the same gradients where that facet and its points are unique. Not so for the
@@ -906,26 +901,24 @@ def test_search_layouts_and_formulations_agree(monkeypatch):
   random_rows = slice(0, 40)
   args = [jnp.asarray(np.asarray(g[k], np.float32)) if k != "mask" else jnp.asarray(g[k])
           for k in ("positions", "normals", "mask", "center")]
-  configs = {  # (_TRIPLE_SELECT, _TRIPLE_SEARCH, _SEARCH_CHUNK, _SEARCH_REDUCE, _WRAP_CHUNK)
-      "all": ("matmul", "all", None, "auto", None),
-      "all-gather": ("gather", "all", None, "auto", None),
-      "chunked-default": ("auto", "chunked", None, "auto", None),
-      "matmul-100-two": ("matmul", "chunked", 100, "two_pass", None),  # 100 does not divide T = 3276
-      "gather-100-one": ("gather", "chunked", 100, "one_pass", None),
-      "gather-5000-two": ("gather", "chunked", 5000, "two_pass", None),  # more than T: one block
-      "default": ("auto", "auto", None, "auto", None),
-      "wrap": ("auto", "wrap", None, "auto", None),
-      "wrap-100-one": ("auto", "wrap", None, "one_pass", 100),  # 100 does not divide C(28, 2) = 378
-      "wrap-100-two": ("auto", "wrap", None, "two_pass", 100),
+  H = M.HullOptions
+  configs = {
+      "all": H(select="matmul", search="all"),
+      "all-gather": H(select="gather", search="all"),
+      "chunked-default": H(search="chunked"),
+      "matmul-100-two": H(select="matmul", search="chunked", chunk=100, reduce="two_pass"),  # 100 does not divide 3276
+      "gather-100-one": H(select="gather", search="chunked", chunk=100, reduce="one_pass"),
+      "gather-5000-two": H(select="gather", search="chunked", chunk=5000, reduce="two_pass"),  # more than T: one block
+      "default": None,
+      "wrap": H(search="wrap"),
+      "wrap-100-one": H(search="wrap", reduce="one_pass", wrap_chunk=100),  # 100 does not divide C(28, 2) = 378
+      "wrap-100-two": H(search="wrap", reduce="two_pass", wrap_chunk=100),
   }
-  names = ("_TRIPLE_SELECT", "_TRIPLE_SEARCH", "_SEARCH_CHUNK", "_SEARCH_REDUCE", "_WRAP_CHUNK")
   out, wrap = {}, {}
   for mu in (1.0, 0.0):  # mu = 0: the force primitives are the normals, flat and degenerate hulls
-    for label, values in configs.items():
-      for name, value in zip(names, values):
-        monkeypatch.setattr(M, name, value)
-      wrap[label] = M._hull_search().wrap
-      (ef, et), grads = _epsilon_value_and_grad()(*args, jnp.float32(mu))
+    for label, options in configs.items():
+      wrap[label] = M.resolve_options(options).search == "wrap"
+      (ef, et), grads = _epsilon_value_and_grad(options)(*args, jnp.float32(mu))
       out[label, mu] = [np.asarray(x) for x in (ef, et, *grads)]
     ref = out["all", mu]
     assert np.mean(ref[0] > 0) > 0.3 and np.mean(ref[1] > 0) > 0.3 if mu else np.any(ref[0] == 0)
@@ -1042,24 +1035,104 @@ def test_pairs_cover_every_pair_once():
     assert np.all(pa[:, len(i):] == x[:, :1]) and np.all(pb[:, len(i):] == x[:, :1])
 
 
-def test_search_options_are_checked(monkeypatch):
+@pytest.mark.parametrize("field,value,allowed", [
+    ("search", "bogus", "('auto', 'all', 'chunked', 'wrap')"),
+    ("search", None, "('auto', 'all', 'chunked', 'wrap')"),
+    ("select", "bogus", "('auto', 'gather', 'matmul')"),
+    ("reduce", "bogus", "('auto', 'one_pass', 'two_pass')"),
+    ("pinv", "lu", "('auto', 'svd', 'qr')"),
+    ("chunk", 0, "a positive int or None"),
+    ("chunk", 2.5, "a positive int or None"),
+    ("chunk", True, "a positive int or None"),
+    ("wrap_chunk", -3, "a positive int or None"),
+    ("wrap_chunk", "all", "a positive int or None"),
+])
+def test_hull_options_reject_bad_values(field, value, allowed):
+  with pytest.raises(ValueError, match=re.escape(f"HullOptions.{field} must be ") + ".*" + re.escape(allowed)):
+    M.HullOptions(**{field: value})
+  # The error comes before any tracing, whichever function the options were meant for.
+  with pytest.raises(ValueError, match=f"HullOptions.{field}"):
+    M.HullOptions(search="chunked").replace(**{field: value})
+
+
+def test_hull_options_are_keyword_only_frozen_and_checked_as_arguments():
+  with pytest.raises(TypeError):
+    M.HullOptions("wrap")  # the fields are keyword-only
+  o = M.HullOptions(search="chunked", chunk=np.int64(128))
+  assert o.chunk == 128 and type(o.chunk) is int
+  with pytest.raises(dataclasses.FrozenInstanceError):
+    o.chunk = 64
+  assert M.HullOptions() == M.HullOptions(search="auto", select="auto", chunk=None, wrap_chunk=None, reduce="auto",
+                                          pinv="auto")
   n, m = jnp.ones((3, 3)), jnp.ones(3, bool)
-  for search, name, value in (("auto", "_TRIPLE_SEARCH", "bogus"), ("chunked", "_SEARCH_REDUCE", "bogus"),
-                              ("wrap", "_SEARCH_REDUCE", "bogus"), ("chunked", "_SEARCH_CHUNK", 0),
-                              ("chunked", "_SEARCH_CHUNK", 2.5), ("wrap", "_WRAP_CHUNK", 0),
-                              ("wrap", "_WRAP_CHUNK", True)):
-    with monkeypatch.context() as mp:
-      mp.setattr(M, "_TRIPLE_SEARCH", search)
-      mp.setattr(M, name, value)
-      with pytest.raises(ValueError, match=name):
-        M.epsilon_f(n, m)
-  monkeypatch.setattr(M, "_TRIPLE_SEARCH", "all")
-  monkeypatch.setattr(M, "_SEARCH_CHUNK", 0)  # only the chunked search reads it
-  monkeypatch.setattr(M, "_WRAP_CHUNK", 0)  # only the wrap search reads it
-  assert M._hull_search().chunk == 0
-  monkeypatch.setattr(M, "_TRIPLE_SEARCH", "wrap")
-  monkeypatch.setattr(M, "_WRAP_CHUNK", None)
-  assert M._hull_search().wrap and M._hull_search().chunk == 0  # all pairs in one block
+  with pytest.raises(TypeError, match="options must be a HullOptions or None"):
+    M.epsilon_f(n, m, options="wrap")
+  with pytest.raises(TypeError, match="options must be a HullOptions or None"):
+    M.resolve_options({"search": "wrap"})
+
+
+def test_resolve_options_tables():
+  cpu = M.HullOptions(search="wrap", select="matmul", chunk=64, wrap_chunk=None, reduce="two_pass", pinv="svd")
+  other = M.HullOptions(search="wrap", select="gather", chunk=256, wrap_chunk=None, reduce="one_pass", pinv="qr")
+  assert M.resolve_options(None, "cpu") == M.resolve_options(M.HullOptions(), backend="cpu") == cpu
+  for backend in ("gpu", "tpu"):
+    assert M.resolve_options(None, backend) == other
+  assert M.resolve_options() == M.resolve_options(None, jax.default_backend())
+  # Explicit values stay; resolving is idempotent on every backend.
+  explicit = M.HullOptions(search="chunked", select="gather", chunk=100, wrap_chunk=7, reduce="one_pass", pinv="qr")
+  for backend in ("cpu", "gpu"):
+    assert M.resolve_options(explicit, backend) == explicit
+    for o in (cpu, other, M.resolve_options(M.HullOptions(search="all"), backend)):
+      assert M.resolve_options(o, "cpu") == M.resolve_options(o, "gpu") == o
+  assert M.resolve_options(M.HullOptions(pinv="qr"), "cpu") == cpu.replace(pinv="qr")
+  # The internal search of the resolved options: chunk 0 for the all-at-once search and for the wrap search's one
+  # block of all pairs.
+  assert M._hull_search(M.HullOptions(search="all", chunk=5)).chunk == 0
+  s = M._hull_search(M.HullOptions(search="wrap"))
+  assert s.wrap and s.chunk == 0
+  assert M._hull_search(M.HullOptions(search="wrap", wrap_chunk=126)).chunk == 126
+  assert M._hull_search(M.HullOptions(search="chunked", chunk=32)) == M._HullSearch(
+      M.resolve_options().select == "matmul", 32, M.resolve_options().reduce == "two_pass", False,
+      M.resolve_options().pinv)
+
+
+def test_default_options_equal_what_auto_resolves_to_here():
+  # None, HullOptions() and the explicit options that "auto" resolves to on this backend compile the same program:
+  # the same numbers, bit for bit.
+  g = random_grasps(50, 16)
+  explicit = M.resolve_options()
+  assert "auto" not in dataclasses.astuple(explicit)
+  q_none, q_explicit = quality(g, search=None), quality(g, search=explicit)
+  for name in METRICS + ("force_origin_inside", "torque_origin_inside"):
+    np.testing.assert_array_equal(getattr(q_explicit, name), getattr(q_none, name), err_msg=name)
+  assert np.mean(q_none.epsilon_f > 0) > 0.2 and np.mean(q_none.epsilon_tau > 0) > 0.2
+  # Eager calls of one grasp, with None, HullOptions() and the resolved options.
+  _, nrm, _, mask, _, _ = as_jax(_standardize(g)[0], np.float32)
+  b = int(np.argmax(q_none.epsilon_f > 0))
+  values = [M.epsilon_f(nrm[b], mask[b], options=o) for o in (None, M.HullOptions(), explicit)]
+  assert values[0] > 0 and values[0] == values[1] == values[2]
+
+
+def test_options_are_hashable_static_jit_arguments():
+  a = M.HullOptions(search="chunked", chunk=128)
+  assert hash(a) == hash(M.HullOptions(search="chunked", chunk=128)) and a == M.HullOptions(search="chunked", chunk=128)
+  assert len({a, M.HullOptions(search="chunked", chunk=128), M.HullOptions(search="wrap"), M.HullOptions()}) == 3
+  traces = []
+
+  def eps(n, m, options):
+    traces.append(options)
+    return M.epsilon_f(n, m, options=options)
+
+  fn = jax.jit(jax.vmap(eps, in_axes=(0, 0, None)), static_argnums=2)
+  g = random_grasps(51, 16)
+  n, m = jnp.asarray(g["normals"], jnp.float32), jnp.asarray(g["mask"])
+  x = np.asarray(fn(n, m, a))
+  y = np.asarray(fn(n, m, M.HullOptions(search="chunked", chunk=128)))  # an equal value: no new trace
+  z = np.asarray(fn(n, m, M.HullOptions(search="wrap")))
+  assert traces == [a, M.HullOptions(search="wrap")]
+  np.testing.assert_array_equal(x, y)
+  assert np.mean(x > 0) > 0.2
+  np.testing.assert_allclose(z, x, rtol=1e-6, atol=1e-7)  # the two searches agree to rounding
 
 
 def test_grasp_quality_is_a_typed_pytree():
