@@ -455,14 +455,14 @@ def apply_case(scene: Scene, case: GraspCase) -> mjx.Model:
   # (MuJoCo's body_invweight0; dof_invweight0 per dof), which MuJoCo computes when it compiles a model. The object is
   # a free body with its centre of mass at its origin and principal axes along its frame, so its weights are 1 / mass
   # (translation) and the mean of 1 / inertia (rotation), as MuJoCo C computes them for the case's own model.
-  tran, rot = 1.0 / case.mass, jnp.mean(1.0 / inertia)
+  weights = jnp.stack([1.0 / case.mass, jnp.mean(1.0 / inertia)])
   dof = idx.object_dof
   mx = mx.replace(
       geom_size=geom_size, geom_rbound=rbound, geom_pos=geom_pos, geom_aabb=aabb,
       body_mass=mx.body_mass.at[idx.object_body].set(case.mass),
       body_inertia=mx.body_inertia.at[idx.object_body].set(inertia),
-      body_invweight0=mx.body_invweight0.at[idx.object_body].set(jnp.stack([tran, rot])),
-      dof_invweight0=mx.dof_invweight0.at[dof:dof + 6].set(jnp.concatenate([jnp.full(3, tran), jnp.full(3, rot)])),
+      body_invweight0=mx.body_invweight0.at[idx.object_body].set(weights),
+      dof_invweight0=mx.dof_invweight0.at[dof:dof + 6].set(jnp.repeat(weights, 3)),
   )
   if warp or scene.object_type not in (None, "cylinder"):
     return mx  # no cylinder mesh in a Warp scene; in a box or sphere scene it takes part in no collision

@@ -65,10 +65,9 @@ def test_warp_scene_cylinder_is_a_primitive_and_a_case_is_data():
 def _low_palm_qpos(scene, qpos: np.ndarray) -> np.ndarray:
   """``qpos`` with the hand in the grasp orientation beside the object (world x 0.13 m, clear of it) and its palm's
   lower edge 26 mm above the ground, i.e. inside the sphere mount's boards where they stand."""
-  idx = scene.index
-  pose = np.asarray(env_lib.euler_sxyz(jnp.asarray(hand_lib.GRASP_RPY)))
   q = np.array(qpos, np.float64)
-  q[idx.wrist_qpos] = np.concatenate([[0.13, 0.2, 0.068], np.asarray(env_lib.matrix_rpy(jnp.asarray(pose)))[::-1]])
+  # Wrist joints: x, y, z, then yaw, pitch, roll.
+  q[scene.index.wrist_qpos] = np.concatenate([[0.13, 0.2, 0.068], np.asarray(hand_lib.GRASP_RPY)[::-1]])
   return q
 
 
