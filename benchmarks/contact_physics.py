@@ -66,8 +66,10 @@ def _rpy(r: np.ndarray) -> np.ndarray:
   return np.array([roll, pitch, yaw])
 
 
-def c_episode(object_type: int, size, mass: float, wrist_error, overrides: list[str], tighten: float) -> dict:
-  """One scripted episode in MuJoCo C; returns its outcome (held, lifted, knocked, end_reason, hold_slip_mm)."""
+def c_episode(object_type: int, size, mass: float, wrist_error, overrides: list[str], tighten: float,
+              on_tick=None) -> dict:
+  """One scripted episode in MuJoCo C; returns its outcome (held, lifted, knocked, end_reason, hold_slip_mm).
+  ``on_tick(m, d)``, when given, is called after every 1/60 s tick (for tracing contacts)."""
   import jax
   import mujoco
 
@@ -104,6 +106,8 @@ def c_episode(object_type: int, size, mass: float, wrist_error, overrides: list[
     d.ctrl[finger_act.reshape(-1)] = (motor[:, None] * per_motor[None, :]).reshape(-1)
     for _ in range(sub):
       mujoco.mj_step(m, d)
+    if on_tick is not None:
+      on_tick(m, d)
 
   def pad_active():
     return np.any(d.sensordata[np.asarray(idx.pad_sensor_adr)] > 0, axis=1)

@@ -70,6 +70,12 @@ class SimConfig:
   cone: str = "elliptic"
   impratio: float = 10.0
   noslip_iterations: int = 0
+  # MuJoCo's multiple-contact CCD (``<flag multiccd>``, on by default in MuJoCo 3.17): extra contact points for the
+  # convex pairs that no primitive collider handles, here cylinder-pad. Off: for a pad's edge on the cylinder's side
+  # it gives the pad face's normal instead of the cylinder's radial one (up to 60 degrees off), which squeezes the
+  # cylinder out of the hand (docs/fidelity.md row 28). MuJoCo C and MuJoCo Warp honour it; MJX-JAX collides no
+  # cylinder by CCD (its prism is a mesh with its own clipping collider) and is refused with True.
+  multiccd: bool = False
   # solref (timeconst, dampratio) and solimp (dmin, dmax, width, midpoint, power) of every contact pair (MuJoCo's
   # pair solref / solimp; these defaults are MuJoCo's own).
   solref: tuple[float, ...] = (0.02, 1.0)
@@ -227,7 +233,7 @@ def describe_physics(sim: SimConfig) -> str:
   return (f"dt {dt_text} s, {sim.integrator}, {sim.cone} cone, impratio {sim.impratio:g}, "
           f"noslip {sim.noslip_iterations} iterations, solver {sim.iterations} iterations / {sim.ls_iterations} "
           f"line search, solref {tuple(sim.solref)}, solimp {tuple(sim.solimp)}, friction hand-object "
-          f"{sim.friction_hand_object:g}")
+          f"{sim.friction_hand_object:g}, multiccd {'on' if sim.multiccd else 'off'}")
 
 
 def auto_physics_profile() -> str:
@@ -415,6 +421,8 @@ def validate(cfg: Config) -> Config:
 
 #: Implementations without MuJoCo's noslip solver (``sim.noslip_iterations`` must be 0 there).
 NO_NOSLIP_IMPLS = ("jax",)
+#: Implementations without MuJoCo's multiple-contact CCD (``sim.multiccd`` must be False there).
+NO_MULTICCD_IMPLS = ("jax",)
 
 
 def check_contact_physics(sim: SimConfig, impl: str | None = None) -> None:
@@ -434,6 +442,10 @@ def check_contact_physics(sim: SimConfig, impl: str | None = None) -> None:
     raise ValueError("sim.solimp must be 5 numbers (dmin, dmax, width, midpoint, power) with 0 < dmin <= dmax < 1, "
                      f"width > 0, 0 < midpoint < 1, power >= 1; got {imp!r}")
   impl = sim.impl if impl is None else impl
+  if impl in NO_MULTICCD_IMPLS and sim.multiccd:
+    raise ValueError(f"sim.multiccd=True cannot be honoured by sim.impl={impl!r}: MJX-JAX has no multiple-contact CCD "
+                     "(its cylinder is a mesh prism with its own collider); use sim.multiccd=False there, or "
+                     "sim.impl=warp")
   if impl in NO_NOSLIP_IMPLS and sim.noslip_iterations > 0:
     raise ValueError(f"sim.noslip_iterations={sim.noslip_iterations} cannot be honoured by sim.impl={impl!r}: MJX-JAX "
                      "has no noslip solver (it would silently ignore it); use sim.noslip_iterations=0 there "

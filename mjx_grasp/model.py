@@ -44,6 +44,7 @@ def _apply_sim_options(root: ET.Element, sim: SimConfig) -> None:
   opt.set("cone", sim.cone)
   opt.set("impratio", repr(float(sim.impratio)))
   opt.set("noslip_iterations", str(int(sim.noslip_iterations)))
+  opt.find("flag").set("multiccd", "enable" if sim.multiccd else "disable")
   for cls in root.iter("default"):
     if cls.get("class") in ("preshape", "finger_prox", "finger_flex"):
       cls.find("joint").set("armature", repr(float(sim.finger_armature)))

@@ -59,6 +59,8 @@ def test_overrides_parse_and_validate_contact_fields():
     (["sim.solimp=(0.9,0.95)"], "sim.solimp"),
     (["sim.solimp=(0.99,0.9,0.001,0.5,2)"], "sim.solimp"),
     (["sim.cone=round"], "sim.cone"),
+    (["sim.impl=jax", "sim.multiccd=true"], "sim.multiccd"),
+    (["sim.multiccd=maybe"], "sim.multiccd"),
 ])
 def test_bad_contact_settings_are_refused_naming_the_field(overrides, field):
   with pytest.raises(ValueError, match=field.replace(".", r"\.")):
@@ -70,6 +72,62 @@ def test_noslip_under_mjx_jax_is_refused_at_build_and_names_the_implementation()
   sim = SimConfig(impl="auto", noslip_iterations=5, cone="pyramidal")
   with pytest.raises(ValueError, match=r"sim\.noslip_iterations=5.*'jax'"):
     model_lib.build(sim)
+
+
+def test_multiccd_is_off_by_default_and_written_into_the_model():
+  off = model_lib.load_mj_model("cylinder", sim=SimConfig())
+  on = model_lib.load_mj_model("cylinder", sim=SimConfig(multiccd=True))
+  bit = int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
+  assert off.opt.disableflags & bit and not on.opt.disableflags & bit
+  assert "multiccd off" in config_lib.describe_physics(SimConfig())
+
+
+def test_multiccd_under_mjx_jax_is_refused_at_build():
+  with pytest.raises(ValueError, match=r"sim\.multiccd=True.*'jax'"):
+    model_lib.build(SimConfig(impl="auto", multiccd=True))
+
+
+def _cylinder_side_contacts(case_id: int, overrides: list[str], tighten: float):
+  """The scripted grasp of one of the authors' cylinder cases in MuJoCo C: its outcome and, over every tick, the
+  largest angle (degrees) between a pad's contact normal on the cylinder's side and the side's radial direction."""
+  from benchmarks import contact_physics
+  from mjx_grasp import cases as cases_lib
+  from mjx_grasp.assets import paper_test_cases_path
+
+  cases = cases_lib.load_test_cases(paper_test_cases_path()).to_grasp_cases(as_numpy=True)
+  i = int(np.flatnonzero(cases.case_id == case_id)[0])
+  assert cases.object_type[i] == 1
+  half_length = float(cases.size[i][1]) / 2
+  worst = []
+
+  def on_tick(m, d):
+    cyl = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object_cylinder")
+    body = m.geom_bodyid[cyl]
+    rot, centre = d.xmat[body].reshape(3, 3), d.xpos[body]
+    for c in d.contact[:d.ncon]:
+      other = c.geom1 if c.geom2 == cyl else c.geom2 if c.geom1 == cyl else None
+      if other is None or not mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, other).endswith("_pad"):
+        continue
+      x = rot.T @ (c.pos - centre)
+      if abs(x[2]) < half_length - 2e-3:  # on the side, away from the caps' rims
+        radial = np.array([x[0], x[1], 0.0]) / np.hypot(x[0], x[1])
+        worst.append(np.degrees(np.arccos(min(1.0, abs(float(rot.T @ c.frame[:3] @ radial))))))
+
+  out = contact_physics.c_episode(1, np.asarray(cases.size[i], float), float(cases.mass[i]),
+                                  np.asarray(cases.wrist_error[i], float), ["sim.timestep=1/240", *overrides],
+                                  tighten, on_tick=on_tick)
+  return out, max(worst)
+
+
+def test_pad_contacts_on_a_cylinder_side_are_radial_and_it_is_held():
+  # The authors' case 115 (cylinder, wrist-error case D) with a 0.3 rad squeeze, in MuJoCo C. With MuJoCo's
+  # multiple-contact CCD on, a pad's edge on the cylinder's side gets the pad face's normal, up to ~90 degrees off the
+  # radial one, and the squeeze pushes the cylinder out of the hand; the default (multiccd off) keeps every normal
+  # radial and holds it (docs/fidelity.md row 28).
+  out, worst = _cylinder_side_contacts(115, [], 0.3)
+  assert worst < 5.0 and out["end_reason"] == "held", (worst, out)
+  out_on, worst_on = _cylinder_side_contacts(115, ["sim.multiccd=true"], 0.3)
+  assert worst_on > 45.0 and out_on["end_reason"] != "held", (worst_on, out_on)
 
 
 def test_the_gpu_profile_is_a_valid_warp_configuration():
