@@ -15,7 +15,7 @@ Conventions:
     over 40 models); ``se_grasp`` is the binomial standard error over all grasps, which is what the paper's seaborn
     bootstrap error bars approximate (OI §5.4).
 
-This module imports only numpy and scipy, so results can be analysed without jax or MuJoCo installed.
+This module imports only numpy, scipy and the spec reader (no jax), so results can be analysed without jax or MuJoCo installed.
 """
 
 from __future__ import annotations
@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 import scipy.stats
+
+from mjx_grasp import specs
 
 Table = dict[str, np.ndarray]
 
@@ -54,63 +56,20 @@ _STRING_COLUMNS = frozenset({"config", "reward", "sensing", "object_type", "wris
 #: Label used for "all object types" / "all wrist cases" in aggregated rows.
 ALL = "all"
 
-#: The paper's reward experiment and sensing experiment (label -> config name of this project's sweep).
-REWARD_EXPERIMENT: dict[str, str] = {"eps_delta": "eps_delta", "eps": "eps", "delta": "delta", "beta": "beta"}
-SENSING_EXPERIMENT: dict[str, str] = {"full": "eps_delta", "normal": "normal", "binary": "binary", "none": "none"}
-EXPERIMENTS: dict[str, dict[str, str]] = {"reward": REWARD_EXPERIMENT, "sensing": SENSING_EXPERIMENT}
-
+#: The paper's experiments, tests and numbers, from its spec (``experiments/paper.toml``, :mod:`mjx_grasp.specs`).
+#: Experiments by stats key ("reward", "sensing"): label -> config name of this project's sweep.
+EXPERIMENTS: dict[str, dict[str, str]] = {e.stats_key: dict(e.labels) for e in specs.PAPER_STUDY.experiments.values()}
+REWARD_EXPERIMENT: dict[str, str] = EXPERIMENTS["reward"]
+SENSING_EXPERIMENT: dict[str, str] = EXPERIMENTS["sensing"]
 #: One-sided paired t-tests of the paper (Tables II and III), as (a, b) experiment labels for "mu_a > mu_b".
 PAPER_TESTS: dict[str, tuple[tuple[str, str], ...]] = {
-    "reward": (("eps_delta", "delta"), ("eps_delta", "eps"), ("eps_delta", "beta")),
-    "sensing": (("normal", "full"), ("normal", "binary"), ("normal", "none")),
-}
+    e.stats_key: e.tests for e in specs.PAPER_STUDY.experiments.values()}
 #: Point differences of overall hold success the paper states in its text, as (a, b) labels for "a - b".
 PAPER_DIFFERENCES: dict[str, tuple[tuple[str, str], ...]] = {
-    "reward": (("eps_delta", "beta"),),
-    "sensing": (("full", "none"), ("normal", "none"), ("binary", "none"), ("normal", "binary"), ("full", "binary"),
-                ("normal", "full")),
-}
-
+    e.stats_key: e.differences for e in specs.PAPER_STUDY.experiments.values()}
 #: The paper's numbers (Koenig et al., IROS 2022, Sec. V; SPEC §9), in percent. ``None`` where the paper gives none.
 #: Keys of ``hold_success`` and ``differences`` use the experiment labels above ("full" is the eps_delta models).
-PAPER: dict[str, Any] = {
-    "source": "Koenig et al., IROS 2022, Sec. V (Tables II-III and text)",
-    "n_seeds": 40,
-    "total_env_steps": 25_000,
-    "n_test_cases": 240,
-    "hours_per_model": 20.0,
-    "cpus_per_model": 4,
-    "hold_success": {
-        "eps_delta": {ALL: 83.6, "box": 95.4, "cylinder": 93.1, "sphere": 62.3},
-        "eps": {ALL: None, "box": None, "cylinder": None, "sphere": None},
-        "delta": {ALL: None, "box": None, "cylinder": None, "sphere": None},
-        "beta": {ALL: None, "box": None, "cylinder": None, "sphere": None},
-        "full": {ALL: 83.6, "box": 95.4, "cylinder": 93.1, "sphere": 62.3},
-        "normal": {ALL: None, "box": 96.8, "cylinder": 93.7, "sphere": 61.3},
-        "binary": {ALL: None, "box": None, "cylinder": None, "sphere": None},
-        "none": {ALL: None, "box": None, "cylinder": None, "sphere": None},
-    },
-    # Percentage points of overall hold success ("outperforms beta by 42.9%" is read as points, as for the
-    # sensing differences, whose values are consistent only as points).
-    "differences": {
-        "eps_delta-beta": 42.9,
-        "full-none": 6.3,
-        "normal-none": 6.6,
-        "binary-none": 3.7,
-        "normal-binary": 2.9,
-        "full-binary": 2.6,
-        "normal-full": 0.3,
-    },
-    # One-sided paired t-tests; the paper prints "approximately 0.0" for eps_delta > beta (numerically zero).
-    "pvalues": {
-        "eps_delta>delta": 3.1681e-10,
-        "eps_delta>eps": 2.0510e-12,
-        "eps_delta>beta": 0.0,
-        "normal>full": 0.2232,
-        "normal>binary": 7.0177e-11,
-        "normal>none": 1.3087e-46,
-    },
-}
+PAPER: dict[str, Any] = dict(specs.PAPER_STUDY.paper)
 
 
 # ----------------------------------------------------------------------------------------------------------------

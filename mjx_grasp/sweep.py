@@ -59,6 +59,7 @@ from mjx_grasp.study.plan import (  # noqa: F401
     FORMAT,
     Group,
     ITERATION_CAP_FACTOR,
+    PAPER_EXPERIMENTS,
     PRESETS,
     Preset,
     SENSING_GROUPINGS,
@@ -192,9 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
       formatter_class=argparse.RawDescriptionHelpFormatter,
       epilog=f"presets:\n{presets}\n\nrun directory:\n{layout}\n\nexit codes: 0 done, 2 bad options or run "
              "directory state, 130 interrupted (resume with --resume)")
-  p.add_argument("--experiment", choices=("rewards", "sensing", "all"), default=None,
-                 help="which of the paper's experiments to run (default: all = the 7 distinct configurations; "
-                      "smoke preset: eps_delta and beta)")
+  p.add_argument("--experiment", choices=tuple(EXPERIMENT_CONFIGS), default=None,
+                 help="which of the paper's experiments to run (experiments/paper.toml; default: all = the 7 distinct "
+                      "configurations; smoke preset: eps_delta and beta)")
   p.add_argument("--configs", default=None, metavar="A,B,...",
                  help=f"comma-separated configurations instead of an experiment's, from {list(CONFIGS)} "
                       "('full' = eps_delta)")
@@ -271,13 +272,13 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
   preset = PRESETS[args.preset]
   if args.configs is not None:
     configs = parse_configs(args.configs)
-    experiments = ("rewards", "sensing")
+    experiments = PAPER_EXPERIMENTS
   elif args.experiment is None and preset.configs is not None:
-    configs, experiments = preset.configs, ("rewards", "sensing")
+    configs, experiments = preset.configs, PAPER_EXPERIMENTS
   else:
     experiment = args.experiment or "all"
     configs = EXPERIMENT_CONFIGS[experiment]
-    experiments = ("rewards", "sensing") if experiment == "all" else (experiment,)
+    experiments = PAPER_EXPERIMENTS if experiment == "all" else (experiment,)
   seeds = args.seeds if args.seeds is not None else preset.seeds
   steps = args.steps if args.steps is not None else preset.steps
   envs = args.envs_per_model if args.envs_per_model is not None else preset.envs_per_model

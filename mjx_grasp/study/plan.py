@@ -14,31 +14,24 @@ import numpy as np
 
 from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
+from mjx_grasp import specs
 from mjx_grasp.config import Config
 
 
 FORMAT = "mjx_grasp.sweep.v1"
 
-#: The paper's configurations: name -> (reward framework, sensing framework).
-CONFIGS: dict[str, tuple[str, str]] = {
-    "eps_delta": ("eps_delta", "full"),
-    "eps": ("eps", "full"),
-    "delta": ("delta", "full"),
-    "beta": ("beta", "full"),
-    "normal": ("eps_delta", "normal"),
-    "binary": ("eps_delta", "binary"),
-    "none": ("eps_delta", "none"),
-}
+#: The paper's configurations: name -> (reward framework, sensing framework); from its spec
+#: (``experiments/paper.toml``, :mod:`mjx_grasp.specs`), as are the tables below.
+CONFIGS: dict[str, tuple[str, str]] = dict(specs.PAPER_STUDY.configurations)
 #: Other names accepted for a configuration.
-ALIASES: dict[str, str] = {"full": "eps_delta"}
+ALIASES: dict[str, str] = dict(specs.PAPER_STUDY.aliases)
 #: Configurations of each experiment (CLI names); ``all`` is their union in this order.
 EXPERIMENT_CONFIGS: dict[str, tuple[str, ...]] = {
-    "rewards": ("eps_delta", "eps", "delta", "beta"),
-    "sensing": ("eps_delta", "normal", "binary", "none"),
-    "all": ("eps_delta", "eps", "delta", "beta", "normal", "binary", "none"),
-}
+    **{name: e.configs for name, e in specs.PAPER_STUDY.experiments.items()}, "all": specs.PAPER_STUDY.all_configs()}
+#: The paper's experiments whose statistics a run of "all" computes (CLI names).
+PAPER_EXPERIMENTS: tuple[str, ...] = tuple(specs.PAPER_STUDY.experiments)
 #: CLI experiment name -> key of :data:`mjx_grasp.stats.EXPERIMENTS`.
-STATS_EXPERIMENT = {"rewards": "reward", "sensing": "sensing"}
+STATS_EXPERIMENT: dict[str, str] = {name: e.stats_key for name, e in specs.PAPER_STUDY.experiments.items()}
 
 #: How configurations of different sensing frameworks are grouped: "shared" (one group, padded observations) or
 #: "separate" (a group per sensing framework, each with its own observation size).
@@ -137,7 +130,7 @@ class SweepSpec:
   cases: str | None = "authors"
   test_objects: int | None = None
   test_cases: int | None = None
-  experiments: tuple[str, ...] = ("rewards", "sensing")
+  experiments: tuple[str, ...] = PAPER_EXPERIMENTS
   preset: str = "paper"
   sensing_groups: str = "shared"
 
@@ -158,7 +151,7 @@ class SweepSpec:
         # "set" names a packaged set ("authors", "generated") or the file; runs before it recorded the file as source.
         cases=cases_info.get("set") or (None if source.startswith("generated") or not source else source),
         test_objects=cases_info.get("objects_per_type"), test_cases=cases_info.get("num_cases"),
-        experiments=tuple(record.get("experiments", ("rewards", "sensing"))), preset=record.get("preset", "paper"),
+        experiments=tuple(record.get("experiments", PAPER_EXPERIMENTS)), preset=record.get("preset", "paper"),
         # A run recorded before sensing frameworks shared groups had one group per sensing framework.
         sensing_groups=record.get("sensing_groups", "separate"))
 
