@@ -230,7 +230,7 @@ class Chunk:
     overrides = (*spec.overrides, *overrides)
     cfgs = {n: sweep_lib.build_config(n, overrides) for n in spec.configs}
     self.group = g = sweep_lib.make_groups(cfgs, spec.seeds, spec.shared_sensing)[0]
-    progs = sweep_lib.programs(g.cfg, None, num_models=g.num_models, num_cases=None)
+    progs = sweep_lib.ProgramCache().programs(g.cfg, None, num_models=g.num_models, num_cases=None)
     self.keys = sweep_lib.model_keys(spec.base_seed, g.model_seeds)
     self.params = sweep_lib.group_params(g)
     self.iters = iters

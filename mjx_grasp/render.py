@@ -204,6 +204,8 @@ class RunInfo:
     spec: the SweepSpec that reproduces the run's test cases and configs.
     cases: (N,) GraspCase of the run's test cases (numpy leaves).
     results: rows of test_results.csv (empty if the run has none yet).
+    cache: the compiled programs the rendering builds and reuses (the group's programs, the env's jitted reset and
+      recording step), owned by the caller of :func:`open_run`.
   """
 
   run: RunDir
@@ -211,6 +213,7 @@ class RunInfo:
   spec: Any
   cases: Any
   results: list[dict[str, str]]
+  cache: study_programs.ProgramCache = dataclasses.field(default_factory=study_programs.ProgramCache)
 
   @property
   def configs(self) -> list[str]:
@@ -231,8 +234,9 @@ class RunInfo:
     return None
 
 
-def open_run(run_dir: str | os.PathLike) -> RunInfo:
-  """Read a sweep's run directory (config.json, test cases, test results).
+def open_run(run_dir: str | os.PathLike, cache: study_programs.ProgramCache | None = None) -> RunInfo:
+  """Read a sweep's run directory (config.json, test cases, test results); rendering from it keeps its compiled
+  programs in ``cache`` (None: new ones; the sweep passes its own, whose group programs the rendering reuses).
 
   Raises:
     UserError: not a run directory, or its test cases cannot be rebuilt as they were.
@@ -258,7 +262,8 @@ def open_run(run_dir: str | os.PathLike) -> RunInfo:
 
   cases = jax.tree_util.tree_map(np.asarray, cases)
   results = results_lib.read_csv(run.test_results_path)[1] if run.test_results_path.is_file() else []
-  return RunInfo(run=run, record=record, spec=spec, cases=cases, results=results)
+  return RunInfo(run=run, record=record, spec=spec, cases=cases, results=results,
+                 cache=study_programs.ProgramCache() if cache is None else cache)
 
 
 def _parse_choices(option: str, text: str, allowed: Sequence[str], what: str, *, upper: bool) -> list[str]:
@@ -453,18 +458,10 @@ class _Program:
   step: Callable
 
 
-_PROGRAMS: dict[Any, _Program] = {}
+def _program(info: RunInfo, cfg, policy_fn: Callable) -> _Program:
+  """Jitted one-env reset and traced step for a static Config (built once per ``info.cache``)."""
 
-
-def release_programs() -> None:
-  """Forget the rendering programs this process keeps (the env's jitted reset and recording step per setting)."""
-  _PROGRAMS.clear()
-
-
-def _program(cfg, policy_fn: Callable) -> _Program:
-  """Jitted one-env reset and traced step for a static Config (built once per process)."""
-  key = cfg
-  if key not in _PROGRAMS:
+  def build() -> _Program:
     import jax
 
     from mjx_grasp import model as model_lib
@@ -476,8 +473,9 @@ def _program(cfg, policy_fn: Callable) -> _Program:
     def step(state, policy_params, env_params):
       return env.step(state, policy_fn(policy_params, state.obs), env_params)
 
-    _PROGRAMS[key] = _Program(env=env, recorder=recorder, reset=jax.jit(env.reset), step=jax.jit(step))
-  return _PROGRAMS[key]
+    return _Program(env=env, recorder=recorder, reset=jax.jit(env.reset), step=jax.jit(step))
+
+  return info.cache.get(("render", cfg), build)
 
 
 @dataclasses.dataclass
@@ -522,7 +520,7 @@ def load_model(info: RunInfo, config: str, seed: int, say: Callable[[str], None]
   check_checkpoints(info, [config])
   cfgs, group = _group_of(info, config)
   latest = info.run.latest_checkpoint(group.name)
-  progs = study_programs.programs(group.cfg)
+  progs = info.cache.programs(group.cfg)
   keys = study_programs.model_keys(info.spec.base_seed, group.model_seeds)
   like = jax.eval_shape(progs.batched.init, keys, study_programs.group_params(group))
   try:
@@ -544,7 +542,7 @@ def simulate(info: RunInfo, model: _Model, ep: EpisodeSpec, say: Callable[[str],
 
   from mjx_grasp import evaluate
 
-  prog = _program(model.cfg, model.policy_fn)
+  prog = _program(info, model.cfg, model.policy_fn)
   case = jax.tree_util.tree_map(lambda x: jnp.asarray(x[ep.index]), info.cases)
   reset_key = jax.random.split(jax.random.fold_in(model.key, study_plan.EVAL_STREAM), info.num_cases)[ep.index]
   params = prog.env.make_params(model.reward, model.sensing)
@@ -1055,8 +1053,10 @@ def pick_examples(info: RunInfo, config: str | None = None) -> dict[str, list[tu
 
 def render_report_examples(run_dir: str | os.PathLike, *, config: str | None = None, width: int = DEFAULT_WIDTH,
                            height: int = DEFAULT_HEIGHT, fps: float = DEFAULT_FPS, update_report: bool = True,
-                           say: Callable[[str], None] = print) -> dict[str, list[tuple[str, Path, Path]]]:
-  """Render one success and one failure per object type into ``run_dir/renders/`` and embed them in report.md.
+                           say: Callable[[str], None] = print,
+                           cache: study_programs.ProgramCache | None = None) -> dict[str, list[tuple[str, Path, Path]]]:
+  """Render one success and one failure per object type into ``run_dir/renders/`` and embed them in report.md
+  (compiled programs kept in ``cache``: see :func:`open_run`).
 
   Returns:
     ``{object type: [(label, animation, signals), ...]}`` as :func:`mjx_grasp.report.write_report` takes for
@@ -1064,7 +1064,7 @@ def render_report_examples(run_dir: str | os.PathLike, *, config: str | None = N
   """
   from mjx_grasp import report
 
-  info = open_run(run_dir)
+  info = open_run(run_dir, cache)
   picks = pick_examples(info, config)
   episodes = [ep for items in picks.values() for _, ep in items]
   if not episodes:

@@ -84,8 +84,9 @@ from mjx_grasp.study.programs import (  # noqa: F401
     Devices,
     group_params,
     model_keys,
+    ProgramCache,
     Programs,
-    programs,
+    build_programs,
     select_devices,
     setup_compile_cache,
     training_env,
@@ -318,7 +319,7 @@ def jax_process_index() -> int:
   return jax.process_index()
 
 
-def render_examples(run: RunDir, say: Callable[[str], None]) -> None:
+def render_examples(run: RunDir, say: Callable[[str], None], cache: ProgramCache | None = None) -> None:
   """One rendered success and one failure per object type into report.md, after the sweep (``mjx_grasp.render``).
 
   Rendering is a step after the sweep and never fails it: without an OpenGL backend the report keeps no renders and
@@ -329,7 +330,7 @@ def render_examples(run: RunDir, say: Callable[[str], None]) -> None:
   if not run.is_finished():
     return
   try:
-    render.render_report_examples(run.path, say=say)
+    render.render_report_examples(run.path, say=say, cache=cache)
   except (render.RenderUnavailable, UserError) as e:
     say(f"WARNING: report.md has no rendered episodes: {e}")
   except Exception as e:  # noqa: BLE001 - the sweep's results are written; a rendering fault must not hide them
@@ -338,13 +339,14 @@ def render_examples(run: RunDir, say: Callable[[str], None]) -> None:
 
 
 def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = None,
-         on_chunk: Callable[[ChunkProgress], None] | None = None) -> int:
+         on_chunk: Callable[[ChunkProgress], None] | None = None, cache: ProgramCache | None = None) -> int:
   """Command-line entry point; returns the exit code.
 
   Args:
     argv: arguments (default ``sys.argv[1:]``).
     stop_after_chunks: see :func:`run_sweep` (tests only; the run stops as if interrupted, exit code 130).
     on_chunk: see :func:`run_sweep`.
+    cache: see :func:`run_sweep` (a caller running several sweeps in one process; the rendering uses it too).
   """
   call_t0 = time.time()
   argv = list(sys.argv[1:] if argv is None else argv)
@@ -368,16 +370,17 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
       _check_test_options(args)
     setup_compile_cache(args.compile_cache)
     devices = select_devices(args.devices)
+    cache = ProgramCache() if cache is None else cache  # the sweep's programs, reused by the rendering
     run = run_sweep(spec, out, resume=args.resume, force=args.force,
                     command=["python", "-m", "mjx_grasp.sweep", *argv], say=say, on_chunk=on_chunk,
                     stop_after_chunks=stop_after_chunks, devices=devices,
                     checkpoint_every_s=args.checkpoint_every, models_from=args.models_from,
                     after_s=0.0 if args.no_render else RENDER_EXAMPLES * RENDER_EXAMPLE_S,
-                    warp_kernel_threads=args.warp_kernel_threads)
+                    warp_kernel_threads=args.warp_kernel_threads, cache=cache)
     if not args.no_render and jax_process_index() == 0:
       say(f"rendering one success and one failure per object type into report.md (about "
           f"{hms(RENDER_EXAMPLES * RENDER_EXAMPLE_S)} on a 2-core CPU; --no-render skips it)")
-      render_examples(run, say)
+      render_examples(run, say, cache)
     say(f"done in {hms(time.time() - call_t0)}: {run.report_path}")
   except (UserError, RunExistsError, RunMismatchError, NotARunError) as e:
     print(f"{parser.prog}: error: {e}", file=sys.stderr)

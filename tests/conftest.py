@@ -31,7 +31,8 @@ def paper_cases_path() -> Path:
 def tiny_sweep_run(tmp_path_factory) -> Path:
   """The test sweep of tests/tiny_sweep.py, run once per session through ``sweep.main`` on one device, with no
   checkpoint before the group's last chunk. tests/test_sweep.py (its artifacts, resume, tail, --models-from) and
-  tests/test_sharding.py (the sharded runs against it) read it; neither changes it."""
+  tests/test_sharding.py (the sharded runs against it) read it; neither changes it. Its compiled programs go with
+  the call (a later module compiles them again or reads them from the persistent compile cache)."""
   from mjx_grasp import sweep
   from tiny_sweep import ARGS
 
@@ -40,11 +41,21 @@ def tiny_sweep_run(tmp_path_factory) -> Path:
   return out
 
 
+@pytest.fixture(scope="module")
+def program_cache():
+  """Compiled programs shared by the sweeps of one test module (``sweep.main(..., cache=)``), dropped after it."""
+  from mjx_grasp.study.programs import ProgramCache
+
+  cache = ProgramCache()
+  yield cache
+  cache.clear()
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
-  """After each test module, the process lets go of its compiled programs: JAX's caches and the project's caches of
-  programs (``study.driver.release_programs``, ``render.release_programs``). Every program XLA compiles for the
-  CPU holds memory mappings of its code while it is cached (about 210 more per batched MuJoCo Warp step program,
+  """After each test module, the process lets go of JAX's compiled programs (``jax.clear_caches()``; the project
+  keeps none outside the caches its callers own, such as ``program_cache``). Every program XLA compiles for the CPU
+  holds memory mappings of its code while it is cached (about 210 more per batched MuJoCo Warp step program,
   counted in /proc/self/maps; clearing the caches gave them back). Without this, the whole suite in one process was
   aborted by XLA late in the run (SIGABRT inside a compile or a cache write, in whichever test came late enough,
   with 7.6 GB resident), and each of those tests passed alone: Linux's limit of 65,530 mappings per process
@@ -52,11 +63,6 @@ def _release_compiled_programs():
   it from the persistent cache."""
   yield
   import gc
-  import sys
 
-  for name in ("mjx_grasp.study.driver", "mjx_grasp.render"):
-    module = sys.modules.get(name)
-    if module is not None:
-      module.release_programs()
   jax.clear_caches()
   gc.collect()

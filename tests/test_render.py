@@ -54,7 +54,7 @@ def _write_run(path: Path, *, checkpoint: bool) -> Path:
   run.write_config(sweep.run_config(spec, cfgs, groups, cases_info))
   group = groups[0]
   if checkpoint:
-    progs = sweep.programs(group.cfg)
+    progs = sweep.build_programs(group.cfg)  # shapes only (nothing is compiled)
     keys = sweep.model_keys(spec.base_seed, group.model_seeds)
     like = jax.eval_shape(progs.batched.init, keys, sweep.group_params(group))
     policy = jax.vmap(progs.fns.networks.policy_network.init)(jax.random.split(jax.random.PRNGKey(7), len(SEEDS)))

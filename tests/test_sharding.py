@@ -94,7 +94,7 @@ def _assert_same_results(a: Path, b: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory, tiny_sweep_run) -> dict:
+def runs(tmp_path_factory, tiny_sweep_run, program_cache) -> dict:
   base = tmp_path_factory.mktemp("sharding")
   out: dict = {"base": base, "single": tiny_sweep_run}
   out["too_many_here"] = sweep.main([*ARGS, "--devices", "2", "--out", str(base / "never")])
@@ -107,7 +107,8 @@ def runs(tmp_path_factory, tiny_sweep_run) -> dict:
                                          f"{proc.stderr[-3000:]}"
   out["sub"] = json.loads(lines[-1][len("CODES "):])
   out["sub_stderr"] = proc.stderr
-  out["resume_here"] = sweep.main([*ARGS, "--devices", "1", "--out", str(base / "sharded_then_single"), "--resume"])
+  out["resume_here"] = sweep.main([*ARGS, "--devices", "1", "--out", str(base / "sharded_then_single"), "--resume"],
+                                  cache=program_cache)
   return out
 
 

@@ -41,19 +41,22 @@ def full_run(tiny_sweep_run) -> Path:
 
 
 @pytest.fixture(scope="module")
-def resumed_run(full_run, tmp_path_factory) -> dict:
+def resumed_run(full_run, tmp_path_factory, program_cache) -> dict:
   """The same sweep stopped after its first checkpointed chunk, checked for refusals, then resumed."""
   out = tmp_path_factory.mktemp("sweep") / "resumed"
   seen = []
-  code = sweep.main([*ARGS, "--checkpoint-every", "0", "--out", str(out)], stop_after_chunks=1, on_chunk=seen.append)
+  code = sweep.main([*ARGS, "--checkpoint-every", "0", "--out", str(out)], stop_after_chunks=1, on_chunk=seen.append,
+                    cache=program_cache)
   run = results_lib.RunDir(out)
   state = {"interrupt_code": code, "chunks_seen": len(seen), "finished_after_interrupt": run.is_finished(),
            "checkpoints_after_interrupt": [c for c, _ in run.checkpoints(GROUP)]}
   # An unfinished run is neither overwritten nor resumed with different settings (nor another grouping).
-  state["rerun_code"] = sweep.main([*ARGS, "--out", str(out)])
-  state["mismatch_code"] = sweep.main([*ARGS, "--seeds", str(SEEDS + 1), "--out", str(out), "--resume"])
-  state["grouping_mismatch_code"] = sweep.main([*ARGS, "--sensing-groups", "separate", "--out", str(out), "--resume"])
-  state["resume_code"] = sweep.main([*ARGS, "--out", str(out), "--resume"])
+  state["rerun_code"] = sweep.main([*ARGS, "--out", str(out)], cache=program_cache)
+  state["mismatch_code"] = sweep.main([*ARGS, "--seeds", str(SEEDS + 1), "--out", str(out), "--resume"],
+                                      cache=program_cache)
+  state["grouping_mismatch_code"] = sweep.main([*ARGS, "--sensing-groups", "separate", "--out", str(out), "--resume"],
+                                               cache=program_cache)
+  state["resume_code"] = sweep.main([*ARGS, "--out", str(out), "--resume"], cache=program_cache)
   state["out"] = out
   return state
 
@@ -167,12 +170,13 @@ def test_resume_reproduces(full_run, resumed_run):
     assert (out / name).read_text() == (full_run / name).read_text(), name
 
 
-def test_tail_program_trains_the_last_models_as_the_group_program_does(full_run, tmp_path):
+def test_tail_program_trains_the_last_models_as_the_group_program_does(full_run, tmp_path, program_cache):
   """With ``sac.tail_share`` = 0.34 the group's last 3 or fewer unfinished models (of 6) train in a 3-model program,
   with finished models as padding: the same episodes and test results as the run without one (tail_share 0). (Here
   the tail's one chunk ends no episode; tests/test_warp.py's tail sweep checks the rows of tail chunks.)"""
   out = tmp_path / "tail"
-  assert sweep.main([*ARGS, "--set", "sac.tail_share=0.34", "--checkpoint-every", "1e9", "--out", str(out)]) == 0
+  assert sweep.main([*ARGS, "--set", "sac.tail_share=0.34", "--checkpoint-every", "1e9", "--out", str(out)],
+                    cache=program_cache) == 0
   done = json.loads((out / "DONE").read_text())["groups"][GROUP]
   base = json.loads((full_run / "DONE").read_text())["groups"][GROUP]
   assert base["tail_models"] == 0 and base["tail_chunks"] == 0  # the default share is too small for 6 models
@@ -213,12 +217,12 @@ def test_refuses_finished_run(full_run, capsys):
   assert sweep.main([*ARGS, "--out", str(full_run), "--resume"]) == 0  # nothing to do
 
 
-def test_models_from_tests_a_finished_runs_models_without_training(full_run, tmp_path, capsys):
+def test_models_from_tests_a_finished_runs_models_without_training(full_run, tmp_path, capsys, program_cache):
   """``--models-from``: the finished run's models, tested again (here on the same cases), give the same test
   results, and its training episodes are the new run's; a run of other settings, an unfinished one or ``--out``
   itself is refused before anything is written."""
   out = tmp_path / "retest"
-  assert sweep.main([*ARGS, "--models-from", str(full_run), "--out", str(out)]) == 0
+  assert sweep.main([*ARGS, "--models-from", str(full_run), "--out", str(out)], cache=program_cache) == 0
   assert "no training" in capsys.readouterr().out
   for name in ("test_results.csv", "train_episodes.csv"):
     assert (out / name).read_text() == (full_run / name).read_text(), name
@@ -325,7 +329,7 @@ def test_merge_case_columns_puts_each_type_back_in_case_order():
   np.testing.assert_array_equal(out["t"][:, :, 0], [[0, 1, 1, 0, 1]] * 2)
 
 
-def test_trained_padded_models_never_moved_their_unused_inputs(full_run):
+def test_trained_padded_models_never_moved_their_unused_inputs(full_run, program_cache):
   """The none models of the padded group: after real training their first-layer rows of the 63 tactile inputs are
   still exactly 0 (actor, critics, target critics), while their joint rows learned."""
   import jax
@@ -336,7 +340,7 @@ def test_trained_padded_models_never_moved_their_unused_inputs(full_run):
   spec = sweep.spec_from_args(sweep.build_parser().parse_args(ARGS))
   cfgs = {c: sweep.build_config(c, spec.overrides) for c in spec.configs}
   (group,) = sweep.make_groups(cfgs, spec.seeds)
-  progs = sweep.programs(group.cfg)  # the run's programs: nothing new is compiled
+  progs = program_cache.programs(group.cfg)  # this module's runs' programs: nothing new is compiled
   keys, params = sweep.model_keys(spec.base_seed, group.model_seeds), sweep.group_params(group)
   start = jax.tree_util.tree_map(np.array, progs.batched.init(keys, params))
   latest = results_lib.RunDir(full_run).latest_checkpoint(GROUP)

@@ -19,8 +19,7 @@ from mjx_grasp import results as results_lib
 from mjx_grasp.names import TERM_NAMES
 from mjx_grasp.results import RunDir, RunMismatchError
 from mjx_grasp.study.plan import EVAL_STREAM, Group, ITERATION_CAP_FACTOR
-from mjx_grasp.study import programs as programs_lib
-from mjx_grasp.study.programs import Devices, Programs, programs
+from mjx_grasp.study.programs import Devices, ProgramCache, Programs
 from mjx_grasp.study.progress import ChunkProgress, heartbeat
 
 
@@ -134,10 +133,12 @@ class TailProgram:
     return self._put(ts, index, sub), log
 
 
-def tail_program(group: Group, progs: Programs, devices: Devices, ts_like, params_like) -> TailProgram | None:
-  """The group's :class:`TailProgram` (its compile started), or None where none serves: ``sac.tail_share`` off or
-  the group too small for it, several devices or processes, one scene per object type, or a tail whose physics would
-  resolve to another implementation than the group's (``sim.impl = "auto"``)."""
+def tail_program(group: Group, progs: Programs, devices: Devices, ts_like, params_like,
+                 cache: ProgramCache | None = None) -> TailProgram | None:
+  """The group's :class:`TailProgram` (its compile started; its programs from ``cache``, or new ones), or None where
+  none serves: ``sac.tail_share`` off or the group too small for it, several devices or processes, one scene per
+  object type, or a tail whose physics would resolve to another implementation than the group's
+  (``sim.impl = "auto"``)."""
   import jax
 
   from mjx_grasp import train
@@ -146,7 +147,7 @@ def tail_program(group: Group, progs: Programs, devices: Devices, ts_like, param
   if (not size or size >= group.num_models or devices.mesh is not None or jax.process_count() > 1
       or progs.typed is not None):
     return None
-  tail = programs(group.cfg, None, num_models=size, num_cases=1)
+  tail = (ProgramCache() if cache is None else cache).programs(group.cfg, None, num_models=size, num_cases=1)
   if tail.train_env.scene.impl != progs.train_env.scene.impl:
     return None
   return TailProgram(tail, size, chunk_plan(group.cfg.sac)[0], ts_like, params_like)
@@ -175,7 +176,7 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
                 say: Callable[[str], None], on_chunk: Callable[[ChunkProgress], None] | None = None,
                 devices: Devices | None = None, write: bool = True, checkpoint_every_s: float = 0.0,
                 background_final: bool = False, call_eta: Callable[[ChunkProgress], float | None] | None = None,
-                kernels: Any = None):
+                kernels: Any = None, cache: ProgramCache | None = None):
   """Train (or continue training) every model of a group; write episodes after each chunk, and checkpoints.
 
   Args:
@@ -359,7 +360,7 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
         like = jax.eval_shape(lambda t: t, ts)
       pending = dispatch(ts)
       if made_tail:
-        tail_prog = tail_program(group, progs, dev, like, params_d)
+        tail_prog = tail_program(group, progs, dev, like, params_d, cache)
       if deferred and write:
         final_write = start_thread(
             lambda ts=ts, chunk=chunk, meta=meta: _write_checkpoint(run, group, chunk, dev.host(ts, m), meta))
@@ -541,10 +542,12 @@ def _eval_keys(keys, n_cases: int):
   return jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, EVAL_STREAM), n_cases))(keys)
 
 
-def precompile_tests(progs: Programs, keys, params, cases, devices: Devices | None = None):
-  """The group's test programs compiled ahead of time for its shapes (``evaluate.Precompiled``), or None where the
-  test runs otherwise (several devices, or one scene per object type). Thread-safe: the sweep calls it in a thread
-  while the group trains, so that the evaluation does not wait for its compile."""
+def precompile_tests(progs: Programs, keys, params, cases, devices: Devices | None = None,
+                     cache: ProgramCache | None = None):
+  """The group's test programs compiled ahead of time for its shapes (``evaluate.Precompiled``; kept in ``cache``
+  for later runs with the same shapes), or None where the test runs otherwise (several devices, or one scene per
+  object type). Thread-safe: the sweep calls it in a thread while the group trains, so that the evaluation does not
+  wait for its compile."""
   import jax
 
   from mjx_grasp import evaluate
@@ -554,27 +557,12 @@ def precompile_tests(progs: Programs, keys, params, cases, devices: Devices | No
   n_cases = int(np.shape(cases.mass)[0])
   keys_s = jax.eval_shape(lambda k: _eval_keys(k, n_cases), keys)
   policy_s = jax.eval_shape(jax.vmap(progs.fns.init), keys, params).policy_params
-  # Like the jitted programs, a compile serves every later run of this process with the same shapes.
+  # Like the jitted programs, a compile serves every later run with the same shapes that shares the cache.
   args = (keys_s, cases, policy_s, params)
   key = (id(progs.eval_fns), str(jax.tree_util.tree_structure(args)),
          tuple(map(str, jax.tree_util.tree_leaves(jax.eval_shape(lambda a: a, args)))))
-  with _TESTS_AHEAD_LOCK:
-    if key not in _TESTS_AHEAD:
-      _TESTS_AHEAD[key] = evaluate.Precompiled(progs.eval_fns, keys_s, cases, policy_s, params)
-    return _TESTS_AHEAD[key]
-
-
-_TESTS_AHEAD: dict[Any, Any] = {}
-_TESTS_AHEAD_LOCK = threading.Lock()
-
-
-def release_programs() -> None:
-  """Forget every compiled program of the study this process keeps: the group programs
-  (:func:`mjx_grasp.study.programs.release_programs`) and the test programs compiled ahead
-  (:func:`precompile_tests`)."""
-  programs_lib.release_programs()
-  with _TESTS_AHEAD_LOCK:
-    _TESTS_AHEAD.clear()
+  build = lambda: evaluate.Precompiled(progs.eval_fns, keys_s, cases, policy_s, params)
+  return build() if cache is None else cache.get(("tests", *key), build)
 
 
 def merge_case_columns(parts: Sequence[tuple[np.ndarray, Any]], n_cases: int) -> Any:

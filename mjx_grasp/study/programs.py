@@ -1,11 +1,13 @@
-"""The compiled programs of a group (env, training and test functions), built once per process and shared by every
-run with the same static settings, and the devices a run spreads its models over.
+"""The compiled programs of a group (env, training and test functions), kept in a :class:`ProgramCache` that the
+caller owns and shares between the runs it makes with the same static settings, and the devices a run spreads its
+models over.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -95,64 +97,82 @@ class Programs:
   train_env: Any = None
 
 
-_PROGRAMS: dict[tuple[Any, ...], Programs] = {}
+class ProgramCache:
+  """The compiled programs a caller keeps between the sweeps it runs in one process (a resume, a retest on other
+  cases, the tests), keyed by their static settings: a group's programs (:meth:`programs`) and anything else built
+  once per key (:meth:`get`: the test programs compiled ahead, the rendering programs). The jitted functions keep
+  their compilations, so a second run with the same settings compiles nothing again. A sweep given none makes its
+  own, which lives as long as the call; dropping a cache (with ``jax.clear_caches()``) gives back the memory of
+  its compiled code. Thread-safe."""
+
+  def __init__(self):
+    self._items: dict[Any, Any] = {}
+    self._lock = threading.RLock()
+
+  def get(self, key: Any, build: Callable[[], Any]) -> Any:
+    """The item under ``key``, built by ``build()`` the first time."""
+    with self._lock:
+      if key not in self._items:
+        self._items[key] = build()
+      return self._items[key]
+
+  def clear(self) -> None:
+    with self._lock:
+      self._items.clear()
+
+  def programs(self, cfg: Config, mesh: Any = None, num_models: int | None = None,
+               num_cases: int | None = None) -> Programs:
+    """Env and jitted functions for a group's static Config (over ``mesh``'s devices): :func:`build_programs`,
+    once per key.
+
+    Args:
+      num_models, num_cases: MuJoCo Warp only (``sim.impl``): models per device and test cases, which size the
+        contact buffers of the training envs (models x num_envs worlds) and of the test envs (models x cases
+        worlds). MJX-JAX ignores them and one set of programs serves every batch.
+    """
+    import jax
+
+    from mjx_grasp import model as model_lib
+
+    # Warp's buffers are sized by the counts, so they key the programs wherever Warp may run ("auto" on a CUDA GPU).
+    warp = cfg.sim.impl == "warp" or (cfg.sim.impl == "auto" and jax.default_backend() == "gpu"
+                                      and model_lib.warp_available())
+    if mesh is not None and model_lib.resolve_impl(cfg.sim, None, num_models) == "warp":
+      raise ValueError("sim.impl: MuJoCo Warp runs a sweep on one device here (its contact buffer is shared by all "
+                       "worlds of a call); pass --devices 1 or sim.impl=jax")
+    counts = (num_models, num_cases) if warp else (None, None)
+    return self.get(("programs", cfg, mesh, warp, *counts), lambda: build_programs(cfg, mesh, *counts, warp=warp))
 
 
-def release_programs() -> None:
-  """Forget the group programs this process keeps (:func:`programs`); a later call builds and compiles them again
-  (or reads them from the persistent compile cache). With ``jax.clear_caches()`` this gives back the memory
-  mappings of their compiled code."""
-  _PROGRAMS.clear()
+def build_programs(cfg: Config, mesh: Any = None, num_models: int | None = None, num_cases: int | None = None, *,
+                   warp: bool = False) -> Programs:
+  """Env and jitted functions for a group's static Config (over ``mesh``'s devices); with ``warp`` (the scenes may
+  run on MuJoCo Warp) the test env is a scene of its own and ``num_models`` and ``num_cases`` size the buffers
+  (None: the scene's default; see :meth:`ProgramCache.programs`)."""
+  from mjx_grasp import evaluate, train
+  from mjx_grasp.env import GraspEnv
 
+  def worlds(per_model):
+    return None if not warp or num_models is None or per_model is None else num_models * per_model
 
-def programs(cfg: Config, mesh: Any = None, num_models: int | None = None, num_cases: int | None = None) -> Programs:
-  """Env and jitted functions for a group's static Config (over ``mesh``'s devices), built once per process.
+  train_worlds, eval_worlds = worlds(cfg.sac.num_envs), worlds(num_cases)
+  env = GraspEnv.create(cfg, worlds=train_worlds)
+  typed = typed_envs(cfg, train_worlds) if cfg.env.object_sampling == "slot" else None
+  fns = train.make_train(training_env(env, typed), cfg.sac)
 
-  The jitted functions keep their compilations, so a second run with the same settings (a resume in the same
-  process, or the tests) compiles nothing again.
+  def policy(policy_params, obs):
+    return fns.policy_fn(policy_params, obs)
 
-  Args:
-    num_models, num_cases: MuJoCo Warp only (``sim.impl``): models per device and test cases, which size the
-      contact buffers of the training envs (models x num_envs worlds) and of the test envs (models x cases worlds).
-      MJX-JAX ignores them and one set of programs serves every batch.
-  """
-  import jax
-
-  from mjx_grasp import model as model_lib
-
-  # Warp's buffers are sized by the counts, so they key the programs wherever Warp may run ("auto" on a CUDA GPU).
-  warp = cfg.sim.impl == "warp" or (cfg.sim.impl == "auto" and jax.default_backend() == "gpu"
-                                    and model_lib.warp_available())
-  if mesh is not None and model_lib.resolve_impl(cfg.sim, None, num_models) == "warp":
-    raise ValueError("sim.impl: MuJoCo Warp runs a sweep on one device here (its contact buffer is shared by all "
-                     "worlds of a call); pass --devices 1 or sim.impl=jax")
-  key = (cfg, mesh) + ((num_models, num_cases) if warp else ())
-  if key not in _PROGRAMS:
-    from mjx_grasp import evaluate, train
-    from mjx_grasp.env import GraspEnv
-
-    def worlds(per_model):
-      return None if not warp or num_models is None or per_model is None else num_models * per_model
-
-    train_worlds, eval_worlds = worlds(cfg.sac.num_envs), worlds(num_cases)
-    env = GraspEnv.create(cfg, worlds=train_worlds)
-    typed = typed_envs(cfg, train_worlds) if cfg.env.object_sampling == "slot" else None
-    fns = train.make_train(training_env(env, typed), cfg.sac)
-
-    def policy(policy_params, obs):
-      return fns.policy_fn(policy_params, obs)
-
-    batched_eval = lambda e: evaluate.make_batched(e, policy, over_models=True, mesh=mesh)
-    test_env = env if not warp else GraspEnv.create(cfg, worlds=eval_worlds)
-    test_typed = typed if not warp or typed is None else typed_envs(cfg, eval_worlds)
-    names = {"jax": "MJX-JAX", "warp": "MuJoCo Warp"}
-    scenes = [env] + list(typed or []) + [test_env] + list(test_typed or [])
-    used = sorted({names[e.scene.impl] for e in scenes})
-    _PROGRAMS[key] = Programs(
-        env=test_env, fns=fns, batched=train.make_batched(fns, mesh), eval_fns=batched_eval(test_env),
-        typed=None if test_typed is None else tuple((e, batched_eval(e)) for e in test_typed),
-        impls=" + ".join(used), train_env=env)
-  return _PROGRAMS[key]
+  batched_eval = lambda e: evaluate.make_batched(e, policy, over_models=True, mesh=mesh)
+  test_env = env if not warp else GraspEnv.create(cfg, worlds=eval_worlds)
+  test_typed = typed if not warp or typed is None else typed_envs(cfg, eval_worlds)
+  names = {"jax": "MJX-JAX", "warp": "MuJoCo Warp"}
+  scenes = [env] + list(typed or []) + [test_env] + list(test_typed or [])
+  used = sorted({names[e.scene.impl] for e in scenes})
+  return Programs(
+      env=test_env, fns=fns, batched=train.make_batched(fns, mesh), eval_fns=batched_eval(test_env),
+      typed=None if test_typed is None else tuple((e, batched_eval(e)) for e in test_typed),
+      impls=" + ".join(used), train_env=env)
 
 
 @dataclasses.dataclass(frozen=True)

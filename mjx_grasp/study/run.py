@@ -23,7 +23,7 @@ from mjx_grasp.study.driver import (TEST_KEY_COLUMNS, TRAIN_COLUMNS, evaluate_gr
                                     start_warp_kernels, train_group)
 from mjx_grasp.study.plan import (DEFAULT_CHECKPOINT_EVERY_S, FORMAT, Group, SweepInterrupted, SweepSpec, UserError,
                                   build_config, load_test_cases, make_groups, run_config)
-from mjx_grasp.study.programs import Devices, group_params, model_keys, programs, select_devices
+from mjx_grasp.study.programs import Devices, ProgramCache, group_params, model_keys, select_devices
 from mjx_grasp.study.progress import CallEstimate, ChunkProgress, hms
 
 
@@ -192,7 +192,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
               stop_after_chunks: int | None = None, devices: Devices | int | None = None,
               checkpoint_every_s: float = DEFAULT_CHECKPOINT_EVERY_S,
               models_from: str | os.PathLike | None = None, after_s: float = 0.0,
-              warp_kernel_threads: int | None = None) -> RunDir:
+              warp_kernel_threads: int | None = None, cache: ProgramCache | None = None) -> RunDir:
   """Run (or resume) a sweep and write every artifact into ``out``.
 
   Args:
@@ -221,6 +221,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
     warp_kernel_threads: on a GPU under MuJoCo Warp, the first group's Warp kernels compile in a child process in
       this many threads (:mod:`mjx_grasp.warp_kernels`) while its training program compiles here; None: the
       machine's cores (at most ``warp_kernels.MAX_WORKERS``); 0: none, the first step compiles them one by one.
+    cache: the compiled programs to use and keep (a caller that runs several sweeps with the same settings in one
+      process passes the same cache to each, so none compiles twice); None: new ones for this call.
 
   Returns:
     The run directory.
@@ -279,7 +281,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
   try:
     return _sweep_groups(run, spec, cfgs, groups, cases, cases_info, dev, writer, say=say, on_chunk=on_chunk,
                          stop_after_chunks=stop_after_chunks, checkpoint_every_s=checkpoint_every_s,
-                         after_s=after_s, warp_kernel_threads=warp_kernel_threads)
+                         after_s=after_s, warp_kernel_threads=warp_kernel_threads,
+                         cache=ProgramCache() if cache is None else cache)
   except BaseException:
     # A run this call started that stopped before its first checkpoint leaves nothing to resume: its config.json
     # (and any episode file) goes, so that the same command, or a corrected one, starts it again.
@@ -293,7 +296,7 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
                   cases_info: Mapping[str, Any], dev: Devices, writer: bool, *, say: Callable[[str], None],
                   on_chunk: Callable[[ChunkProgress], None] | None, stop_after_chunks: int | None,
                   checkpoint_every_s: float, after_s: float = 0.0,
-                  warp_kernel_threads: int | None = None) -> RunDir:
+                  warp_kernel_threads: int | None = None, cache: ProgramCache) -> RunDir:
   """Train, test and analyse every group of a prepared run directory (the body of :func:`run_sweep`)."""
   import jax
 
@@ -332,7 +335,7 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
       group_info[group.name] = {"chunks": latest[0], "skipped": True}
       continue
     per_device, n_cases = dev.padded(group.num_models) // dev.count, int(np.shape(cases.mass)[0])
-    progs = programs(group.cfg, dev.mesh, num_models=per_device, num_cases=n_cases)
+    progs = cache.programs(group.cfg, dev.mesh, num_models=per_device, num_cases=n_cases)
     kernels = None
     if not kernels_started and warp_kernel_threads != 0 and dev.mesh is None and jax.default_backend() == "gpu":
       kernels = start_warp_kernels(progs, warp_kernel_threads)
@@ -355,12 +358,13 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
     # The test programs compile in a thread while the group trains (first while its training chunk compiles).
     tests_ahead: dict[str, Any] = {}
     ahead = start_thread(lambda p=progs, k=keys, q=params: tests_ahead.update(
-        fns=precompile_tests(p, k, q, cases, dev)))
+        fns=precompile_tests(p, k, q, cases, dev, cache)))
     try:
       ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups),
                                      say=say, on_chunk=counting, devices=dev, write=writer,
                                      checkpoint_every_s=checkpoint_every_s, background_final=True,
-                                     call_eta=lambda prog: estimate.remaining(prog, groups_done), kernels=kernels)
+                                     call_eta=lambda prog: estimate.remaining(prog, groups_done), kernels=kernels,
+                                     cache=cache)
     except BaseException:
       with contextlib.suppress(Exception):
         ahead.join()

@@ -1,0 +1,35 @@
+"""The compiled programs of a sweep live in caches their callers own (no module keeps any)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+from mjx_grasp.study import plan
+from mjx_grasp.study.programs import ProgramCache
+
+PACKAGE = Path(__file__).resolve().parents[1] / "mjx_grasp"
+
+
+def test_a_cache_builds_once_per_key_and_caches_are_independent():
+  cfg = plan.group_key(plan.build_config("eps_delta", ["sac.hidden_layers=(8,8)"]))
+  a, b = ProgramCache(), ProgramCache()
+  progs = a.programs(cfg)
+  assert a.programs(cfg) is progs
+  assert b.programs(cfg) is not progs
+  assert a.get("k", lambda: 1) == 1 and a.get("k", lambda: 2) == 1
+  a.clear()
+  assert a.get("k", lambda: 2) == 2 and a.programs(cfg) is not progs
+
+
+def test_no_module_keeps_programs():
+  # A module-level dict or list named like a cache (the sweep's and the rendering's programs were such) is state
+  # that outlives every caller; the programs now live in ProgramCache objects.
+  found = []
+  for path in PACKAGE.rglob("*.py"):
+    for node in ast.parse(path.read_text()).body:
+      targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+      value = getattr(node, "value", None)
+      if isinstance(value, (ast.Dict, ast.List)) and not (value.keys if isinstance(value, ast.Dict) else value.elts):
+        found += [f"{path.name}:{t.id}" for t in targets if isinstance(t, ast.Name)]
+  assert not found, f"module-level empty containers (caches?): {found}"
