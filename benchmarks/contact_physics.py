@@ -77,6 +77,7 @@ def c_episode(object_type: int, size, mass: float, wrist_error, overrides: list[
   from mjx_grasp import env as env_lib
   from mjx_grasp import hand, scripted
   from mjx_grasp import model as model_lib
+  from mjx_grasp.schedule import APPROACH_DISTANCE, Schedule
   from mjx_grasp.types import OBJECT_TYPES, GraspCase
 
   with jax.default_device(jax.devices("cpu")[0]):
@@ -89,14 +90,14 @@ def c_episode(object_type: int, size, mass: float, wrist_error, overrides: list[
                      wrist_error=np.asarray(wrist_error, np.float32), wrist_case=np.int32(-1), case_id=np.int32(-1))
     final = np.asarray(env_lib.grasp_shell_pose(case), np.float64)
     rest_z = float(model_lib.object_rest_height(object_type, np.asarray(size, np.float32)))
-  ecfg = cfg.env
+  ecfg, sch = cfg.env, Schedule.of(cfg)
   start = final.copy()
-  start[:3, 3] = final[:3, 3] - env_lib.APPROACH_DISTANCE * final[:3, 2]
+  start[:3, 3] = final[:3, 3] - APPROACH_DISTANCE * final[:3, 2]
   d = mujoco.MjData(m)
   d.qpos[idx.wrist_qpos] = np.concatenate([start[:3, 3], _rpy(start[:3, :3])[::-1]])
   d.qpos[idx.object_qpos:idx.object_qpos + 7] = [hand.OBJECT_XY[0], hand.OBJECT_XY[1], rest_z, 1, 0, 0, 0]
   rest = d.qpos[idx.object_qpos:idx.object_qpos + 7].copy()
-  sub = int(round(env_lib.TICK / m.opt.timestep))
+  sub = sch.substeps
   per_motor = np.array([hand.MOTOR_TO_PROXIMAL, hand.MOTOR_TO_FLEX, hand.MOTOR_TO_FLEX])
   finger_act = np.asarray(idx.finger_act).reshape(3, 3)
 
@@ -118,14 +119,14 @@ def c_episode(object_type: int, size, mass: float, wrist_error, overrides: list[
   def in_palm():
     return d.xmat[idx.shell_body].reshape(3, 3).T @ (d.xpos[idx.object_body] - d.xpos[idx.shell_body])
 
-  period = env_lib.TICKS_PER_STEP
+  period = sch.ticks_per_step
   motor, touched = np.zeros(3), np.zeros(3, bool)
-  close_period = max(1, int(round(ecfg.close_period / env_lib.TICK)))
+  close_period = sch.close_period_ticks
   stage, phase, ticks = "approach", 0, 0
   while True:  # reset phases, in whole periods
     for _ in range(period):
       if stage == "approach":
-        alpha = min((phase + 1) / env_lib.APPROACH_TICKS, 1.0)
+        alpha = min((phase + 1) / sch.approach_ticks, 1.0)
         pose = final.copy()
         pose[:3, 3] = start[:3, 3] + alpha * (final[:3, 3] - start[:3, 3])
       else:
@@ -138,12 +139,12 @@ def c_episode(object_type: int, size, mass: float, wrist_error, overrides: list[
       if stage == "close":
         touched |= np.array([a[1] | a[2], a[3] | a[4], a[5] | a[6]])
       nxt = phase + 1
-      if stage == "approach" and nxt >= env_lib.APPROACH_TICKS:
+      if stage == "approach" and nxt >= sch.approach_ticks:
         stage, nxt = "close", 0
-      elif stage == "close" and (np.all(touched | (motor >= 3.5)) or nxt >= round(ecfg.close_timeout / env_lib.TICK)):
+      elif stage == "close" and (np.all(touched | (motor >= 3.5)) or nxt >= sch.close_timeout_ticks):
         motor = np.clip(motor + ecfg.close_tighten, 0.0, hand.MOTOR_MAX)
         stage, nxt = "settle", 0
-      elif stage == "settle" and nxt >= max(1, int(round(ecfg.settle_time / env_lib.TICK))):
+      elif stage == "settle" and nxt >= sch.settle_ticks:
         stage = "ready"
       phase = nxt
       ticks += 1
@@ -158,7 +159,7 @@ def c_episode(object_type: int, size, mass: float, wrist_error, overrides: list[
          "close_motor": motor.tolist()}
   if knocked:
     return out
-  lift_z, rate = 0.0, ecfg.lift_height / (ecfg.lift_steps * period)
+  lift_z, rate = 0.0, sch.lift_rate
   for _ in range(ecfg.lift_steps):
     for _ in range(period):
       lift_z = min(lift_z + rate, ecfg.lift_height)

@@ -235,7 +235,7 @@ class Chunk:
     self.params = sweep_lib.group_params(g)
     self.iters = iters
     self.num_envs = g.num_models * g.cfg.sac.num_envs
-    self.physics_steps_per_period = env_lib.TICKS_PER_STEP * progs.env.substeps
+    self.physics_steps_per_period = progs.env.schedule.ticks_per_step * progs.env.substeps
     t0 = time.perf_counter()
     self.state = jax.block_until_ready(progs.batched.init(self.keys, self.params))
     self.init_s = time.perf_counter() - t0

@@ -15,6 +15,7 @@ import numbers
 import typing
 from typing import Any
 
+from mjx_grasp.schedule import check_timestep, whole_ticks  # noqa: F401 (check_timestep: re-exported)
 from mjx_grasp.types import REWARD_FRAMEWORKS, SENSING_FRAMEWORKS
 
 SIM_IMPLS = ("jax", "warp", "auto")
@@ -126,6 +127,7 @@ class SensingConfig:
 class EnvConfig:
   """Episode settings (SPEC §6, OI §3-4)."""
 
+  # The policy period (s), a whole number of 1/60 s ticks (mjx_grasp.schedule).
   policy_dt: float = 1.0 / 3.0
   refine_steps: int = 15
   lift_steps: int = 6
@@ -347,10 +349,6 @@ _LIMITS: dict[str, _Interval] = {
     "sac.max_iterations": _at_least(0),
 }
 
-#: The reward tick (s) that ``sim.timestep`` must divide (env.TICK; the env samples rewards and closes at 60 Hz).
-_TICK = 1.0 / 60.0
-
-
 def _numeric_fields(obj: Any, prefix: str = "") -> list[tuple[str, Any]]:
   """``(dotted key, annotation)`` of every int or float field of a config (dataclass) tree."""
   out = []
@@ -362,20 +360,6 @@ def _numeric_fields(obj: Any, prefix: str = "") -> list[tuple[str, Any]]:
     elif hints[f.name] in (int, float):
       out.append((f"{prefix}{f.name}", hints[f.name]))
   return out
-
-
-def check_timestep(dt: float) -> int:
-  """The physics steps per 1/60 s reward tick of timestep ``dt``.
-
-  Raises:
-    ValueError: ``dt`` is not a positive number dividing the tick (naming ``sim.timestep`` and the allowed values).
-  """
-  substeps = _TICK / dt if isinstance(dt, numbers.Real) and math.isfinite(dt) and dt > 0 else 0.0
-  if not (abs(substeps - round(substeps)) <= 1e-6 and round(substeps) >= 1):
-    allowed = ", ".join(f"1/{60 * n}" for n in (1, 2, 4, 5, 6, 8, 10))
-    raise ValueError(f"sim.timestep must be > 0 and divide the 1/60 s reward tick (1/(60 n) s: {allowed}, ...), "
-                     f"got {dt!r}")
-  return int(round(substeps))
 
 
 def _check_numbers(cfg: Config) -> None:
@@ -392,6 +376,7 @@ def _check_numbers(cfg: Config) -> None:
     if limit is not None and value not in limit:
       raise ValueError(f"{key} must be {kind} {limit}, got {value!r}")
   check_timestep(cfg.sim.timestep)
+  whole_ticks(cfg.env.policy_dt, "env.policy_dt")
   layers = cfg.sac.hidden_layers
   if not (isinstance(layers, tuple) and len(layers) >= 1
           and all(isinstance(h, numbers.Integral) and not isinstance(h, bool) and h >= 1 for h in layers)):

@@ -28,12 +28,7 @@ from mjx_grasp import model as model_lib
 from mjx_grasp.config import Config
 from mjx_grasp.types import END_REASONS, OBJECT_TYPES, SENSING_FRAMEWORKS, Contacts, GraspCase, Stage
 
-TICK = 1.0 / 60.0
-TICKS_PER_STEP = 20
-#: Approach: the hand starts this far behind the grasp pose along its approach axis and servos in over this time.
-APPROACH_DISTANCE = 0.05
-APPROACH_TICKS = 30
-OBS_WINDOW = 0.025
+from mjx_grasp.schedule import APPROACH_DISTANCE, OBS_WINDOW, Schedule  # noqa: E402,F401 (the env's clock)
 
 def without_sensors(mx: mjx.Model) -> mjx.Model:
   """``mx`` with MuJoCo's sensor stage disabled (``mjDSBL_SENSOR``): a step computes no sensor (MJX-JAX leaves
@@ -252,7 +247,7 @@ class GraspEnv:
       worlds: MuJoCo Warp only (``sim.impl``): the envs, over all models, that one batched call steps; it sizes the
         shared contact buffer (``model.build``). Ignored by MJX-JAX.
     """
-    config_lib.check_timestep(cfg.sim.timestep)
+    Schedule.of(cfg)  # a timestep or period that is not whole ticks is refused before the scene is built
     return cls(cfg=cfg, scene=model_lib.build(cfg.sim, object_type=object_type, worlds=worlds))
 
   @property
@@ -294,7 +289,12 @@ class GraspEnv:
 
   @property
   def substeps(self) -> int:
-    return int(round(TICK / self.cfg.sim.timestep))
+    return self.schedule.substeps
+
+  @property
+  def schedule(self) -> Schedule:
+    """The tick and step counts of ``cfg`` (static)."""
+    return Schedule.of(self.cfg)
 
   @property
   def sensor_substeps(self) -> str:
@@ -410,8 +410,7 @@ class GraspEnv:
       return jax.vmap(one)(samples)
 
   # -- step -------------------------------------------------------------------------------------------------------
-  def _tick(self, mx: mjx.Model, mx_quiet: mjx.Model | None, carry: dict, tick_index: jax.Array, params: EnvParams,
-            n_obs: int):
+  def _tick(self, mx: mjx.Model, mx_quiet: mjx.Model | None, carry: dict, tick_index: jax.Array, params: EnvParams):
     """One 1/60 s tick: reset-phase logic, controls, substeps and the obs window; returns the new carry and what a
     reward sample at the tick's end needs (``reward_samples``).
 
@@ -423,19 +422,18 @@ class GraspEnv:
     in_approach = stage == Stage.APPROACH
     in_close = stage == Stage.CLOSE
     in_settle = stage == Stage.SETTLE
-    alpha = jnp.clip((st["phase_tick"] + 1) / APPROACH_TICKS, 0.0, 1.0)
+    sch = self.schedule
+    alpha = jnp.clip((st["phase_tick"] + 1) / sch.approach_ticks, 0.0, 1.0)
     start, final = st["approach_pose"], st["wrist_pose"]
     approach_pose = final.at[:3, 3].set(start[:3, 3] + alpha * (final[:3, 3] - start[:3, 3]))
-    close_period = max(1, int(round(ecfg.close_period / TICK)))  # 3 ticks: 20 Hz
-    close_now = in_close & (st["phase_tick"] % close_period == 0)
+    close_now = in_close & (st["phase_tick"] % sch.close_period_ticks == 0)  # 3 ticks: 20 Hz
     motor = jnp.where(close_now & ~st["touched"], st["motor"] + ecfg.close_increment, st["motor"])
     motor = jnp.clip(motor, 0.0, hand.MOTOR_MAX)
-    lift_rate = ecfg.lift_height / (ecfg.lift_steps * TICKS_PER_STEP)
-    lift_z = jnp.where(stage == Stage.LIFT, jnp.minimum(st["lift_z"] + lift_rate, ecfg.lift_height), st["lift_z"])
+    lift_z = jnp.where(stage == Stage.LIFT, jnp.minimum(st["lift_z"] + sch.lift_rate, ecfg.lift_height), st["lift_z"])
     pose = jnp.where(in_approach, approach_pose, final)
     pose = translation(jnp.array([0.0, 0.0, 1.0]) * lift_z) @ pose
     d = st["data"].replace(ctrl=self._ctrl(pose, motor))
-    first_obs_substep = TICKS_PER_STEP * self.substeps - n_obs
+    first_obs_substep = sch.first_obs_substep
 
     def substep(c, k, m=mx, read=True):
       d, acc = c
@@ -458,9 +456,9 @@ class GraspEnv:
     touched = st["touched"] | (in_close & finger_touch)
     # OI §3.1 step 6: stop once every finger touched (or touched / is past 3.5 rad), or after 6 s.
     tick_next = st["phase_tick"] + 1
-    approach_done = in_approach & (tick_next >= APPROACH_TICKS)
-    close_done = in_close & (jnp.all(touched | (motor >= 3.5)) | (tick_next >= round(ecfg.close_timeout / TICK)))
-    settle_done = in_settle & (tick_next >= max(1, int(round(ecfg.settle_time / TICK))))
+    approach_done = in_approach & (tick_next >= sch.approach_ticks)
+    close_done = in_close & (jnp.all(touched | (motor >= 3.5)) | (tick_next >= sch.close_timeout_ticks))
+    settle_done = in_settle & (tick_next >= sch.settle_ticks)
     new_stage = jnp.select([approach_done, close_done], [Stage.CLOSE, Stage.SETTLE], stage)
     if ecfg.close_tighten:
       motor = jnp.where(close_done, jnp.clip(motor + ecfg.close_tighten, 0.0, hand.MOTOR_MAX), motor)
@@ -488,20 +486,20 @@ class GraspEnv:
     carry = dict(data=state.data, case=state.case, stage=state.stage, phase_tick=state.phase_tick,
                  approach_pose=state.approach_pose, wrist_pose=wrist_pose, motor=motor, lift_z=state.lift_z,
                  touched=state.touched, ready=jnp.bool_(False))
-    n_free = TICKS_PER_STEP - int(round(ecfg.reward.window_fraction * TICKS_PER_STEP))
-    n_obs = max(1, int(round(OBS_WINDOW / self.cfg.sim.timestep)))
+    sch = self.schedule
+    n_free = sch.reward_free_ticks
     carry["window"] = sensing.empty_window()
     # Ticks [0, quiet_ticks) read their sensors at their last substep only; the later ones (the observation window)
     # at every substep. With sensor_substeps "all" every tick reads every substep.
     quiet_ticks = 0
     mx_quiet = None
     if self.sensor_substeps == "read" and self.substeps > 1:
-      quiet_ticks = (TICKS_PER_STEP * self.substeps - n_obs) // self.substeps
+      quiet_ticks = sch.quiet_ticks
       mx_quiet = without_sensors(mx)
     parts = []
-    for lo, hi, quiet in ((0, quiet_ticks, mx_quiet), (quiet_ticks, TICKS_PER_STEP, None)):
+    for lo, hi, quiet in ((0, quiet_ticks, mx_quiet), (quiet_ticks, sch.ticks_per_step, None)):
       if hi > lo:
-        carry, part = jax.lax.scan(lambda c, i, q=quiet: self._tick(mx, q, c, i, params, n_obs), carry,
+        carry, part = jax.lax.scan(lambda c, i, q=quiet: self._tick(mx, q, c, i, params), carry,
                                    jnp.arange(lo, hi))
         parts.append(part)
     samples = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *parts) if len(parts) > 1 else parts[0]
@@ -511,7 +509,7 @@ class GraspEnv:
     idx = self.scene.index
 
     # Observation: contacts averaged over the last OBS_WINDOW seconds.
-    c_avg = sensing.window_mean(carry["window"], n_obs)
+    c_avg = sensing.window_mean(carry["window"], sch.obs_substeps)
     c_shell = sensing.to_shell_frame(c_avg, d.xpos[idx.shell_body], d.xmat[idx.shell_body])
     fq = d.qpos[idx.finger_qpos]
     joints = sensing.joint_features(fq, d.qpos[idx.preshape_qpos])

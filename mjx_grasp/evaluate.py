@@ -18,9 +18,6 @@ from mjx_grasp.env import EnvParams, EnvState, GraspEnv
 from mjx_grasp.rewards import TERM_NAMES
 from mjx_grasp.types import END_REASONS, OBJECT_TYPES, WRIST_CASES, GraspCase
 
-#: Upper bound on policy periods per episode: 4 reset attempts of at most 2 + 18 + 2 periods, plus 27 policy steps.
-MAX_PERIODS = 4 * 22 + 27 + 3
-
 PolicyFn = Callable[[object, jax.Array], jax.Array]
 
 
@@ -111,7 +108,7 @@ class Precompiled:
 
 def run(env: GraspEnv, cases: GraspCase, key: jax.Array, *, policy: PolicyFn = zero_policy, policy_params=None,
         env_params: EnvParams | None = None, over_models: bool = False, fns=None, progress: bool = True,
-        max_periods: int = MAX_PERIODS) -> EnvState:
+        max_periods: int | None = None) -> EnvState:
   """Step all episodes until every one is done (or ``max_periods``); returns the final (frozen) states.
 
   With ``over_models`` the leading axis of policy_params and env_params is the model axis and the result has
@@ -162,7 +159,7 @@ def records(state: EnvState | dict) -> dict[str, np.ndarray]:
 
 
 def run_keyed(env: GraspEnv, cases: GraspCase, keys: jax.Array, *, policy_params, env_params: EnvParams, fns,
-              progress: bool | Callable[[str], None] = True, max_periods: int = MAX_PERIODS) -> EnvState:
+              progress: bool | Callable[[str], None] = True, max_periods: int | None = None) -> EnvState:
   """``run`` with explicit reset keys (over models: a model's episodes then do not depend on the batch it is in).
 
   Args:
@@ -175,12 +172,14 @@ def run_keyed(env: GraspEnv, cases: GraspCase, keys: jax.Array, *, policy_params
     the returned states stay sharded: ``train.gather_models`` brings them to the host.)
     fns: ``make_batched(env, policy, over_models=True)`` (pass the same object again to reuse its compilation).
     progress: print a line every 5 periods (True), or a callable that receives the line.
-    max_periods: upper bound on policy periods.
+    max_periods: upper bound on policy periods (None: the longest episode the env's schedule allows,
+      ``env.schedule.max_periods``).
 
   Returns:
     Final (frozen) states with leading axes (M, N).
   """
   reset, step = fns
+  max_periods = env.schedule.max_periods if max_periods is None else max_periods
   say = (print if progress is True else progress) if progress else None
   state = reset(keys, cases, env_params)
   t0 = time.time()

@@ -46,14 +46,13 @@ import numpy as np
 # first imported, and --help and option errors answer without loading it.
 from mjx_grasp import results as results_lib
 from mjx_grasp.results import RunDir
+from mjx_grasp.schedule import TICK
 from mjx_grasp.study import plan as study_plan
 from mjx_grasp.study import programs as study_programs
 from mjx_grasp.study.plan import UserError
 from mjx_grasp.study.progress import hms
 from mjx_grasp.types import OBJECT_TYPES, PADS, WRIST_CASES
 
-#: The env's reward tick (``mjx_grasp.env.TICK``; that module imports MuJoCo).
-TICK = 1.0 / 60.0
 
 #: Stage names by ``mjx_grasp.types.Stage`` value.
 STAGE_NAMES = {0: "refine", 1: "lift", 2: "hold", 3: "done", 4: "approach", 5: "close", 6: "settle"}
@@ -435,8 +434,8 @@ def _traced_env_class():
 
     recorder: Any = dataclasses.field(default=None, compare=False, hash=False)
 
-    def _tick(self, mx, mx_quiet, carry, tick_index, params, n_obs):
-      out, ys = super()._tick(mx, mx_quiet, carry, tick_index, params, n_obs)
+    def _tick(self, mx, mx_quiet, carry, tick_index, params):
+      out, ys = super()._tick(mx, mx_quiet, carry, tick_index, params)
       d = out["data"]
       c = self.contacts(d)
       q = self.quality(c, self.object_center(d), out["case"])
@@ -540,8 +539,6 @@ def simulate(info: RunInfo, model: _Model, ep: EpisodeSpec, say: Callable[[str],
   import jax
   import jax.numpy as jnp
 
-  from mjx_grasp import evaluate
-
   prog = _program(info, model.cfg, model.policy_fn)
   case = jax.tree_util.tree_map(lambda x: jnp.asarray(x[ep.index]), info.cases)
   reset_key = jax.random.split(jax.random.fold_in(model.key, study_plan.EVAL_STREAM), info.num_cases)[ep.index]
@@ -550,7 +547,7 @@ def simulate(info: RunInfo, model: _Model, ep: EpisodeSpec, say: Callable[[str],
   state = prog.reset(reset_key, case, params)
   step_reward, step_acting, step_of_tick = [], [], []
   t0 = last = time.time()
-  for i in range(evaluate.MAX_PERIODS):
+  for i in range(prog.env.schedule.max_periods):
     acting = bool(state.acting)
     n_before = len(prog.recorder.ticks)
     state = prog.step(state, model.policy_params, params)

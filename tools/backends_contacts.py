@@ -36,14 +36,15 @@ FIELDS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart")
 BACKENDS = ("c_jax", "jax", "c_warp", "warp")
 
 
-def trajectory(env: GraspEnv, cases, max_periods: int):
-  """States after every period of the scripted episodes (arrays (T, N, ...)) and the stage and done flags."""
+def trajectory(env: GraspEnv, cases, max_periods: int | None):
+  """States after every period of the scripted episodes (arrays (T, N, ...)) and the stage and done flags
+  (``max_periods`` None: the env's ``schedule.max_periods``)."""
   reset, step = evaluate.make_batched(env, evaluate.zero_policy, over_models=False)
   params = env.default_params()
   n = int(np.shape(cases.mass)[0])
   state = reset(jax.random.split(jax.random.PRNGKey(0), n), cases, params)
   rec = {k: [] for k in FIELDS + ("stage", "done", "hold")}
-  for _ in range(max_periods):
+  for _ in range(env.schedule.max_periods if max_periods is None else max_periods):
     state = step(state, None, params)
     for k in FIELDS:
       rec[k].append(np.asarray(getattr(state.data, k)))
@@ -99,7 +100,7 @@ def main():
   p.add_argument("--cases", required=True)
   p.add_argument("--ids", default="", help="comma-separated case rows (default: every box and cylinder case)")
   p.add_argument("--trajectory", default="jax", choices=("jax", "warp"))
-  p.add_argument("--max-periods", type=int, default=evaluate.MAX_PERIODS)
+  p.add_argument("--max-periods", type=int, default=None, help="default: the env's longest episode")
   p.add_argument("--out", default=None)
   p.add_argument("--box-mesh", action="store_true",
                  help="also MJX-JAX (one compile per case) with the object box collided as a convex mesh of its "

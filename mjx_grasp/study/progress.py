@@ -137,11 +137,11 @@ class CallEstimate:
   shows).
 
   Testing is estimated at :data:`TEST_RATE_FACTOR` times the training's env-period rate (every test episode runs
-  ``evaluate.MAX_PERIODS`` periods), later groups' training at the current group's policy-step rate, analysis and
+  ``Schedule.max_periods`` periods), later groups' training at the current group's policy-step rate, analysis and
   rendering by the constants :data:`ANALYSIS_S` and :data:`RENDER_EXAMPLE_S`.
 
   Attributes:
-    test_periods: env periods of every group's tests, ``{group: models x cases x MAX_PERIODS}``.
+    test_periods: env periods of every group's tests, ``{group: models x cases x max_periods}``.
     budgets: policy-step budget of every group (all its models), ``{group: steps}``.
     after_s: seconds of work after the sweep (rendering), estimated by the caller.
   """

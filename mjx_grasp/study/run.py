@@ -18,6 +18,7 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
 from mjx_grasp.config import Config
 from mjx_grasp.results import NotARunError, RunDir, RunExistsError
+from mjx_grasp.schedule import Schedule
 from mjx_grasp.study.analysis import write_analysis
 from mjx_grasp.study.driver import (TEST_KEY_COLUMNS, TRAIN_COLUMNS, evaluate_group, precompile_tests, start_thread,
                                     start_warp_kernels, train_group)
@@ -309,11 +310,11 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
     say(f"note: {cases_info['note']}")
 
   chunks_done = 0
-  from mjx_grasp import evaluate, train
+  from mjx_grasp import train
 
   n_cases = int(cases_info["n_cases"])
   estimate = CallEstimate(
-      test_periods={g.name: g.num_models * n_cases * evaluate.MAX_PERIODS for g in groups},
+      test_periods={g.name: g.num_models * n_cases * Schedule.of(g.cfg).max_periods for g in groups},
       budgets={g.name: g.num_models * train.step_budget(g.cfg.sac) for g in groups}, after_s=after_s)
   groups_done: list[str] = []
 
