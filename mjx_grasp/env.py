@@ -26,7 +26,7 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import hand, metrics, rewards, sensing, stages
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import Config
-from mjx_grasp.types import END_REASONS, OBJECT_TYPES, SENSING_FRAMEWORKS, Contacts, GraspCase, Stage
+from mjx_grasp.types import END_REASONS, OBJECT_TYPES, SENSING_FRAMEWORKS, Contacts, GraspCase, ObjectType, Stage
 
 from mjx_grasp.schedule import APPROACH_DISTANCE, OBS_WINDOW, Schedule  # noqa: E402,F401 (the env's clock)
 
@@ -550,7 +550,7 @@ class GraspEnv:
     q_now = d.qpos[idx.object_qpos + 3:idx.object_qpos + 7]
     tilt = 2.0 * jnp.arccos(jnp.clip(jnp.abs(jnp.sum(q_now * rest[3:])), 0.0, 1.0))
     # A sphere that spins in its mount is not knocked over: for spheres only the shift counts (docs/fidelity.md).
-    tilted = (tilt > np.deg2rad(ecfg.knock_rotation_deg)) & (state.case.object_type != 2)
+    tilted = (tilt > np.deg2rad(ecfg.knock_rotation_deg)) & (state.case.object_type != ObjectType.SPHERE)
     knocked = ready & ((moved > ecfg.knock_shift) | tilted)
     give_up = knocked & (state.retries >= ecfg.knock_retries)
     retry = knocked & ~give_up

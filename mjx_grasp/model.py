@@ -19,7 +19,7 @@ from mujoco import mjx
 
 from mjx_grasp import _mjx_compat, hand
 from mjx_grasp.config import SimConfig, check_contact_physics
-from mjx_grasp.types import OBJECT_TYPES, GraspCase, object_type_index
+from mjx_grasp.types import OBJECT_TYPES, GraspCase, ObjectType, object_type_index
 
 #: Size of a shape that is not the active object (m); it sits at the object centre, inside the active shape.
 INACTIVE_SIZE = 1e-3
@@ -82,18 +82,19 @@ def object_inertia(object_type: int, size: jax.Array, mass: jax.Array, inertia_s
   ixx = mass * (3 * r * r + length * length) / 12.0
   cyl = jnp.stack([ixx, ixx, 0.5 * mass * r * r]) * inertia_scaling
   sph = jnp.full((3,), 0.4 * mass * size[0] ** 2)
-  return jnp.select([object_type == 0, object_type == 1], [box, cyl], sph)
+  return jnp.select([object_type == ObjectType.BOX, object_type == ObjectType.CYLINDER], [box, cyl], sph)
 
 
 def object_half_height(object_type: jax.Array, size: jax.Array) -> jax.Array:
   """Half of the object's vertical extent (box z/2, cylinder length/2, sphere r)."""
-  return jnp.select([object_type == 0, object_type == 1], [size[2] / 2, size[1] / 2], size[0])
+  return jnp.select([object_type == ObjectType.BOX, object_type == ObjectType.CYLINDER], [size[2] / 2, size[1] / 2],
+                    size[0])
 
 
 def object_rest_height(object_type: jax.Array, size: jax.Array) -> jax.Array:
   """Height of the object centre at rest: on the ground, or a sphere in the 5-degree mount."""
   sphere_z = hand.MOUNT_CENTER_HEIGHT + size[0] / np.cos(hand.MOUNT_SLOPE_RAD)
-  return jnp.where(object_type == 2, sphere_z, object_half_height(object_type, size))
+  return jnp.where(object_type == ObjectType.SPHERE, sphere_z, object_half_height(object_type, size))
 
 
 #: ``pairs`` choices of load_mj_model.
@@ -152,12 +153,12 @@ def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: 
     _keep_pairs_of(root, pairs_of)
   geoms = {g.get("name"): g for g in root.iter("geom")}
   tiny = INACTIVE_SIZE
-  geoms["object_box"].set("size", " ".join(map(repr, (size / 2 if t == 0 else np.full(3, tiny)).tolist())))
-  geoms["object_sphere"].set("size", repr(float(size[0] if t == 2 else tiny)))
+  geoms["object_box"].set("size", " ".join(map(repr, (size / 2 if t == ObjectType.BOX else np.full(3, tiny)).tolist())))
+  geoms["object_sphere"].set("size", repr(float(size[0] if t == ObjectType.SPHERE else tiny)))
   mesh = next(m for m in root.iter("mesh") if m.get("name") == "unit_cylinder")
   if sim.cylinder_sides != len(mesh.get("vertex").split()) // 6:  # the scene's prism has 2 rings of 3-vectors
     mesh.set("vertex", " ".join(map(repr, prism_vertices(sim.cylinder_sides).ravel().tolist())))
-  cyl_scale = (size[0], size[0], size[1]) if t == 1 else (tiny, tiny, tiny)
+  cyl_scale = (size[0], size[0], size[1]) if t == ObjectType.CYLINDER else (tiny, tiny, tiny)
   mesh.set("scale", " ".join(map(repr, map(float, cyl_scale))))
   if impl == "warp":
     # A Warp model's mesh vertices are shared by every world, so no case could give the mesh its size; a primitive
@@ -418,22 +419,23 @@ def apply_case(scene: Scene, case: GraspCase) -> mjx.Model:
   t = case.object_type
   size = case.size.astype(jnp.float32)
   tiny = INACTIVE_SIZE
-  box_half = jnp.where(t == 0, size / 2, tiny)
-  sph_r = jnp.where(t == 2, size[0], tiny)
+  box_half = jnp.where(t == ObjectType.BOX, size / 2, tiny)
+  sph_r = jnp.where(t == ObjectType.SPHERE, size[0], tiny)
   geom_size = mx.geom_size
   geom_size = geom_size.at[idx.object_geoms[0]].set(box_half)
   geom_size = geom_size.at[idx.object_geoms[2]].set(jnp.array([1.0, 0.0, 0.0]) * sph_r)
   warp = scene.impl == "warp"
   if warp:
     # A primitive cylinder: (radius, half-length).
-    cyl_r, cyl_half = jnp.where(t == 1, size[0], tiny), jnp.where(t == 1, size[1] / 2, tiny)
+    cyl = t == ObjectType.CYLINDER
+    cyl_r, cyl_half = jnp.where(cyl, size[0], tiny), jnp.where(cyl, size[1] / 2, tiny)
     geom_size = geom_size.at[idx.object_geoms[1]].set(jnp.stack([cyl_r, cyl_half, jnp.float32(0.0)]))
     cyl_extent = jnp.stack([cyl_r, cyl_r, cyl_half])
     cyl_rbound = jnp.linalg.norm(cyl_extent[1:])
   else:
     # Cylinder: radial axes scale by r, the axis by the length (the unit mesh has length 1 along its axis).
     mask = jnp.asarray(idx.cyl_axis_mask, jnp.float32)
-    cyl_scale = jnp.where(t == 1, mask * size[1] + (1 - mask) * size[0], tiny)
+    cyl_scale = jnp.where(t == ObjectType.CYLINDER, mask * size[1] + (1 - mask) * size[0], tiny)
     vert = jnp.asarray(idx.cyl_unit_vert, jnp.float32) * cyl_scale
     cyl_extent = jnp.max(jnp.abs(vert), axis=0)
     cyl_rbound = jnp.max(jnp.linalg.norm(vert, axis=1))
@@ -448,7 +450,7 @@ def apply_case(scene: Scene, case: GraspCase) -> mjx.Model:
     aabb = aabb.at[idx.object_geoms, 0].set(0.0).at[idx.object_geoms, 1].set(half)
   else:  # MJX-JAX: (ngeom, 6)
     aabb = aabb.at[idx.object_geoms, :3].set(0.0).at[idx.object_geoms, 3:].set(half)
-  mount_dz = jnp.where(t == 2, 0.0, -MOUNT_PARK_DEPTH)
+  mount_dz = jnp.where(t == ObjectType.SPHERE, 0.0, -MOUNT_PARK_DEPTH)
   geom_pos = mx.geom_pos.at[idx.mount_geoms].set(
       jnp.asarray(idx.mount_pos, jnp.float32) + jnp.array([0.0, 0.0, 1.0]) * mount_dz)
   inertia = object_inertia(t, size, case.mass, scene.sim.inertia_scaling)

@@ -14,8 +14,16 @@ from flax import struct
 
 from mjx_grasp.names import END_REASONS  # noqa: F401 (re-exported: the env's end reasons)
 
-#: Object types in index order (``GraspCase.object_type`` holds the index).
-OBJECT_TYPES: tuple[str, ...] = ("box", "cylinder", "sphere")
+class ObjectType(enum.IntEnum):
+  """The object types; ``GraspCase.object_type`` holds the value (compare traced arrays with the members)."""
+
+  BOX = 0
+  CYLINDER = 1
+  SPHERE = 2
+
+
+#: Object type names in index order.
+OBJECT_TYPES: tuple[str, ...] = tuple(t.name.lower() for t in ObjectType)
 #: Wrist-error case letters; case k has translation L2 = k cm and rotation L2 = 2k deg.
 WRIST_CASES: tuple[str, ...] = ("A", "B", "C", "D", "E", "F", "G", "H")
 #: Sensing frameworks of the paper (observation contents).
