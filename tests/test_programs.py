@@ -22,6 +22,30 @@ def test_a_cache_builds_once_per_key_and_caches_are_independent():
   assert a.get("k", lambda: 2) == 2 and a.programs(cfg) is not progs
 
 
+def test_builds_of_different_keys_run_at_once_and_one_key_builds_once():
+  import threading
+
+  cache, started, release, calls = ProgramCache(), threading.Event(), threading.Event(), []
+
+  def slow():
+    calls.append("slow")
+    started.set()
+    release.wait(10)
+    return "slow"
+
+  worker = threading.Thread(target=lambda: cache.get("a", slow))
+  worker.start()
+  assert started.wait(10)
+  # While "a" builds, another key builds at once (a lock held over every build would block here).
+  assert cache.get("b", lambda: "fast") == "fast"
+  waiter = threading.Thread(target=lambda: calls.append(cache.get("a", lambda: "again")))
+  waiter.start()
+  release.set()
+  worker.join(10)
+  waiter.join(10)
+  assert calls == ["slow", "slow"] and cache.get("a", lambda: "x") == "slow"
+
+
 def test_no_module_keeps_programs():
   # A module-level dict or list named like a cache (the sweep's and the rendering's programs were such) is state
   # that outlives every caller; the programs now live in ProgramCache objects.

@@ -107,14 +107,26 @@ class ProgramCache:
 
   def __init__(self):
     self._items: dict[Any, Any] = {}
-    self._lock = threading.RLock()
+    self._building: dict[Any, threading.Lock] = {}
+    self._lock = threading.Lock()
 
   def get(self, key: Any, build: Callable[[], Any]) -> Any:
-    """The item under ``key``, built by ``build()`` the first time."""
+    """The item under ``key``, built by ``build()`` the first time. Builds of different keys run at once (the
+    test programs compile in a thread while the training's tail program is built); a second caller of the same key
+    waits for the first one's build."""
     with self._lock:
-      if key not in self._items:
-        self._items[key] = build()
-      return self._items[key]
+      if key in self._items:
+        return self._items[key]
+      building = self._building.setdefault(key, threading.Lock())
+    with building:
+      with self._lock:
+        if key in self._items:
+          return self._items[key]
+      item = build()
+      with self._lock:
+        self._items[key] = item
+        self._building.pop(key, None)
+      return item
 
   def clear(self) -> None:
     with self._lock:
