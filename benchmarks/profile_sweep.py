@@ -230,12 +230,12 @@ class Chunk:
     overrides = (*spec.overrides, *overrides)
     cfgs = {n: sweep_lib.build_config(n, overrides) for n in spec.configs}
     self.group = g = sweep_lib.make_groups(cfgs, spec.seeds, spec.shared_sensing)[0]
-    progs = sweep_lib.programs(g.cfg, None, num_models=g.num_models, num_cases=None)
+    progs = sweep_lib.ProgramCache().programs(g.cfg, None, num_models=g.num_models, num_cases=None)
     self.keys = sweep_lib.model_keys(spec.base_seed, g.model_seeds)
     self.params = sweep_lib.group_params(g)
     self.iters = iters
     self.num_envs = g.num_models * g.cfg.sac.num_envs
-    self.physics_steps_per_period = env_lib.TICKS_PER_STEP * progs.env.substeps
+    self.physics_steps_per_period = progs.env.schedule.ticks_per_step * progs.env.substeps
     t0 = time.perf_counter()
     self.state = jax.block_until_ready(progs.batched.init(self.keys, self.params))
     self.init_s = time.perf_counter() - t0
