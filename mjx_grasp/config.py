@@ -15,7 +15,7 @@ import numbers
 import typing
 from typing import Any
 
-from mjx_grasp.schedule import check_timestep, whole_ticks  # noqa: F401 (check_timestep: re-exported)
+from mjx_grasp.schedule import check_timestep, whole_ticks
 from mjx_grasp.types import REWARD_FRAMEWORKS, SENSING_FRAMEWORKS
 
 SIM_IMPLS = ("jax", "warp", "auto")
@@ -73,7 +73,7 @@ class SimConfig:
   noslip_iterations: int = 0
   # MuJoCo's multiple-contact CCD (``<flag multiccd>``, on by default in MuJoCo 3.17): extra contact points for the
   # convex pairs that no primitive collider handles, here cylinder-pad. Off: for a pad's edge on the cylinder's side
-  # it gives the pad face's normal instead of the cylinder's radial one (up to 60 degrees off), which squeezes the
+  # it gives the pad face's normal instead of the cylinder's radial one (up to 89 degrees off), which squeezes the
   # cylinder out of the hand (docs/fidelity.md row 28). MuJoCo C and MuJoCo Warp honour it; MJX-JAX collides no
   # cylinder by CCD (its prism is a mesh with its own clipping collider) and is refused with True.
   multiccd: bool = False

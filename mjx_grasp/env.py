@@ -13,6 +13,7 @@ last ~25 ms.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -26,9 +27,9 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import hand, metrics, rewards, sensing, stages
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import Config
+from mjx_grasp.schedule import APPROACH_DISTANCE, Schedule
 from mjx_grasp.types import END_REASONS, OBJECT_TYPES, SENSING_FRAMEWORKS, Contacts, GraspCase, ObjectType, Stage
 
-from mjx_grasp.schedule import APPROACH_DISTANCE, OBS_WINDOW, Schedule  # noqa: E402,F401 (the env's clock)
 
 def without_sensors(mx: mjx.Model) -> mjx.Model:
   """``mx`` with MuJoCo's sensor stage disabled (``mjDSBL_SENSOR``): a step computes no sensor (MJX-JAX leaves
@@ -291,9 +292,9 @@ class GraspEnv:
   def substeps(self) -> int:
     return self.schedule.substeps
 
-  @property
+  @functools.cached_property
   def schedule(self) -> Schedule:
-    """The tick and step counts of ``cfg`` (static)."""
+    """The tick and step counts of ``cfg`` (static; computed once per env)."""
     return Schedule.of(self.cfg)
 
   @property
@@ -508,7 +509,7 @@ class GraspEnv:
     d = carry["data"]
     idx = self.scene.index
 
-    # Observation: contacts averaged over the last OBS_WINDOW seconds.
+    # Observation: contacts averaged over the last schedule.OBS_WINDOW seconds.
     c_avg = sensing.window_mean(carry["window"], sch.obs_substeps)
     c_shell = sensing.to_shell_frame(c_avg, d.xpos[idx.shell_body], d.xmat[idx.shell_body])
     fq = d.qpos[idx.finger_qpos]

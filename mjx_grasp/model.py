@@ -153,7 +153,8 @@ def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: 
     _keep_pairs_of(root, pairs_of)
   geoms = {g.get("name"): g for g in root.iter("geom")}
   tiny = INACTIVE_SIZE
-  geoms["object_box"].set("size", " ".join(map(repr, (size / 2 if t == ObjectType.BOX else np.full(3, tiny)).tolist())))
+  box_half = size / 2 if t == ObjectType.BOX else np.full(3, tiny)
+  geoms["object_box"].set("size", " ".join(map(repr, box_half.tolist())))
   geoms["object_sphere"].set("size", repr(float(size[0] if t == ObjectType.SPHERE else tiny)))
   mesh = next(m for m in root.iter("mesh") if m.get("name") == "unit_cylinder")
   if sim.cylinder_sides != len(mesh.get("vertex").split()) // 6:  # the scene's prism has 2 rings of 3-vectors
