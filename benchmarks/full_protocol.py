@@ -62,7 +62,8 @@ def light_info() -> dict[str, Any]:
 
 
 def run_logged(cmd: list[str], log: Path) -> tuple[int, float]:
-  """Run ``cmd``, streaming its output to stdout and ``log``; returns (exit code, wall seconds)."""
+  """Run ``cmd``, streaming its output to stdout and to ``log`` (each line there prefixed with the seconds since the
+  start, so the log times every stage); returns (exit code, wall seconds)."""
   log.parent.mkdir(parents=True, exist_ok=True)
   t0 = time.time()
   with open(log, "w") as f:
@@ -71,7 +72,7 @@ def run_logged(cmd: list[str], log: Path) -> tuple[int, float]:
     for line in proc.stdout:
       sys.stdout.write(line)
       sys.stdout.flush()
-      f.write(line)
+      f.write(f"[{time.time() - t0:7.1f} s] {line}")
       f.flush()
     code = proc.wait()
   return code, time.time() - t0

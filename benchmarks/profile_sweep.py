@@ -42,6 +42,7 @@ from benchmarks.common import device_info, write_json
 from mjx_grasp import env as env_lib
 from mjx_grasp import rollout
 from mjx_grasp import sweep as sweep_lib
+from mjx_grasp.study import driver
 from mjx_grasp import train as train_lib
 
 #: The project's name scopes, innermost match wins (an ``env.metrics`` op inside ``env.physics`` is metrics).
@@ -231,6 +232,8 @@ class Chunk:
     cfgs = {n: sweep_lib.build_config(n, overrides) for n in spec.configs}
     self.group = g = sweep_lib.make_groups(cfgs, spec.seeds, spec.shared_sensing)[0]
     progs = sweep_lib.ProgramCache().programs(g.cfg, None, num_models=g.num_models, num_cases=None)
+    # MuJoCo Warp's kernels build in a child process while the chunk compiles, as the sweep does.
+    kernels = driver.start_warp_kernels(progs)
     self.keys = sweep_lib.model_keys(spec.base_seed, g.model_seeds)
     self.params = sweep_lib.group_params(g)
     self.iters = iters
@@ -242,6 +245,10 @@ class Chunk:
     t0 = time.perf_counter()
     self.compiled = progs.batched.run_chunk.lower(self.state, iters, self.params).compile()
     self.compile_s = time.perf_counter() - t0
+    self.kernels = None
+    if kernels is not None:
+      report = kernels.wait()
+      self.kernels = report.line() if report is not None else f"the kernel build failed: {kernels.error}"
 
   def run(self):
     """One chunk; returns (seconds, iterations run, policy steps)."""
@@ -301,7 +308,9 @@ def main(argv=None) -> int:
   chunk = Chunk(sweep_argv, args.set, args.iters)
   out.update(models=chunk.group.num_models, envs=chunk.num_envs, init_s=chunk.init_s,
              physics_steps_per_period=chunk.physics_steps_per_period)
-  say(f"{chunk.group.num_models} models, {chunk.num_envs} envs; compile {chunk.compile_s:.1f} s")
+  out.update(kernels=chunk.kernels)
+  say(f"{chunk.group.num_models} models, {chunk.num_envs} envs; compile {chunk.compile_s:.1f} s"
+      + (f"; {chunk.kernels}" if chunk.kernels else ""))
   out["timing"] = timed_chunks(chunk, args.warmup, args.repeats, say)
   t = out["timing"]
   say(f"steady: {t['s_per_iteration'] * 1e3:.1f} ms per iteration, {t['env_periods_per_s']:,.0f} env periods/s, "
