@@ -25,6 +25,7 @@ import numpy as np
 
 from benchmarks.common import choice_list, device_info, timed, write_json
 from mjx_grasp import metrics
+from mjx_grasp.metrics._core import _PINV_ULPS
 
 
 def grasp_batch(batch: int, contacts: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -55,7 +56,7 @@ def main(argv=None) -> int:
   info = device_info()
   print(info, flush=True)
   g, w = (jnp.asarray(x, jnp.float32) for x in grasp_batch(args.batch, args.contacts))
-  rtol = metrics._PINV_ULPS * float(jnp.finfo(g.dtype).eps)
+  rtol = _PINV_ULPS * float(jnp.finfo(g.dtype).eps)
   result = {"info": info, "batch": args.batch, "contacts": args.contacts, "rows": []}
   ref = None
   for m in methods:

@@ -21,6 +21,8 @@ from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.transform import Rotation
 
 from mjx_grasp import metrics as M
+# The hull searches' internals, checked against qhull.
+from mjx_grasp.metrics import _core as MC, _hull as MH, quality as MQ
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SLOTS = 7
@@ -650,8 +652,8 @@ def test_delta_task_pinch_example_and_force_balance():
   # With three contacts G has full rank: the added forces produce exactly the task wrench.
   w6 = np.array([[0.3, -0.2, 2.0, 0.01, 0.02, -0.01]])
   for method in M.PINV_METHODS:
-    task_forces = jax.jit(lambda p, nn, c, w: M._task_forces(
-        M._prepare(nn, np.ones(3, bool), positions=p, forces=jnp.zeros_like(p), center=c), w, method))
+    task_forces = jax.jit(lambda p, nn, c, w: MQ._task_forces(
+        MQ._prepare(nn, np.ones(3, bool), positions=p, forces=jnp.zeros_like(p), center=c), w, method))
     with jax.enable_x64(True):
       f_add = np.asarray(task_forces(pos, n, np.zeros(3), w6))[0]
     wrench = np.concatenate([f_add.sum(0), np.cross(pos, f_add).sum(0)])
@@ -670,7 +672,7 @@ def test_pinv_methods_match_numpy_and_svd_values_and_gradients(method):
   ref = np.linalg.pinv(g, rcond=1e-10)
   for dtype, x64, tol in ((np.float64, True, 1e-12), (np.float32, False, 2e-5)):
     with jax.enable_x64(x64):
-      rtol = M._PINV_ULPS * float(jnp.finfo(dtype).eps)
+      rtol = MC._PINV_ULPS * float(jnp.finfo(dtype).eps)
       got = np.asarray(jax.jit(jax.vmap(lambda x: M.grasp_pinv(x, rtol=rtol, method=method)))(g.astype(dtype)))
     scale = np.abs(ref).max(axis=(1, 2), keepdims=True) + 1e-30
     assert np.all(np.abs(got - ref) <= tol * scale), (dtype, np.max(np.abs(got - ref) / scale))
@@ -849,13 +851,13 @@ def test_chunked_search_picks_argmins_triple():
   pts, valid = jnp.asarray(pts), jnp.asarray(valid)
   scale = jnp.max(jnp.linalg.norm(pts, axis=-1), axis=-1)
   for matmul in (False, True):
-    cand, use_hi = jax.jit(jax.vmap(lambda p, v, s: M._facet_candidates(p, v, s, matmul)))(pts, valid, scale)
+    cand, use_hi = jax.jit(jax.vmap(lambda p, v, s: MH._facet_candidates(p, v, s, matmul)))(pts, valid, scale)
     t = np.argmin(np.asarray(cand), axis=1)
     want = (np.take_along_axis(np.asarray(cand), t[:, None], 1)[:, 0], t,
             np.take_along_axis(np.asarray(use_hi), t[:, None], 1)[:, 0])
     assert np.any(np.isinf(want[0])) and np.all(t[np.isinf(want[0])] == 0)
     for chunk, two_pass in ((1, True), (7, False), (100, True), (100, False), (4096, False)):
-      fn = jax.jit(jax.vmap(lambda p, v, s: M._search_chunked(p, v, s, matmul, chunk, two_pass)))
+      fn = jax.jit(jax.vmap(lambda p, v, s: MH._search_chunked(p, v, s, matmul, chunk, two_pass)))
       got = [np.asarray(x) for x in fn(pts, valid, scale)]
       has = np.isfinite(want[0])  # without a candidate the side is never read
       for w, x in zip(want[:2] + (want[2][has],), got[:2] + [got[2][has]]):
@@ -872,7 +874,7 @@ def test_first_min_reductions_follow_argmin():
   keys = 2 * np.arange(37, dtype=np.int32)[None] + rng.integers(0, 2, (64, 37), dtype=np.int32)
   t = np.argmin(v, axis=1)  # numpy and jnp agree: first NaN, else first minimum
   assert np.array_equal(t, np.asarray(jnp.argmin(jnp.asarray(v), axis=1)))
-  for fn in (M._first_min_one_pass, M._first_min_two_pass):
+  for fn in (MH._first_min_one_pass, MH._first_min_two_pass):
     m, k = (np.asarray(x) for x in jax.jit(fn)(jnp.asarray(v), jnp.asarray(keys)))
     np.testing.assert_array_equal(m, np.take_along_axis(v, t[:, None], 1)[:, 0])
     np.testing.assert_array_equal(k, np.take_along_axis(keys, t[:, None], 1)[:, 0])
@@ -969,10 +971,10 @@ def test_wrap_search_agrees_with_triple_search(dtype):
   kind = np.arange(len(pts)) % 8
   with jax.enable_x64(dtype == np.float64):
     x = jnp.asarray(pts.astype(dtype))
-    searches = {"chunked": M._HullSearch(True, 64, True), "wrap": M._HullSearch(True, 0, True, True),
-                "wrap-blocks-one-pass": M._HullSearch(False, 100, False, True)}
+    searches = {"chunked": MH._HullSearch(True, 64, True), "wrap": MH._HullSearch(True, 0, True, True),
+                "wrap-blocks-one-pass": MH._HullSearch(False, 100, False, True)}
     out = {name: [np.asarray(v) for v in jax.jit(jax.vmap(
-        lambda p, v, s=s: M._hull_margin(p, v, s)))(x, jnp.asarray(valid))] for name, s in searches.items()}
+        lambda p, v, s=s: MH._hull_margin(p, v, s)))(x, jnp.asarray(valid))] for name, s in searches.items()}
   pts = pts.astype(dtype).astype(np.float64)
   scale = np.max(np.where(valid, np.linalg.norm(pts, axis=-1), 0), axis=1)
   ref = np.array([qhull_epsilon(p[v]) for p, v in zip(pts, valid)])
@@ -983,7 +985,7 @@ def test_wrap_search_agrees_with_triple_search(dtype):
     np.testing.assert_array_equal(inside, in_tri, err_msg=name)
     # Same nearest facet where the origin is inside; where it is not, both are <= 0 up to rounding.
     np.testing.assert_allclose(m[in_tri], m_tri[in_tri], rtol=0, atol=16 * eps * scale.max(), err_msg=name)
-    assert np.all(m[~inside] <= M._INSIDE_ULPS * eps * scale[~inside]), name
+    assert np.all(m[~inside] <= MC._INSIDE_ULPS * eps * scale[~inside]), name
     np.testing.assert_allclose(m[ref > 0], ref[ref > 0], rtol=0, atol=16 * eps * scale.max(), err_msg=name)
   # Both branches, and every kind of set, occur.
   assert 0.2 < np.mean(in_tri) < 0.8
@@ -1002,18 +1004,18 @@ def test_wrap_search_blocks_find_the_minimum():
   scale = jnp.max(jnp.linalg.norm(pts, axis=-1), axis=-1)
 
   def all_pairs(p, v, s):
-    g = M._centroid(p, v)
-    n_pairs = len(M._pairs(10)[0])
-    pa, pb = M._pair_points(p.T, n_pairs)
-    va, vb = M._pair_points(v, n_pairs)
-    return M._wrap_candidates(p.T, g, pa, pb, va & vb, s)
+    g = MH._centroid(p, v)
+    n_pairs = len(MH._pairs(10)[0])
+    pa, pb = MH._pair_points(p.T, n_pairs)
+    va, vb = MH._pair_points(v, n_pairs)
+    return MH._wrap_candidates(p.T, g, pa, pb, va & vb, s)
 
   cand = np.asarray(jax.jit(jax.vmap(all_pairs))(pts, valid, scale))
   t = np.argmin(cand, axis=1)
   want = (np.take_along_axis(cand, t[:, None], 1)[:, 0], t)
   assert np.any(np.isinf(want[0])) and np.all(t[np.isinf(want[0])] == 0)
   for chunk, two_pass in ((7, False), (7, True), (20, True), (45, False), (100, True)):
-    fn = jax.jit(jax.vmap(lambda p, v, s: M._search_wrap(p, v, M._centroid(p, v), s, chunk, two_pass)))
+    fn = jax.jit(jax.vmap(lambda p, v, s: MH._search_wrap(p, v, MH._centroid(p, v), s, chunk, two_pass)))
     best, pair = (np.asarray(x) for x in fn(pts, valid, scale))
     # The same value (to rounding: the compiler fuses each block on its own) and a pair attaining it (each facet is
     # found through each of its edges, so the minimum is rarely unique).
@@ -1026,10 +1028,10 @@ def test_wrap_search_blocks_find_the_minimum():
 
 def test_pairs_cover_every_pair_once():
   for n in (3, 4, 7, 10, 28, 29):
-    i, j = M._pairs(n)
+    i, j = MH._pairs(n)
     assert sorted(map(tuple, np.sort(np.stack([i, j], 1), 1).tolist())) == list(itertools.combinations(range(n), 2))
     x = np.arange(n, dtype=np.float32)[None] * np.ones((3, 1), np.float32)
-    pa, pb = (np.asarray(y) for y in M._pair_points(jnp.asarray(x), len(i) + 2))
+    pa, pb = (np.asarray(y) for y in MH._pair_points(jnp.asarray(x), len(i) + 2))
     np.testing.assert_array_equal(pa[:, :len(i)], x[:, i])
     np.testing.assert_array_equal(pb[:, :len(i)], x[:, j])
     assert np.all(pa[:, len(i):] == x[:, :1]) and np.all(pb[:, len(i):] == x[:, :1])
@@ -1087,11 +1089,11 @@ def test_resolve_options_tables():
   assert M.resolve_options(M.HullOptions(pinv="qr"), "cpu") == cpu.replace(pinv="qr")
   # The internal search of the resolved options: chunk 0 for the all-at-once search and for the wrap search's one
   # block of all pairs.
-  assert M._hull_search(M.HullOptions(search="all", chunk=5)).chunk == 0
-  s = M._hull_search(M.HullOptions(search="wrap"))
+  assert MH._hull_search(M.HullOptions(search="all", chunk=5)).chunk == 0
+  s = MH._hull_search(M.HullOptions(search="wrap"))
   assert s.wrap and s.chunk == 0
-  assert M._hull_search(M.HullOptions(search="wrap", wrap_chunk=126)).chunk == 126
-  assert M._hull_search(M.HullOptions(search="chunked", chunk=32)) == M._HullSearch(
+  assert MH._hull_search(M.HullOptions(search="wrap", wrap_chunk=126)).chunk == 126
+  assert MH._hull_search(M.HullOptions(search="chunked", chunk=32)) == MH._HullSearch(
       M.resolve_options().select == "matmul", 32, M.resolve_options().reduce == "two_pass", False,
       M.resolve_options().pinv)
 
@@ -1167,12 +1169,19 @@ def test_input_validation():
 def test_hull_primitive_count():
   assert M.hull_primitive_count(7, 4) == {"points": 28, "triples": 3276, "flops_per_hull": 3 * 28 * 3276,
                                           "pairs": 378}
-  assert M.hull_primitive_count(7, 4)["pairs"] == len(M._pairs(28)[0])
+  assert M.hull_primitive_count(7, 4)["pairs"] == len(MH._pairs(28)[0])
 
 
 def test_docstring_examples_run():
-  result = doctest.testmod(M, optionflags=doctest.ELLIPSIS)
-  assert result.attempted >= 8 and result.failed == 0
+  # The package's modules: the examples sit with the functions (metrics.quality, metrics._core, ...).
+  import importlib
+  import pkgutil
+
+  attempted = failed = 0
+  for mod in pkgutil.iter_modules(M.__path__):
+    result = doctest.testmod(importlib.import_module(f"{M.__name__}.{mod.name}"), optionflags=doctest.ELLIPSIS)
+    attempted, failed = attempted + result.attempted, failed + result.failed
+  assert attempted >= 8 and failed == 0
 
 
 def test_docs_examples_run():

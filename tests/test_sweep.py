@@ -208,7 +208,7 @@ def test_tail_size_follows_the_share():
   assert train.tail_size(SACConfig(), 280) == 35 and train.tail_size(SACConfig(), 16) == 2
   assert train.tail_size(SACConfig(), 15) == 0 and train.tail_size(SACConfig(tail_share=0.0), 280) == 0
   with pytest.raises(ValueError, match=r"sac.tail_share must be in \[0, 1\)"):
-    train._validate(SACConfig(tail_share=1.0))
+    train.validate(SACConfig(tail_share=1.0))
 
 
 def test_refuses_finished_run(full_run, capsys):

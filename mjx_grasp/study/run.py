@@ -164,7 +164,7 @@ def check_groups(groups: Sequence[Group]) -> None:
   from mjx_grasp import train
 
   for group in groups:
-    train._validate(group.cfg.sac)
+    train.validate(group.cfg.sac)
     impl = model_lib.resolve_impl(group.cfg.sim)
     config_lib.check_contact_physics(group.cfg.sim, impl)
     if impl == "warp" and not model_lib.warp_available():
