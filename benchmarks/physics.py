@@ -18,6 +18,7 @@ same grasp states.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import time
 
@@ -64,13 +65,17 @@ def _jitted(env: GraspEnv):
   return _JITTED[id(env)]
 
 
-def physics_fn(env: GraspEnv, nsteps: int):
+def physics_fn(env: GraspEnv, nsteps: int, unroll: int = 1):
+  """Jitted, vmapped ``nsteps`` physics steps from closed grasps: a loop of ``unroll`` steps per iteration (0: the
+  steps written out, no loop). On a GPU each iteration of a loop whose body calls MuJoCo Warp reads its condition
+  back on the host, so ``unroll`` separates that wait from the physics."""
   scene = env.scene
 
   def one(d, case):
     mx = model_lib.apply_case(scene, case)
     d = model_lib.place_world_geoms(scene, mx, d)
-    d, _ = jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=nsteps)
+    d, _ = jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=nsteps,
+                        unroll=True if unroll == 0 else unroll)
     return d
 
   return jax.jit(jax.vmap(one))
@@ -123,7 +128,10 @@ def main(argv=None) -> int:
   p.add_argument("--scenes", default="all", help="all (every type's colliders), typed (each type's scene alone)")
   p.add_argument("--table", default=None, help="write the sim.impl=auto table (JSON) here")
   p.add_argument("--set", action="append", default=[])
+  p.add_argument("--unroll", default="1", help="comma-separated loop unroll factors of the timed steps (0: no loop), "
+                                              "each timed in the same run (physics_fn)")
   args = p.parse_args(argv)
+  unrolls = [int(u) for u in args.unroll.split(",") if u.strip()]
   impls = [i.strip() for i in args.impls.split(",") if i.strip()]
   for i in impls:
     if i not in model_lib.PHYSICS_IMPLS:
@@ -136,13 +144,15 @@ def main(argv=None) -> int:
   rows, peers = [], []
   scenes: dict = {}
 
-  def scene_of(impl: str, scene: str):
+  def scene_of(impl: str, scene: str, unroll: int):
     if (impl, scene) not in scenes:
       c = config_lib.apply_overrides(cfg, [f"sim.impl={impl}"])
-      e = env if (impl, scene) == ("jax", "all") else GraspEnv.create(
+      scenes[(impl, scene)] = env if (impl, scene) == ("jax", "all") else GraspEnv.create(
           c, object_type=None if scene == "all" else scene, worlds=max(batches))
-      scenes[(impl, scene)] = (e, physics_fn(e, args.steps))  # one compile per batch size, shared by object types
-    return scenes[(impl, scene)]
+    e = scenes[(impl, scene)]
+    if (impl, scene, unroll) not in scenes:
+      scenes[(impl, scene, unroll)] = physics_fn(e, args.steps, unroll)  # one compile per batch, shared by types
+    return e, scenes[(impl, scene, unroll)]
 
   for name in args.objects.split(","):
     t = OBJECT_TYPES.index(name)
@@ -153,20 +163,21 @@ def main(argv=None) -> int:
           flush=True)
     scene_kinds = [k.strip() for k in args.scenes.split(",")]
     for scene in (["all"] if "all" in scene_kinds else []) + ([name] if "typed" in scene_kinds else []):
-      for impl in impls:
-        e, fn = scene_of(impl, scene)
+      for impl, unroll in itertools.product(impls, unrolls):
+        e, fn = scene_of(impl, scene, unroll)
         for b in batches:
           sub = first_envs(big, b)
           data = sub.data if (impl, scene) == ("jax", "all") else states_on(e.scene, sub.data)
           first, best, out = timed(fn, data, sub.case)
           ok = bool(jnp.all(jnp.isfinite(out.qpos)))
-          row = {"object": name, "scene": scene, "impl": impl, "batch": b, "steps": args.steps,
+          row = {"object": name, "scene": scene, "impl": impl, "batch": b, "steps": args.steps, "unroll": unroll,
                  "compile_s": first - best, "wall_s": best, "physics_steps_per_s": b * args.steps / best,
                  "policy_periods_per_s": b * args.steps / best / (env.substeps * 20), "finite": ok,
                  "overflow": int(jnp.sum(jax.vmap(_mjx_compat.buffer_overflow)(out))),
                  "contacts_active_mean": float(jnp.mean(jnp.sum(env_contacts_active(e, out), axis=-1)))}
           rows.append(row)
-          print(f"{name:8s} scene {scene:8s} {impl:4s} batch {b:6d}: {row['physics_steps_per_s']:,.0f} physics "
+          print(f"{name:8s} scene {scene:8s} {impl:4s} unroll {unroll} batch {b:6d}: "
+                f"{row['physics_steps_per_s']:,.0f} physics "
                 f"steps/s ({row['policy_periods_per_s']:,.0f} periods/s), compile {row['compile_s']:.1f}s"
                 + ("" if ok else ", NON-FINITE") + (f", {row['overflow']} overflowed" if row["overflow"] else ""),
                 flush=True)

@@ -34,6 +34,12 @@ OBJECT_SAMPLINGS = ("episode", "slot")
 #: bit for bit) or "auto" ("read" under MuJoCo Warp; "all" under MJX-JAX, whose compile time grows with each
 #: differently configured step it traces).
 SENSOR_SUBSTEPS = ("auto", "all", "read")
+#: Which of the env's loops are unrolled in the compiled program (``sim.unroll``): "none" (a period is a loop over its
+#: ticks, each a loop over its physics steps), "substeps" (each tick's physics steps written out) or "period" (the
+#: whole period written out, no loop). The same arithmetic in each; they differ in compile time and, on a GPU, in how
+#: often the host waits on the device between loop iterations (each iteration of an XLA loop whose body calls MuJoCo
+#: Warp reads its condition back on the host).
+UNROLLS = ("none", "substeps", "period")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +57,8 @@ class SimConfig:
   warp_graph_mode: str = "auto"
   # At which physics steps the sensors are evaluated: one of SENSOR_SUBSTEPS.
   sensor_substeps: str = "auto"
+  # Which of the env's loops the compiled program unrolls: one of UNROLLS.
+  unroll: str = "none"
   timestep: float = 1.0 / 480.0
   # Main solver (Newton) iterations and line-search iterations per iteration. With the elliptic cone below, MuJoCo C
   # needed 20 line-search iterations (15 and fewer knocked objects over while closing, 20 gave 50's outcomes) and
@@ -210,6 +218,7 @@ _CHOICES = {
     "sim.impl": SIM_IMPLS,
     "sim.warp_graph_mode": WARP_GRAPH_MODES,
     "sim.sensor_substeps": SENSOR_SUBSTEPS,
+    "sim.unroll": UNROLLS,
     "sim.integrator": ("euler", "implicitfast", "rk4"),
     "sim.cone": ("pyramidal", "elliptic"),
     "env.sensing.framework": SENSING_FRAMEWORKS,

@@ -23,7 +23,6 @@ from mujoco import mjx
 
 from mjx_grasp import _mjx_compat
 from mjx_grasp import cases as cases_lib
-from mjx_grasp import config as config_lib
 from mjx_grasp import hand, metrics, rewards, sensing, stages
 from mjx_grasp import model as model_lib
 from mjx_grasp.config import Config
@@ -127,6 +126,50 @@ class EnvState:
   hold_start: jax.Array
   hold_slip: jax.Array
 
+
+
+@struct.dataclass
+class TickCarry:
+  """What one tick of a period hands the next (``GraspEnv.step``'s scan carry): the physics, the reset phases' and the
+  scripted lift's progress and the observation window. Fields as in :class:`EnvState`; ``ready``: the settle ended
+  in this period; ``window``: the contact sums of the observation window (``sensing.empty_window``)."""
+
+  data: mjx.Data
+  case: GraspCase
+  stage: jax.Array
+  phase_tick: jax.Array
+  approach_pose: jax.Array
+  wrist_pose: jax.Array
+  motor: jax.Array
+  lift_z: jax.Array
+  touched: jax.Array
+  ready: jax.Array
+  window: Contacts
+
+
+@struct.dataclass
+class TickRecord:
+  """One tick's end, as the reward samples read it: the pads' contacts, the object's centre (3,) and the stage the
+  tick ran in. ``GraspEnv.step(..., ticks=True)`` returns every tick's, stacked on a leading axis, with ``qpos`` and
+  ``wrist_ctrl`` (the wrist actuators' commands) set; inside ``step`` they are None."""
+
+  contacts: Contacts
+  center: jax.Array
+  stage: jax.Array
+  qpos: jax.Array | None = None
+  wrist_ctrl: jax.Array | None = None
+
+
+@struct.dataclass
+class PhysicsReset:
+  """A fresh physics state for a case: the data with the hand backed off, the grasp and approach poses, the object's
+  rest pose (7,) and the retry count."""
+
+  data: mjx.Data
+  wrist_pose: jax.Array
+  approach_pose: jax.Array
+  obj_rest: jax.Array
+  retries: jax.Array
 
 # ---------------------------------------------------------------------------------------------------------------
 # Rigid transforms (4x4).
@@ -343,14 +386,14 @@ class GraspEnv:
     d = model_lib.place_world_geoms(self.scene, mx, d)
     return d.replace(qpos=qpos, ctrl=self._ctrl(pose, jnp.zeros(3)))
 
-  def _physics_reset(self, key: jax.Array, case: GraspCase, retries: jax.Array) -> dict:
+  def _physics_reset(self, key: jax.Array, case: GraspCase, retries: jax.Array) -> PhysicsReset:
     mx = model_lib.apply_case(self.scene, case)
     final = grasp_shell_pose(case)
     # Back off along the shell's approach axis (+z points at the object).
     start = final @ translation(jnp.array([0.0, 0.0, -APPROACH_DISTANCE]))
     d = self._initial_data(mx, case, start)
-    return dict(data=d, wrist_pose=final, approach_pose=start, obj_rest=d.qpos[self.scene.index.object_qpos:][:7],
-                retries=retries)
+    return PhysicsReset(data=d, wrist_pose=final, approach_pose=start,
+                        obj_rest=d.qpos[self.scene.index.object_qpos:][:7], retries=retries)
 
   def reset(self, key: jax.Array, case: GraspCase, params: EnvParams | None = None) -> EnvState:
     """Start an episode for ``case`` (the reset's approach, closing and settling run in the next steps)."""
@@ -360,13 +403,14 @@ class GraspEnv:
     return EnvState(
         case=case, key=key, stage=jnp.int32(Stage.APPROACH), stage_step=jnp.int32(0), phase_tick=jnp.int32(0),
         step_count=jnp.int32(0), lift_z=f(0.0), motor=jnp.zeros(3), touched=jnp.zeros(3, bool),
-        obj_start=phys["obj_rest"][:3], obs=jnp.zeros(self.observation_size), reward=f(0.0),
+        obj_start=phys.obj_rest[:3], obs=jnp.zeros(self.observation_size), reward=f(0.0),
         reward_terms=jnp.zeros(len(rewards.TERM_NAMES)), episode_return=f(0.0),
         episode_terms=jnp.zeros(len(rewards.TERM_NAMES)), acting=jnp.bool_(False),
         done=jnp.bool_(False), nonfinite=jnp.bool_(False), invalid=jnp.bool_(False),
         lift_success=jnp.bool_(False), hold_success=jnp.bool_(False), object_type=case.object_type,
         overflow=jnp.bool_(False), end_reason=jnp.int32(0), hold_start=jnp.zeros(3), hold_slip=f(jnp.nan),
-        **phys)
+        data=phys.data, wrist_pose=phys.wrist_pose, approach_pose=phys.approach_pose, obj_rest=phys.obj_rest,
+        retries=phys.retries)
 
   def reset_training(self, key: jax.Array, params: EnvParams | None = None) -> EnvState:
     """Reset with a fresh training case drawn from ``key``."""
@@ -393,47 +437,52 @@ class GraspEnv:
     return metrics.grasp_quality(c.pos, c.normal, c.force, c.active, center, metrics.gravity_wrench(case.mass),
                                  mu=r.mu, num_edges=r.num_edges)
 
-  def reward_samples(self, samples: dict, case: GraspCase, params: EnvParams) -> jax.Array:
-    """(T, len(TERM_NAMES)) reward terms of T samples taken in one period, computed together.
+  def reward_samples(self, samples: TickRecord, case: GraspCase, params: EnvParams) -> jax.Array:
+    """(T, len(TERM_NAMES)) reward terms of T samples taken in one period, computed together (the reward itself is
+    the last term).
 
     Args:
-      samples: the ticks' records from ``_tick`` (contacts, object centre and stage, leading (T,) axis).
+      samples: the ticks' records (:class:`TickRecord`, leading (T,) axis).
       case: the episode's case.
       params: the model's EnvParams.
     """
     def one(sample):
-      q = self.quality(sample["contacts"], sample["center"], case)
+      q = self.quality(sample.contacts, sample.center, case)
       _, terms = rewards.sample_reward(params.reward_framework, q.epsilon_f, q.epsilon_tau, q.delta_cur,
-                                       q.delta_task, sample["stage"] == Stage.REFINE, self.cfg.env.reward)
+                                       q.delta_task, sample.stage == Stage.REFINE, self.cfg.env.reward)
       return terms
 
     with jax.named_scope(SCOPE_METRICS):
       return jax.vmap(one)(samples)
 
+  @property
+  def _unroll_substeps(self) -> bool:
+    return self.cfg.sim.unroll in ("substeps", "period")
+
   # -- step -------------------------------------------------------------------------------------------------------
-  def _tick(self, mx: mjx.Model, mx_quiet: mjx.Model | None, carry: dict, tick_index: jax.Array, params: EnvParams):
-    """One 1/60 s tick: reset-phase logic, controls, substeps and the obs window; returns the new carry and what a
-    reward sample at the tick's end needs (``reward_samples``).
+  def _tick(self, mx: mjx.Model, mx_quiet: mjx.Model | None, st: TickCarry, tick_index: jax.Array, record: bool
+            ) -> tuple[TickCarry, TickRecord]:
+    """One 1/60 s tick: reset-phase logic, controls, substeps and the obs window; returns the new carry and the
+    tick's :class:`TickRecord` (what a reward sample at its end needs; with ``record`` also qpos and wrist controls).
 
     ``mx_quiet``: None, or ``mx`` with MuJoCo's sensor stage disabled, which then steps every substep but the last
     (a tick before the observation window: nothing reads their sensors)."""
-    st = carry
-    stage = st["stage"]
+    stage = st.stage
     ecfg = self.cfg.env
     in_approach = stage == Stage.APPROACH
     in_close = stage == Stage.CLOSE
     in_settle = stage == Stage.SETTLE
     sch = self.schedule
-    alpha = jnp.clip((st["phase_tick"] + 1) / sch.approach_ticks, 0.0, 1.0)
-    start, final = st["approach_pose"], st["wrist_pose"]
+    alpha = jnp.clip((st.phase_tick + 1) / sch.approach_ticks, 0.0, 1.0)
+    start, final = st.approach_pose, st.wrist_pose
     approach_pose = final.at[:3, 3].set(start[:3, 3] + alpha * (final[:3, 3] - start[:3, 3]))
-    close_now = in_close & (st["phase_tick"] % sch.close_period_ticks == 0)  # 3 ticks: 20 Hz
-    motor = jnp.where(close_now & ~st["touched"], st["motor"] + ecfg.close_increment, st["motor"])
+    close_now = in_close & (st.phase_tick % sch.close_period_ticks == 0)  # 3 ticks: 20 Hz
+    motor = jnp.where(close_now & ~st.touched, st.motor + ecfg.close_increment, st.motor)
     motor = jnp.clip(motor, 0.0, hand.MOTOR_MAX)
-    lift_z = jnp.where(stage == Stage.LIFT, jnp.minimum(st["lift_z"] + sch.lift_rate, ecfg.lift_height), st["lift_z"])
+    lift_z = jnp.where(stage == Stage.LIFT, jnp.minimum(st.lift_z + sch.lift_rate, ecfg.lift_height), st.lift_z)
     pose = jnp.where(in_approach, approach_pose, final)
     pose = translation(jnp.array([0.0, 0.0, 1.0]) * lift_z) @ pose
-    d = st["data"].replace(ctrl=self._ctrl(pose, motor))
+    d = st.data.replace(ctrl=self._ctrl(pose, motor))
     first_obs_substep = sch.first_obs_substep
 
     def substep(c, k, m=mx, read=True):
@@ -447,16 +496,16 @@ class GraspEnv:
         return (d, sensing.accumulate(acc, self.contacts(d), w)), None
 
     if mx_quiet is None:
-      (d, acc), _ = jax.lax.scan(substep, (d, st["window"]), jnp.arange(self.substeps))
+      (d, acc), _ = jax.lax.scan(substep, (d, st.window), jnp.arange(self.substeps), unroll=self._unroll_substeps)
     else:
-      (d, acc), _ = jax.lax.scan(lambda c, k: substep(c, k, mx_quiet, False), (d, st["window"]),
-                                 jnp.arange(self.substeps - 1))
+      (d, acc), _ = jax.lax.scan(lambda c, k: substep(c, k, mx_quiet, False), (d, st.window),
+                                 jnp.arange(self.substeps - 1), unroll=self._unroll_substeps)
       (d, acc), _ = substep((d, acc), self.substeps - 1)
     c = self.contacts(d)
     finger_touch = jnp.stack([c.active[1] | c.active[2], c.active[3] | c.active[4], c.active[5] | c.active[6]])
-    touched = st["touched"] | (in_close & finger_touch)
+    touched = st.touched | (in_close & finger_touch)
     # OI §3.1 step 6: stop once every finger touched (or touched / is past 3.5 rad), or after 6 s.
-    tick_next = st["phase_tick"] + 1
+    tick_next = st.phase_tick + 1
     approach_done = in_approach & (tick_next >= sch.approach_ticks)
     close_done = in_close & (jnp.all(touched | (motor >= 3.5)) | (tick_next >= sch.close_timeout_ticks))
     settle_done = in_settle & (tick_next >= sch.settle_ticks)
@@ -467,13 +516,19 @@ class GraspEnv:
     phase_tick = jnp.where(new_stage != stage, 0, tick_next)
     # What a reward sample needs; the metrics of the sampled ticks are computed together after the period
     # (``reward_samples``), in one batch instead of one per tick.
-    sample = dict(contacts=c, center=self.object_center(d), stage=stage)
-    return dict(st, data=d, window=acc, motor=motor, lift_z=lift_z, touched=touched,
-                stage=new_stage.astype(jnp.int32), phase_tick=phase_tick.astype(jnp.int32),
-                ready=st["ready"] | settle_done), sample
+    sample = TickRecord(contacts=c, center=self.object_center(d), stage=stage,
+                        qpos=d.qpos if record else None,
+                        wrist_ctrl=d.ctrl[self.scene.index.wrist_act] if record else None)
+    return st.replace(data=d, window=acc, motor=motor, lift_z=lift_z, touched=touched,
+                      stage=new_stage.astype(jnp.int32), phase_tick=phase_tick.astype(jnp.int32),
+                      ready=st.ready | settle_done), sample
 
-  def step(self, state: EnvState, action: jax.Array, params: EnvParams | None = None) -> EnvState:
-    """Advance one policy period (1/3 s). ``action`` in [-1, 1]^9 is used only when ``state.acting``."""
+  def step(self, state: EnvState, action: jax.Array, params: EnvParams | None = None, *, ticks: bool = False
+           ) -> EnvState | tuple[EnvState, TickRecord]:
+    """Advance one policy period (1/3 s). ``action`` in [-1, 1]^9 is used only when ``state.acting``.
+
+    With ``ticks`` (static) also returns the period's tick records (:class:`TickRecord` with qpos and wrist controls,
+    leading axis ``schedule.ticks_per_step``), for recording an episode tick by tick; the state is the same."""
     params = self.default_params() if params is None else params
     ecfg = self.cfg.env
     mx = model_lib.apply_case(self.scene, state.case)
@@ -484,12 +539,11 @@ class GraspEnv:
         euler_sxyz(a[3:6] * np.deg2rad(ecfg.max_wrist_rotation_deg)), jnp.zeros(3))
     wrist_pose = state.wrist_pose @ delta
     motor = jnp.clip(state.motor + a[6:9] * np.deg2rad(ecfg.max_finger_increment_deg), 0.0, hand.MOTOR_MAX)
-    carry = dict(data=state.data, case=state.case, stage=state.stage, phase_tick=state.phase_tick,
-                 approach_pose=state.approach_pose, wrist_pose=wrist_pose, motor=motor, lift_z=state.lift_z,
-                 touched=state.touched, ready=jnp.bool_(False))
+    carry = TickCarry(data=state.data, case=state.case, stage=state.stage, phase_tick=state.phase_tick,
+                      approach_pose=state.approach_pose, wrist_pose=wrist_pose, motor=motor, lift_z=state.lift_z,
+                      touched=state.touched, ready=jnp.bool_(False), window=sensing.empty_window())
     sch = self.schedule
     n_free = sch.reward_free_ticks
-    carry["window"] = sensing.empty_window()
     # Ticks [0, quiet_ticks) read their sensors at their last substep only; the later ones (the observation window)
     # at every substep. With sensor_substeps "all" every tick reads every substep.
     quiet_ticks = 0
@@ -500,17 +554,17 @@ class GraspEnv:
     parts = []
     for lo, hi, quiet in ((0, quiet_ticks, mx_quiet), (quiet_ticks, sch.ticks_per_step, None)):
       if hi > lo:
-        carry, part = jax.lax.scan(lambda c, i, q=quiet: self._tick(mx, q, c, i, params), carry,
-                                   jnp.arange(lo, hi))
+        carry, part = jax.lax.scan(lambda c, i, q=quiet: self._tick(mx, q, c, i, ticks), carry,
+                                   jnp.arange(lo, hi), unroll=self.cfg.sim.unroll == "period")
         parts.append(part)
     samples = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *parts) if len(parts) > 1 else parts[0]
     # Reward samples: the ticks of the period's last window_fraction only.
     sample_terms = self.reward_samples(jax.tree_util.tree_map(lambda x: x[n_free:], samples), state.case, params)
-    d = carry["data"]
+    d = carry.data
     idx = self.scene.index
 
     # Observation: contacts averaged over the last schedule.OBS_WINDOW seconds.
-    c_avg = sensing.window_mean(carry["window"], sch.obs_substeps)
+    c_avg = sensing.window_mean(carry.window, sch.obs_substeps)
     c_shell = sensing.to_shell_frame(c_avg, d.xpos[idx.shell_body], d.xmat[idx.shell_body])
     fq = d.qpos[idx.finger_qpos]
     joints = sensing.joint_features(fq, d.qpos[idx.preshape_qpos])
@@ -532,20 +586,20 @@ class GraspEnv:
                          moved_too_far=jnp.linalg.norm(obj_pos - state.obj_start) > ecfg.obj_shift_tol,
                          joint_limit_hit=jnp.any(fq[:, 0] >= ecfg.joint_limit), lifted=lifted)
     policy_stage = acting
-    stage = jnp.where(policy_stage, adv["stage"], carry["stage"])
-    stage_step = jnp.where(policy_stage, adv["stage_step"], state.stage_step)
-    lift_success = state.lift_success | (policy_stage & adv["lift_success"])
-    hold_success = policy_stage & adv["hold_success"]
-    done = policy_stage & adv["done"]
+    stage = jnp.where(policy_stage, adv.stage, carry.stage)
+    stage_step = jnp.where(policy_stage, adv.stage_step, state.stage_step)
+    lift_success = state.lift_success | (policy_stage & adv.lift_success)
+    hold_success = policy_stage & adv.hold_success
+    done = policy_stage & adv.done
     reward = jnp.where(policy_stage, reward + rewards.terminal_bonus(params.reward_framework, hold_success), 0.0)
     # In-hand slip: the object's position in the shell frame, from the step that starts the hold to the last one.
     shell_p, shell_r = d.xpos[idx.shell_body], d.xmat[idx.shell_body]
     in_palm = shell_r.T @ (self.object_center(d) - shell_p)
-    hold_start, hold_slip = stages.track_hold_slip(policy_stage, state.stage, adv["stage"], in_palm, state.hold_start,
+    hold_start, hold_slip = stages.track_hold_slip(policy_stage, state.stage, adv.stage, in_palm, state.hold_start,
                                                    state.hold_slip)
 
     # End of the reset: knock-over check, then REFINE or a new wrist error with the same norms.
-    ready = carry["ready"] & ~policy_stage
+    ready = carry.ready & ~policy_stage
     rest = state.obj_rest
     moved = jnp.linalg.norm(obj_pos - rest[:3])
     q_now = d.qpos[idx.object_qpos + 3:idx.object_qpos + 7]
@@ -576,25 +630,25 @@ class GraspEnv:
     nonfinite = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(obs)))
     nonfinite = nonfinite | overflow
     obs = jnp.where(jnp.isfinite(obs), obs, 0.0)
-    data = _mjx_compat.where(retry, re["data"], d)
+    data = _mjx_compat.where(retry, re.data, d)
     episode_over = done | give_up | nonfinite
     next_acting = ((stage == Stage.REFINE) | (stage == Stage.LIFT) | (stage == Stage.HOLD)) & ~episode_over
     reward = jnp.where(nonfinite, 0.0, reward)
     # Each condition ends the episode (episode_over); otherwise the reason stays ("unfinished" until the end).
     r = END_REASONS.index
     end_reason = jnp.select([overflow, nonfinite, give_up, done], [r("overflow"), r("nonfinite"), r("invalid"),
-                                                                    adv["reason"]], state.end_reason)
-    return state.replace(
+                                                                    adv.reason], state.end_reason)
+    new_state = state.replace(
         data=data, case=case, key=key, stage=jnp.where(episode_over, Stage.DONE, stage).astype(jnp.int32),
         stage_step=stage_step.astype(jnp.int32),
-        phase_tick=jnp.where(retry | start_refine, 0, carry["phase_tick"]).astype(jnp.int32),
+        phase_tick=jnp.where(retry | start_refine, 0, carry.phase_tick).astype(jnp.int32),
         step_count=state.step_count + policy_stage.astype(jnp.int32),
-        wrist_pose=jnp.where(retry, re["wrist_pose"], carry["wrist_pose"]),
-        approach_pose=jnp.where(retry, re["approach_pose"], state.approach_pose),
-        lift_z=carry["lift_z"], motor=jnp.where(retry, 0.0, carry["motor"]),
-        touched=jnp.where(retry, False, carry["touched"]),
+        wrist_pose=jnp.where(retry, re.wrist_pose, carry.wrist_pose),
+        approach_pose=jnp.where(retry, re.approach_pose, state.approach_pose),
+        lift_z=carry.lift_z, motor=jnp.where(retry, 0.0, carry.motor),
+        touched=jnp.where(retry, False, carry.touched),
         obj_start=jnp.where(start_refine, obj_pos, state.obj_start),
-        obj_rest=jnp.where(retry, re["obj_rest"], state.obj_rest), retries=jnp.where(retry, re["retries"], state.retries),
+        obj_rest=jnp.where(retry, re.obj_rest, state.obj_rest), retries=jnp.where(retry, re.retries, state.retries),
         obs=obs, reward=reward, reward_terms=jnp.where(policy_stage, terms, 0.0),
         episode_return=state.episode_return + reward,
         episode_terms=state.episode_terms + jnp.where(policy_stage & ~nonfinite, terms, 0.0),
@@ -603,3 +657,4 @@ class GraspEnv:
         hold_success=hold_success & ~nonfinite, object_type=case.object_type, overflow=overflow,
         end_reason=end_reason.astype(jnp.int32),
         hold_start=hold_start, hold_slip=hold_slip)
+    return (new_state, samples) if ticks else new_state

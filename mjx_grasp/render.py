@@ -405,74 +405,33 @@ class EpisodeTrace:
     return cls(**arrays, outcome=meta["outcome"], case={k: np.asarray(v) for k, v in meta["case"].items()})
 
 
-class _Recorder:
-  """Host side of the per-tick callback: a list of tick records."""
-
-  FIELDS = ("tick", "qpos", "wrist_ctrl", "stage", "pos", "normal", "fn", "active", "epsilon_f", "epsilon_tau",
-            "delta_cur", "delta_task", "reward")
-
-  def __init__(self) -> None:
-    self.ticks: list[tuple[np.ndarray, ...]] = []
-
-  def __call__(self, *values) -> None:
-    self.ticks.append(tuple(np.asarray(v) for v in values))
-
-  def clear(self) -> None:
-    self.ticks = []
-
-
-def _traced_env_class():
-  from mjx_grasp import rewards
-  from mjx_grasp.env import GraspEnv
-  from mjx_grasp.types import Stage
-
-  import jax
-
-  @dataclasses.dataclass(frozen=True)
-  class TracedEnv(GraspEnv):
-    """GraspEnv whose every tick also hands its state to a host callback (the physics is unchanged)."""
-
-    recorder: Any = dataclasses.field(default=None, compare=False, hash=False)
-
-    def _tick(self, mx, mx_quiet, carry, tick_index, params):
-      out, ys = super()._tick(mx, mx_quiet, carry, tick_index, params)
-      d = out["data"]
-      c = self.contacts(d)
-      q = self.quality(c, self.object_center(d), out["case"])
-      r, _ = rewards.sample_reward(params.reward_framework, q.epsilon_f, q.epsilon_tau, q.delta_cur, q.delta_task,
-                                   carry["stage"] == Stage.REFINE, self.cfg.env.reward)
-      jax.debug.callback(self.recorder, tick_index, d.qpos, d.ctrl[self.scene.index.wrist_act], carry["stage"],
-                         c.pos, c.normal, c.force_local[:, 0], c.active, q.epsilon_f, q.epsilon_tau, q.delta_cur,
-                         q.delta_task, r, ordered=True)
-      return out, ys
-
-  return TracedEnv
-
-
 @dataclasses.dataclass
 class _Program:
   env: Any
-  recorder: _Recorder
   reset: Callable
   step: Callable
 
 
 def _program(info: RunInfo, cfg, policy_fn: Callable) -> _Program:
-  """Jitted one-env reset and traced step for a static Config (built once per ``info.cache``)."""
+  """Jitted one-env reset, and a step that also returns each tick's record and its grasp metrics and reward sample
+  (built once per ``info.cache``)."""
 
   def build() -> _Program:
     import jax
 
     from mjx_grasp import model as model_lib
+    from mjx_grasp.env import GraspEnv
 
-    scene = model_lib.build(cfg.sim)
-    recorder = _Recorder()
-    env = _traced_env_class()(cfg=cfg, scene=scene, recorder=recorder)
+    env = GraspEnv(cfg=cfg, scene=model_lib.build(cfg.sim))
 
     def step(state, policy_params, env_params):
-      return env.step(state, policy_fn(policy_params, state.obs), env_params)
+      nxt, ticks = env.step(state, policy_fn(policy_params, state.obs), env_params, ticks=True)
+      # The metrics and reward sample of every tick, as the period's reward samples compute them.
+      q = jax.vmap(lambda c, center: env.quality(c, center, state.case))(ticks.contacts, ticks.center)
+      terms = env.reward_samples(ticks, state.case, env_params)
+      return nxt, ticks, q, terms[:, -1]
 
-    return _Program(env=env, recorder=recorder, reset=jax.jit(env.reset), step=jax.jit(step))
+    return _Program(env=env, reset=jax.jit(env.reset), step=jax.jit(step))
 
   return info.cache.get(("render", cfg), build)
 
@@ -543,17 +502,13 @@ def simulate(info: RunInfo, model: _Model, ep: EpisodeSpec, say: Callable[[str],
   case = jax.tree_util.tree_map(lambda x: jnp.asarray(x[ep.index]), info.cases)
   reset_key = jax.random.split(jax.random.fold_in(model.key, study_plan.EVAL_STREAM), info.num_cases)[ep.index]
   params = prog.env.make_params(model.reward, model.sensing)
-  prog.recorder.clear()
   state = prog.reset(reset_key, case, params)
-  step_reward, step_acting, step_of_tick = [], [], []
+  step_reward, step_acting, records = [], [], []
   t0 = last = time.time()
   for i in range(prog.env.schedule.max_periods):
     acting = bool(state.acting)
-    n_before = len(prog.recorder.ticks)
-    state = prog.step(state, model.policy_params, params)
-    jax.block_until_ready(state)
-    jax.effects_barrier()
-    step_of_tick += [i] * (len(prog.recorder.ticks) - n_before)
+    state, ticks, q, reward = prog.step(state, model.policy_params, params)
+    records.append(jax.device_get((ticks, q, reward)))
     step_reward.append(float(state.reward))
     step_acting.append(acting)
     if time.time() - last > 10.0:
@@ -562,22 +517,19 @@ def simulate(info: RunInfo, model: _Model, ep: EpisodeSpec, say: Callable[[str],
           f"{time.time() - t0:.0f} s (the first step includes compilation)")
     if bool(state.done):
       break
-  ticks = prog.recorder.ticks
-  if len(ticks) != len(step_of_tick) or not ticks:
-    raise RuntimeError(f"recorded {len(ticks)} ticks for {len(step_of_tick)} expected")
-  col = lambda k: np.stack([t[k] for t in ticks])
-  f = {name: k for k, name in enumerate(_Recorder.FIELDS)}
+  ticks, q, reward = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *records)
+  step_of_tick = np.repeat(np.arange(len(records)), len(records[0][2]))
   outcome = {"lift_success": bool(state.lift_success), "hold_success": bool(state.hold_success),
              "nonfinite": bool(state.nonfinite), "invalid": bool(state.invalid), "retries": int(state.retries),
              "episode_length": int(state.step_count), "return": float(state.episode_return),
              "finished": bool(state.done)}
+  c = ticks.contacts
   return EpisodeTrace(
-      qpos=col(f["qpos"]).astype(np.float64), wrist_ctrl=col(f["wrist_ctrl"]).astype(np.float64),
-      stage=col(f["stage"]).astype(int), step=np.asarray(step_of_tick), contact_pos=col(f["pos"]),
-      contact_normal=col(f["normal"]), normal_force=col(f["fn"]), active=col(f["active"]).astype(bool),
-      epsilon_f=col(f["epsilon_f"]), epsilon_tau=col(f["epsilon_tau"]), delta_cur=col(f["delta_cur"]),
-      delta_task=col(f["delta_task"]), reward_sample=col(f["reward"]), step_reward=np.asarray(step_reward),
-      step_acting=np.asarray(step_acting, bool), outcome=outcome,
+      qpos=ticks.qpos.astype(np.float64), wrist_ctrl=ticks.wrist_ctrl.astype(np.float64),
+      stage=ticks.stage.astype(int), step=step_of_tick, contact_pos=c.pos, contact_normal=c.normal,
+      normal_force=c.force_local[..., 0], active=c.active.astype(bool), epsilon_f=q.epsilon_f,
+      epsilon_tau=q.epsilon_tau, delta_cur=q.delta_cur, delta_task=q.delta_task, reward_sample=reward,
+      step_reward=np.asarray(step_reward), step_acting=np.asarray(step_acting, bool), outcome=outcome,
       case=jax.tree_util.tree_map(np.asarray, dataclasses.asdict(state.case)))
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -9,8 +11,21 @@ from mjx_grasp.config import EnvConfig
 from mjx_grasp.types import END_REASONS, Stage
 
 
+class StageUpdate(NamedTuple):
+  """The verdicts of one policy step (:func:`advance`): the next ``stage`` and ``stage_step``, whether the episode
+  ended (``done``), this step's ``lift_success`` and ``hold_success``, and ``reason``: () int32 index into
+  END_REASONS of why the episode ended with this step ("unfinished" if it did not)."""
+
+  stage: jax.Array
+  stage_step: jax.Array
+  done: jax.Array
+  lift_success: jax.Array
+  hold_success: jax.Array
+  reason: jax.Array
+
+
 def advance(stage: jax.Array, stage_step: jax.Array, cfg: EnvConfig, *, moved_too_far: jax.Array,
-            joint_limit_hit: jax.Array, lifted: jax.Array) -> dict[str, jax.Array]:
+            joint_limit_hit: jax.Array, lifted: jax.Array) -> StageUpdate:
   """Stage update after one policy step (called with the stage that was active during the step).
 
   Args:
@@ -21,8 +36,7 @@ def advance(stage: jax.Array, stage_step: jax.Array, cfg: EnvConfig, *, moved_to
     lifted: () bool, the object touches neither ground nor mount now.
 
   Returns:
-    dict with next ``stage``, ``stage_step``, ``done``, ``lift_success`` and ``hold_success`` (this step's verdicts)
-    and ``reason``: () int32 index into END_REASONS of why the episode ended with this step ("unfinished" if not).
+    the :class:`StageUpdate`.
   """
   n = stage_step + 1
   refine, lift, hold = stage == Stage.REFINE, stage == Stage.LIFT, stage == Stage.HOLD
@@ -41,8 +55,8 @@ def advance(stage: jax.Array, stage_step: jax.Array, cfg: EnvConfig, *, moved_to
       r("unfinished"))
   next_stage = jnp.select([done, refine_over, lift_over], [Stage.DONE, Stage.LIFT, Stage.HOLD], stage)
   next_step = jnp.where(next_stage == stage, n, 0)
-  return dict(stage=next_stage.astype(jnp.int32), stage_step=next_step.astype(jnp.int32), done=done,
-              lift_success=lift_success, hold_success=hold_success, reason=reason.astype(jnp.int32))
+  return StageUpdate(stage=next_stage.astype(jnp.int32), stage_step=next_step.astype(jnp.int32), done=done,
+                     lift_success=lift_success, hold_success=hold_success, reason=reason.astype(jnp.int32))
 
 
 def track_hold_slip(policy_step: jax.Array, stage: jax.Array, next_stage: jax.Array, in_palm: jax.Array,

@@ -145,7 +145,7 @@ def _advance(stage, n, **kw):
   flags = dict(moved_too_far=False, joint_limit_hit=False, lifted=True) | kw
   out = stages.advance(jnp.int32(stage), jnp.int32(n), EnvConfig(),
                        **{k: jnp.bool_(v) for k, v in flags.items()})
-  return END_REASONS[int(out["reason"])], bool(out["done"])
+  return END_REASONS[int(out.reason)], bool(out.done)
 
 
 @pytest.mark.parametrize("stage, n, flags, reason, done", [

@@ -24,9 +24,9 @@ def _run_schedule(cfg: EnvConfig, lifted_per_step, early_at=None):
   for t, lifted in enumerate(lifted_per_step):
     out = stages.advance(stage, n, cfg, moved_too_far=jnp.bool_(t == early_at), joint_limit_hit=jnp.bool_(False),
                          lifted=jnp.bool_(lifted))
-    log.append((int(stage), bool(out["done"]), bool(out["lift_success"]), bool(out["hold_success"])))
-    stage, n = out["stage"], out["stage_step"]
-    if out["done"]:
+    log.append((int(stage), bool(out.done), bool(out.lift_success), bool(out.hold_success)))
+    stage, n = out.stage, out.stage_step
+    if out.done:
       break
   return log
 
@@ -206,6 +206,22 @@ def test_reset_without_forward_gives_the_forwarded_episode(episode):
     state = step(state, jnp.zeros(9), params)
     jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), state,
                            history[t])
+
+
+def test_unroll_writes_the_loops_out():
+  """``sim.unroll`` reaches the env's loops: the lowered step holds fewer loops with "substeps" (each tick's physics
+  steps written out) and fewer still with "period" (no loop of ticks either). A scan's unrolling is a rewrite of the
+  program, the same operations in the same order."""
+  def loops(unroll):
+    cfg = config_lib.apply_overrides(config_lib.default_config(), ["sim.timestep=1/120", f"sim.unroll={unroll}"])
+    env = env_lib.GraspEnv.create(cfg)
+    case = model_lib.case_from_object("box", (0.07, 0.065, 0.18), 0.3)
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0), case)
+    text = jax.jit(env.step).lower(state, jnp.zeros(9)).as_text()
+    return text.count("stablehlo.while")
+
+  none, substeps, period = loops("none"), loops("substeps"), loops("period")
+  assert none > substeps > period, (none, substeps, period)
 
 
 def test_no_recompile_across_stages_and_new_cases(episode):
