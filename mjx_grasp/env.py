@@ -127,7 +127,6 @@ class EnvState:
   hold_slip: jax.Array
 
 
-
 @struct.dataclass
 class TickCarry:
   """What one tick of a period hands the next (``GraspEnv.step``'s scan carry): the physics, the reset phases' and the
@@ -170,6 +169,7 @@ class PhysicsReset:
   approach_pose: jax.Array
   obj_rest: jax.Array
   retries: jax.Array
+
 
 # ---------------------------------------------------------------------------------------------------------------
 # Rigid transforms (4x4).

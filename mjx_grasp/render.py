@@ -45,6 +45,7 @@ import numpy as np
 # MuJoCo and the modules built on it are imported inside functions: the GL backend must be chosen before MuJoCo is
 # first imported, and --help and option errors answer without loading it.
 from mjx_grasp import results as results_lib
+from mjx_grasp.names import TERM_NAMES
 from mjx_grasp.results import RunDir
 from mjx_grasp.schedule import TICK
 from mjx_grasp.study import plan as study_plan
@@ -426,10 +427,9 @@ def _program(info: RunInfo, cfg, policy_fn: Callable) -> _Program:
 
     def step(state, policy_params, env_params):
       nxt, ticks = env.step(state, policy_fn(policy_params, state.obs), env_params, ticks=True)
-      # The metrics and reward sample of every tick, as the period's reward samples compute them.
-      q = jax.vmap(lambda c, center: env.quality(c, center, state.case))(ticks.contacts, ticks.center)
-      terms = env.reward_samples(ticks, state.case, env_params)
-      return nxt, ticks, q, terms[:, -1]
+      # Every tick's terms (names.TERM_NAMES: the four metrics, eps, delta, the reward sample), as the period's reward
+      # samples compute them.
+      return nxt, ticks, env.reward_samples(ticks, state.case, env_params)
 
     return _Program(env=env, reset=jax.jit(env.reset), step=jax.jit(step))
 
@@ -507,8 +507,8 @@ def simulate(info: RunInfo, model: _Model, ep: EpisodeSpec, say: Callable[[str],
   t0 = last = time.time()
   for i in range(prog.env.schedule.max_periods):
     acting = bool(state.acting)
-    state, ticks, q, reward = prog.step(state, model.policy_params, params)
-    records.append(jax.device_get((ticks, q, reward)))
+    state, ticks, terms = prog.step(state, model.policy_params, params)
+    records.append(jax.device_get((ticks, terms)))
     step_reward.append(float(state.reward))
     step_acting.append(acting)
     if time.time() - last > 10.0:
@@ -517,8 +517,9 @@ def simulate(info: RunInfo, model: _Model, ep: EpisodeSpec, say: Callable[[str],
           f"{time.time() - t0:.0f} s (the first step includes compilation)")
     if bool(state.done):
       break
-  ticks, q, reward = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *records)
-  step_of_tick = np.repeat(np.arange(len(records)), len(records[0][2]))
+  ticks, terms = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *records)
+  step_of_tick = np.repeat(np.arange(len(records)), len(records[0][1]))
+  term = {name: terms[:, k] for k, name in enumerate(TERM_NAMES)}
   outcome = {"lift_success": bool(state.lift_success), "hold_success": bool(state.hold_success),
              "nonfinite": bool(state.nonfinite), "invalid": bool(state.invalid), "retries": int(state.retries),
              "episode_length": int(state.step_count), "return": float(state.episode_return),
@@ -527,8 +528,9 @@ def simulate(info: RunInfo, model: _Model, ep: EpisodeSpec, say: Callable[[str],
   return EpisodeTrace(
       qpos=ticks.qpos.astype(np.float64), wrist_ctrl=ticks.wrist_ctrl.astype(np.float64),
       stage=ticks.stage.astype(int), step=step_of_tick, contact_pos=c.pos, contact_normal=c.normal,
-      normal_force=c.force_local[..., 0], active=c.active.astype(bool), epsilon_f=q.epsilon_f,
-      epsilon_tau=q.epsilon_tau, delta_cur=q.delta_cur, delta_task=q.delta_task, reward_sample=reward,
+      normal_force=c.force_local[..., 0], active=c.active.astype(bool), epsilon_f=term["epsilon_f"],
+      epsilon_tau=term["epsilon_tau"], delta_cur=term["delta_cur"], delta_task=term["delta_task"],
+      reward_sample=term["reward"],
       step_reward=np.asarray(step_reward), step_acting=np.asarray(step_acting, bool), outcome=outcome,
       case=jax.tree_util.tree_map(np.asarray, dataclasses.asdict(state.case)))
 
