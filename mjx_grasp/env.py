@@ -48,7 +48,7 @@ SCOPE_RETRY = "env.retry_reset"
 class EnvParams:
   """Per-model data that may differ inside one vmapped batch (configurations sharing shapes)."""
 
-  reward_framework: jax.Array  # () int32 index into REWARD_FRAMEWORKS
+  reward: rewards.RewardWeights  # the reward framework as weights (rewards.reward_weights)
   # () int32 index into SENSING_FRAMEWORKS; it selects the observation only in a padded layout
   # (``env.sensing.layout_frameworks``), where it must be one of the layout's frameworks.
   sensing_framework: jax.Array
@@ -362,7 +362,7 @@ class GraspEnv:
     sensing_framework = s_cfg.framework if sensing_framework is None else sensing_framework
     sensing.check_observable(s_cfg, sensing_framework)
     return EnvParams(
-        reward_framework=jnp.int32(rewards.framework_index(reward or self.cfg.env.reward.framework)),
+        reward=rewards.reward_weights(reward or self.cfg.env.reward.framework, self.cfg.env.reward),
         sensing_framework=jnp.int32(SENSING_FRAMEWORKS.index(sensing_framework)))
 
   # -- physics helpers -------------------------------------------------------------------------------------------
@@ -448,7 +448,7 @@ class GraspEnv:
     """
     def one(sample):
       q = self.quality(sample.contacts, sample.center, case)
-      _, terms = rewards.sample_reward(params.reward_framework, q.epsilon_f, q.epsilon_tau, q.delta_cur,
+      _, terms = rewards.sample_reward(params.reward, q.epsilon_f, q.epsilon_tau, q.delta_cur,
                                        q.delta_task, sample.stage == Stage.REFINE, self.cfg.env.reward)
       return terms
 
@@ -591,7 +591,7 @@ class GraspEnv:
     lift_success = state.lift_success | (policy_stage & adv.lift_success)
     hold_success = policy_stage & adv.hold_success
     done = policy_stage & adv.done
-    reward = jnp.where(policy_stage, reward + rewards.terminal_bonus(params.reward_framework, hold_success), 0.0)
+    reward = jnp.where(policy_stage, reward + rewards.terminal_bonus(params.reward, hold_success), 0.0)
     # In-hand slip: the object's position in the shell frame, from the step that starts the hold to the last one.
     shell_p, shell_r = d.xpos[idx.shell_body], d.xmat[idx.shell_body]
     in_palm = shell_r.T @ (self.object_center(d) - shell_p)

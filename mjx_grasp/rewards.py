@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -10,10 +13,39 @@ from mjx_grasp.names import TERM_NAMES  # noqa: F401 -- the terms of reward_term
 from mjx_grasp.types import REWARD_FRAMEWORKS
 
 
-def framework_index(name: str) -> int:
-  if name not in REWARD_FRAMEWORKS:
-    raise ValueError(f"reward framework must be one of {REWARD_FRAMEWORKS}, got {name!r}")
-  return REWARD_FRAMEWORKS.index(name)
+class RewardWeights(NamedTuple):
+  """A reward framework as weights (each () float32, traced, so models of different frameworks share one batch).
+
+  Every framework of the paper is linear in the same three terms: a sample's reward is ``eps * eps' + delta *
+  delta'`` (:func:`eps_term`, :func:`delta_term`), and the final step of an episode whose object is still held adds
+  ``bonus``.
+  """
+
+  eps: jax.Array
+  delta: jax.Array
+  bonus: jax.Array
+
+
+def reward_weights(framework: str, cfg: RewardConfig) -> RewardWeights:
+  """The weights of reward framework ``framework`` (one of REWARD_FRAMEWORKS) under ``cfg``'s ``w_delta``.
+
+  eps_delta: (eps' + w_delta delta') / (1 + w_delta); eps: eps'; delta: delta'; beta: 0 per sample and +1 on a held
+  final step (SPEC §5).
+
+  Raises:
+    ValueError: ``framework`` is not one of REWARD_FRAMEWORKS (the message names ``env.reward.framework``).
+  """
+  if framework not in REWARD_FRAMEWORKS:
+    raise ValueError(f"env.reward.framework must be one of {', '.join(REWARD_FRAMEWORKS)}; got {framework!r}")
+  w = cfg.w_delta
+  eps, delta, bonus = {"eps_delta": (1.0 / (1.0 + w), w / (1.0 + w), 0.0), "eps": (1.0, 0.0, 0.0),
+                       "delta": (0.0, 1.0, 0.0), "beta": (0.0, 0.0, 1.0)}[framework]
+  return RewardWeights(*(jnp.float32(x) for x in (eps, delta, bonus)))
+
+
+def stack_weights(weights: Sequence[RewardWeights]) -> RewardWeights:
+  """Many models' weights with a leading model axis."""
+  return jax.tree.map(lambda *xs: jnp.stack(xs), *weights)
 
 
 def eps_term(epsilon_f: jax.Array, epsilon_tau: jax.Array, cfg: RewardConfig) -> jax.Array:
@@ -26,28 +58,26 @@ def delta_term(delta: jax.Array, cfg: RewardConfig) -> jax.Array:
   return jnp.clip(delta, 0.0, cfg.delta_clip) / cfg.delta_clip
 
 
-def sample_reward(framework: jax.Array, epsilon_f, epsilon_tau, delta_cur, delta_task, refining: jax.Array,
+def sample_reward(weights: RewardWeights, epsilon_f, epsilon_tau, delta_cur, delta_task, refining: jax.Array,
                   cfg: RewardConfig) -> tuple[jax.Array, jax.Array]:
   """One reward sample and its terms.
 
   Args:
-    framework: () int index into REWARD_FRAMEWORKS (traced, so configurations can share a batch).
+    weights: the model's reward framework (:func:`reward_weights`).
     epsilon_f, epsilon_tau, delta_cur, delta_task: () metrics of the current contacts.
     refining: () bool, the stage when the sample is taken is REFINE (delta_task) rather than LIFT/HOLD (delta_cur).
-    cfg: weights and normalizers.
+    cfg: normalizers.
 
   Returns:
-    (reward (), terms (len(TERM_NAMES),)). beta gives 0 here; its terminal +1 is added by the env.
+    (reward (), terms (len(TERM_NAMES),)). The terminal bonus is not part of it (:func:`terminal_bonus`).
   """
   eps = eps_term(epsilon_f, epsilon_tau, cfg)
   delta = delta_term(jnp.where(refining, delta_task, delta_cur), cfg)
-  eps_delta = (eps + cfg.w_delta * delta) / (1.0 + cfg.w_delta)
-  r = jnp.stack([eps_delta, eps, delta, jnp.zeros_like(eps)])[framework]
+  r = weights.eps * eps + weights.delta * delta
   terms = jnp.stack([epsilon_f, epsilon_tau, delta_cur, delta_task, eps, delta, r])
   return r, terms
 
 
-def terminal_bonus(framework: jax.Array, hold_success: jax.Array) -> jax.Array:
-  """beta: +1 on the final step of an episode whose object is still held."""
-  beta = REWARD_FRAMEWORKS.index("beta")
-  return jnp.where((framework == beta) & hold_success, 1.0, 0.0)
+def terminal_bonus(weights: RewardWeights, hold_success: jax.Array) -> jax.Array:
+  """The reward added on the final step of an episode: ``weights.bonus`` (beta: +1) when the object is still held."""
+  return jnp.where(hold_success, weights.bonus, 0.0)

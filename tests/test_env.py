@@ -109,14 +109,18 @@ def test_reward_equals_hand_computation():
   cfg = RewardConfig()
   ef, et, dc, dt = 0.35, 0.012, 3.0, 18.0
   for name, refining in [("eps_delta", True), ("eps_delta", False), ("eps", True), ("delta", False), ("beta", True)]:
-    r, terms = rewards.sample_reward(jnp.int32(rewards.framework_index(name)), ef, et, dc, dt, jnp.bool_(refining), cfg)
+    r, terms = rewards.sample_reward(rewards.reward_weights(name, cfg), ef, et, dc, dt, jnp.bool_(refining), cfg)
     eps = (ef / 0.7 + 5 * et / 0.03) / 6
     delta = min(max(dt if refining else dc, 0), 12) / 12
     want = {"eps_delta": (eps + 0.5 * delta) / 1.5, "eps": eps, "delta": delta, "beta": 0.0}[name]
     assert float(r) == pytest.approx(want, rel=1e-6)
     assert float(terms[-1]) == pytest.approx(want, rel=1e-6)
-  assert float(rewards.terminal_bonus(jnp.int32(3), jnp.bool_(True))) == 1.0
-  assert float(rewards.terminal_bonus(jnp.int32(0), jnp.bool_(True))) == 0.0
+  for name in ("eps_delta", "eps", "delta", "beta"):
+    w = rewards.reward_weights(name, cfg)
+    assert float(rewards.terminal_bonus(w, jnp.bool_(True))) == (1.0 if name == "beta" else 0.0)
+    assert float(rewards.terminal_bonus(w, jnp.bool_(False))) == 0.0
+  with pytest.raises(ValueError, match=r"env.reward.framework must be one of eps_delta, eps, delta, beta; got 'gamma'"):
+    rewards.reward_weights("gamma", cfg)
 
 
 def test_shell_frame_positions_of_every_pad():
@@ -309,7 +313,7 @@ def test_padded_env_sizes_and_params():
   assert env.observation_size == 70
   assert [len(m) for m in env.observation_maps] == [70, 56, 7]
   p = env.make_params("beta", "none")
-  assert int(p.reward_framework) == 3 and int(p.sensing_framework) == 3
+  assert tuple(map(float, p.reward)) == (0.0, 0.0, 1.0) and int(p.sensing_framework) == 3
   assert int(env.observation_variant(p)) == 2 and int(env.observation_variant(None)) == 0
   with pytest.raises(ValueError, match="not in the observation layout"):
     env.make_params(sensing_framework="binary")

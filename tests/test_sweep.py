@@ -22,6 +22,7 @@ from mjx_grasp import results as results_lib
 from mjx_grasp import rewards
 from mjx_grasp import stats as stats_lib
 from mjx_grasp import sweep
+from mjx_grasp.types import REWARD_FRAMEWORKS
 
 sys.path.insert(0, os.path.dirname(__file__))
 from tiny_sweep import ARGS, CHUNK, CONFIGS, GROUP, REWARD, SEEDS, SENSING, STEPS, TEST_CASES  # noqa: E402,F401
@@ -380,7 +381,9 @@ def test_sensing_groups_shared_or_separate():
   assert one.model_rewards == [r for c in spec.configs for r in [sweep.CONFIGS[c][0]] * 2]
   params = sweep.group_params(one)
   assert params.sensing_framework.tolist() == [0] * 8 + [1, 1, 2, 2, 3, 3]
-  assert params.reward_framework.tolist() == [0, 0, 1, 1, 2, 2, 3, 3] + [0] * 6
+  weights = {n: tuple(map(float, rewards.reward_weights(n, one.cfg.env.reward))) for n in REWARD_FRAMEWORKS}
+  got = list(zip(*(w.tolist() for w in params.reward)))
+  assert got == [weights[r] for r in ["eps_delta"] * 2 + ["eps"] * 2 + ["delta"] * 2 + ["beta"] * 2 + ["eps_delta"] * 6]
 
   spec = sweep.spec_from_args(sweep.build_parser().parse_args(["--seeds", "2", "--sensing-groups", "separate"]))
   assert not spec.shared_sensing

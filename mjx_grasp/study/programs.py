@@ -296,8 +296,8 @@ def group_params(group: Group):
       sensing.check_observable(group.cfg.env.sensing, s)
     except ValueError as e:
       raise ValueError(f"configuration {name} in group {group.name}: {e}") from e
-  return EnvParams(reward_framework=jnp.asarray([rewards.framework_index(r) for r in group.model_rewards],
-                                                jnp.int32),
+  return EnvParams(reward=rewards.stack_weights([rewards.reward_weights(r, group.cfg.env.reward)
+                                                 for r in group.model_rewards]),
                    sensing_framework=jnp.asarray([SENSING_FRAMEWORKS.index(s) for s in group.model_sensings],
                                                  jnp.int32))
 
