@@ -73,7 +73,6 @@ def c_episode(object_type: int, size, mass: float, wrist_error, overrides: list[
   import jax
   import mujoco
 
-  from mjx_grasp import config as config_lib
   from mjx_grasp import env as env_lib
   from mjx_grasp import hand, scripted
   from mjx_grasp import model as model_lib

@@ -25,7 +25,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from benchmarks.common import choice_list, device_info, timed, write_json
 from mjx_grasp import config as config_lib

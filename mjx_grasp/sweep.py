@@ -42,7 +42,6 @@ import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any
 
 from mjx_grasp import config as config_lib

@@ -24,7 +24,6 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from mjx_grasp import config as config_lib
 from mjx_grasp import evaluate
 from mjx_grasp import model as model_lib
 from mjx_grasp import scripted
