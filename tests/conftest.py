@@ -28,22 +28,11 @@ def paper_cases_path() -> Path:
 
 
 @pytest.fixture(scope="session")
-def tiny_sweep_run(tmp_path_factory) -> Path:
-  """The test sweep of tests/tiny_sweep.py, run once per session through ``sweep.main`` on one device, with no
-  checkpoint before the group's last chunk. tests/test_sweep.py (its artifacts, resume, tail, --models-from) and
-  tests/test_sharding.py (the sharded runs against it) read it; neither changes it. Its compiled programs go with
-  the call (a later module compiles them again or reads them from the persistent compile cache)."""
-  from mjx_grasp import sweep
-  from tiny_sweep import ARGS
-
-  out = tmp_path_factory.mktemp("tiny_sweep") / "single"
-  assert sweep.main([*ARGS, "--devices", "1", "--checkpoint-every", "1e9", "--out", str(out)]) == 0
-  return out
-
-
-@pytest.fixture(scope="module")
 def program_cache():
-  """Compiled programs shared by the sweeps of one test module (``sweep.main(..., cache=)``), dropped after it."""
+  """Compiled programs shared by the in-process sweeps of the session (``sweep.main(..., cache=)``): conftest's
+  ``tiny_sweep_run``, tests/test_sweep.py's runs and tests/test_sharding.py's one-device resume all have the static
+  settings of tests/tiny_sweep.py, so its programs compile once for all of them. Dropped with the rest of the
+  session's compiled code by ``_release_compiled_programs`` when the process holds too much of it."""
   from mjx_grasp.study.programs import ProgramCache
 
   cache = ProgramCache()
@@ -51,18 +40,67 @@ def program_cache():
   cache.clear()
 
 
+@pytest.fixture(scope="session")
+def tiny_sweep_run(tmp_path_factory, program_cache) -> Path:
+  """The test sweep of tests/tiny_sweep.py, run once per session through ``sweep.main`` on one device, with no
+  checkpoint before the group's last chunk. tests/test_sweep.py (its artifacts, resume, tail, --models-from) and
+  tests/test_sharding.py (the sharded runs against it) read it; neither changes it. Its compiled programs stay in
+  the session's ``program_cache`` for the later sweeps of the same settings."""
+  from mjx_grasp import sweep
+  from tiny_sweep import ARGS
+
+  out = tmp_path_factory.mktemp("tiny_sweep") / "single"
+  assert sweep.main([*ARGS, "--devices", "1", "--checkpoint-every", "1e9", "--out", str(out)],
+                    cache=program_cache) == 0
+  return out
+
+
+def _max_map_count() -> int:
+  try:
+    return int(Path("/proc/sys/vm/max_map_count").read_text())
+  except (OSError, ValueError):
+    return 65_530  # Linux's default
+
+
+#: The process's memory mappings (``/proc/self/maps`` lines) and resident memory above which the compiled programs
+#: are let go of after a test module: half the kernel's limit on mappings (vm.max_map_count, 65,530 by default), and
+#: half the machine's memory. (Measured 2026-12-23: the test sweep's programs hold about 15,500 mappings, its tail
+#: program about 7,000 more; of test_sharding, test_sweep and test_warp none added more than 16,000.)
+MAX_MAPPINGS = _max_map_count() // 2
+MAX_RSS_BYTES = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+
+
+def _mappings() -> int:
+  try:
+    with open("/proc/self/maps") as f:
+      return sum(1 for _ in f)
+  except OSError:  # no procfs: count as over the limit, so the programs are released as before
+    return MAX_MAPPINGS + 1
+
+
+def _rss_bytes() -> int:
+  try:
+    with open("/proc/self/statm") as f:
+      return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+  except (OSError, ValueError, IndexError):
+    return MAX_RSS_BYTES + 1
+
+
 @pytest.fixture(autouse=True, scope="module")
-def _release_compiled_programs():
-  """After each test module, the process lets go of JAX's compiled programs (``jax.clear_caches()``; the project
-  keeps none outside the caches its callers own, such as ``program_cache``). Every program XLA compiles for the CPU
-  holds memory mappings of its code while it is cached (about 210 more per batched MuJoCo Warp step program,
-  counted in /proc/self/maps; clearing the caches gave them back). Without this, the whole suite in one process was
-  aborted by XLA late in the run (SIGABRT inside a compile or a cache write, in whichever test came late enough,
-  with 7.6 GB resident), and each of those tests passed alone: Linux's limit of 65,530 mappings per process
-  (vm.max_map_count) is the suspected cause. A later module that needs a program again compiles it again or reads
-  it from the persistent cache."""
+def _release_compiled_programs(program_cache):
+  """After a test module, the process lets go of JAX's compiled programs (``jax.clear_caches()``, and the session's
+  ``program_cache``) once it holds more than MAX_MAPPINGS memory mappings or MAX_RSS_BYTES of resident memory; below
+  both, the next modules reuse them. Every program XLA compiles for the CPU holds memory mappings of its code while
+  it is cached (about 210 more per batched MuJoCo Warp step program, counted in /proc/self/maps; clearing the caches
+  gave them back). Without any release, the whole suite in one process was aborted by XLA late in the run (SIGABRT
+  inside a compile or a cache write, in whichever test came late enough, with 7.6 GB resident), and each of those
+  tests passed alone: Linux's limit of 65,530 mappings per process (vm.max_map_count) is the suspected cause. A
+  later module that needs a released program compiles it again or reads it from the persistent cache."""
   yield
+  if _mappings() <= MAX_MAPPINGS and _rss_bytes() <= MAX_RSS_BYTES:
+    return
   import gc
 
+  program_cache.clear()
   jax.clear_caches()
   gc.collect()

@@ -3,8 +3,8 @@
 XLA's device count is fixed when jax starts, and this pytest process already runs jax on one CPU device, so the
 sharded sweeps run in a subprocess started with ``XLA_FLAGS=--xla_force_host_platform_device_count=5``. Every sweep
 has the sizes of ``tests/test_sweep.py`` (its ARGS: 3 configurations of one padded-observation group x 2 seeds = 6
-models), so the one-device runs here reuse that module's compiled programs (in-process and through the persistent
-compile cache), and the subprocess compiles the sharded programs once for all its runs. The sharded runs use
+models), so the one-device runs here reuse the session's compiled programs (conftest's ``program_cache``), and the
+subprocess compiles the sharded programs once for both its runs. The sharded runs use
 ``--devices 4``: 6 models do not divide 4 devices, so the group is padded to 8 models and the padding must stay out
 of every output.
 
@@ -56,13 +56,14 @@ _SCRIPT = textwrap.dedent("""
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     from mjx_grasp import sweep
+    from mjx_grasp.study.programs import ProgramCache
     args, base = json.loads(sys.argv[2]), sys.argv[3]
     codes = {"devices": len(jax.devices())}
     codes["too_many"] = sweep.main([*args, "--devices", "%(too_many)d", "--out", base + "/never"])
-    shard = ["--devices", "%(sharded)d"]
-    codes["sharded"] = sweep.main([*args, *shard, "--out", base + "/sharded"])
+    shard, cache = ["--devices", "%(sharded)d"], ProgramCache()  # both sharded runs: one compile of each program
+    codes["sharded"] = sweep.main([*args, *shard, "--out", base + "/sharded"], cache=cache)
     codes["interrupt"] = sweep.main([*args, *shard, "--checkpoint-every", "0", "--out", base + "/sharded_then_single"],
-                                    stop_after_chunks=1)
+                                    stop_after_chunks=1, cache=cache)
     print("CODES " + json.dumps(codes))
 """ % {"too_many": FORCED_DEVICES + 1, "sharded": SHARDED})
 

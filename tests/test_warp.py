@@ -254,6 +254,21 @@ def test_models_taken_for_a_smaller_call_get_its_shared_buffers_and_go_back_whol
   np.testing.assert_array_equal(np.asarray(back.qpos), want)
 
 
+_TAIL_SCRIPT = """
+import json, sys
+import jax
+jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+from mjx_grasp import sweep
+from mjx_grasp.study.programs import ProgramCache
+cache = ProgramCache()  # the tail share is no part of a program's key: the second sweep compiles nothing new
+for name, argv in json.loads(sys.argv[2]):
+  print("=== sweep " + name, flush=True)
+  print("=== exit %s %d" % (name, sweep.main(argv, cache=cache)), flush=True)
+"""
+
+
 def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
   """The test sweep (6 models, here 10 policy steps each in chunks of 2 iterations) under MuJoCo Warp with a 3-model
   tail program (``sac.tail_share=0.34``) against the same sweep without one: the tail program (its own Warp buffers,
@@ -264,26 +279,29 @@ def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
   episodes end two or more chunks before their budgets: measured at 9, 10, 11, 12, 14 and 16 steps, with 1 or 2 envs
   per model and tail shares 0.34 and 0.67), so which model a row goes to is checked here for the rows before the tail.
 
-  Each sweep runs in a fresh process, as ``python -m mjx_grasp.sweep`` does, with XLA's own messages kept. In the
-  process of the whole test suite, XLA aborted the process (SIGABRT) while compiling this sweep's Warp CPU tail
-  program, in a thread and in the calling thread alike, after the suite's other tests had run; the same test
-  passed alone (conftest's ``_release_compiled_programs`` says more)."""
+  Both sweeps run through ``sweep.main`` in one fresh process (the tail sweep first; the other then reuses its
+  group programs from the same ``ProgramCache``), with XLA's own messages kept. In the process of the whole test
+  suite, XLA aborted the process (SIGABRT) while compiling this sweep's Warp CPU tail program, in a thread and in
+  the calling thread alike, after the suite's other tests had run; the same test passed alone (conftest's
+  ``_release_compiled_programs`` says more)."""
   import csv
   import json
+  import re
   import subprocess
 
   from tiny_sweep import ARGS, GROUP
 
-  runs = {}
-  for name, share in (("tail", "0.34"), ("base", "0")):
-    out = tmp_path / name
-    cmd = [sys.executable, "-m", "mjx_grasp.sweep", *ARGS, "--set", "sim.impl=warp", "--set",
-           f"sac.tail_share={share}", "--steps", "10", "--set", "sac.checkpoint_every_iters=2",
-           "--checkpoint-every", "1e9", "--out", str(out)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=2400,
-                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    assert proc.returncode == 0, f"{name} sweep exited {proc.returncode}:\n{proc.stdout[-4000:]}\n{proc.stderr[-8000:]}"
-    runs[name] = out, proc.stdout, json.loads((out / "DONE").read_text())["groups"][GROUP]
+  sweeps = [(name, [*ARGS, "--set", "sim.impl=warp", "--set", f"sac.tail_share={share}", "--steps", "10", "--set",
+                    "sac.checkpoint_every_iters=2", "--checkpoint-every", "1e9", "--out", str(tmp_path / name)])
+            for name, share in (("tail", "0.34"), ("base", "0"))]
+  proc = subprocess.run([sys.executable, "-c", _TAIL_SCRIPT, jax.config.jax_compilation_cache_dir, json.dumps(sweeps)],
+                        capture_output=True, text=True, timeout=2400,
+                        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  assert proc.returncode == 0, f"sweeps exited {proc.returncode}:\n{proc.stdout[-4000:]}\n{proc.stderr[-8000:]}"
+  printed = dict(re.findall(r"^=== sweep (\w+)\n(.*?)^=== exit \1 0$", proc.stdout, re.M | re.S))
+  assert sorted(printed) == ["base", "tail"], f"a sweep failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-8000:]}"
+  runs = {name: (tmp_path / name, printed[name], json.loads((tmp_path / name / "DONE").read_text())["groups"][GROUP])
+          for name, _ in sweeps}
   (tail, printed, done), (base, _, base_done) = runs["tail"], runs["base"]
   assert "failed to compile" not in printed and "(tail program of 3 models)" in printed
   assert done["tail_models"] == 3 and 0 < done["tail_chunks"] < done["chunks"] and base_done["tail_chunks"] == 0

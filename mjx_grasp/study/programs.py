@@ -153,6 +153,9 @@ class ProgramCache:
       raise ValueError("sim.impl: MuJoCo Warp runs a sweep on one device here (its contact buffer is shared by all "
                        "worlds of a call); pass --devices 1 or sim.impl=jax")
     counts = (num_models, num_cases) if warp else (None, None)
+    # ``sac.tail_share`` decides which models a run's tail program takes (``driver.tail_program`` reads it from the
+    # group's own Config), never what a program computes: runs that differ in it alone share their programs.
+    cfg = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, tail_share=0.0))
     return self.get(("programs", cfg, mesh, warp, *counts), lambda: build_programs(cfg, mesh, *counts, warp=warp))
 
 
