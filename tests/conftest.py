@@ -45,10 +45,13 @@ def tiny_sweep_run(tmp_path_factory, program_cache) -> Path:
   """The test sweep of tests/tiny_sweep.py, run once per session through ``sweep.main`` on one device, with no
   checkpoint before the group's last chunk. tests/test_sweep.py (its artifacts, resume, tail, --models-from) and
   tests/test_sharding.py (the sharded runs against it) read it; neither changes it. Its compiled programs stay in
-  the session's ``program_cache`` for the later sweeps of the same settings."""
+  the session's ``program_cache`` for the later sweeps of the same settings: the programs that earlier modules left
+  are let go of first (``_release``), so that these (about 15,500 memory mappings) stay below
+  ``_release_compiled_programs``'s limit until tests/test_sweep.py has run."""
   from mjx_grasp import sweep
   from tiny_sweep import ARGS
 
+  _release(program_cache)
   out = tmp_path_factory.mktemp("tiny_sweep") / "single"
   assert sweep.main([*ARGS, "--devices", "1", "--checkpoint-every", "1e9", "--out", str(out)],
                     cache=program_cache) == 0
@@ -97,8 +100,12 @@ def _release_compiled_programs(program_cache):
   tests passed alone: Linux's limit of 65,530 mappings per process (vm.max_map_count) is the suspected cause. A
   later module that needs a released program compiles it again or reads it from the persistent cache."""
   yield
-  if _mappings() <= MAX_MAPPINGS and _rss_bytes() <= MAX_RSS_BYTES:
-    return
+  if _mappings() > MAX_MAPPINGS or _rss_bytes() > MAX_RSS_BYTES:
+    _release(program_cache)
+
+
+def _release(program_cache) -> None:
+  """Let go of every compiled program of the process: the session's ``program_cache`` and JAX's caches."""
   import gc
 
   program_cache.clear()
