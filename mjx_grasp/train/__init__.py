@@ -2,7 +2,9 @@
 
 The package in pieces, each importing only those before it: ``state`` (TrainState, EpisodeLog, the function
 tables), ``protocol`` (iterations, budgets, capacity tiers, config checks), ``networks``, ``shards`` (the model axis
-over devices), ``sac`` (``make_train``, ``make_batched``), ``episodes`` (the episode table) and ``checkpoints``.
+over devices), ``replay`` (one model's queue), ``learner`` (gradient steps, learning blocks, capacity tiers), ``sac``
+(``make_train``, ``make_batched``: an iteration composed of them), ``episodes`` (the episode table) and
+``checkpoints``.
 The names below are re-exported here.
 
 Pieces reused from brax: ``agents.sac.networks`` (tanh-Gaussian actor, twin Q critics, inference function),
@@ -49,6 +51,8 @@ from mjx_grasp.train.networks import make_networks, embed_inputs, make_policy_fn
 from mjx_grasp.train.shards import (MODEL_AXIS, model_mesh, model_sharding, replicated_sharding, per_device,
                                     padded_size, pad_models, take_models, put_models, shard_models, replicate,
                                     gather_models)
+from mjx_grasp.train.replay import Replay
+from mjx_grasp.train.learner import Learner
 from mjx_grasp.train.sac import make_train, make_batched
 from mjx_grasp.train.episodes import episode_rows
 from mjx_grasp.train.checkpoints import save_checkpoint, load_checkpoint
@@ -56,7 +60,9 @@ from mjx_grasp.train.checkpoints import save_checkpoint, load_checkpoint
 __all__ = [
     "BatchedTrainFns",
     "EpisodeLog",
+    "Learner",
     "MODEL_AXIS",
+    "Replay",
     "SCOPE_ACT",
     "SCOPE_LEARN",
     "SCOPE_REPLAY",

@@ -1,5 +1,6 @@
-"""One model's SAC: acting, the replay buffer, the learner and the chunk loop (``make_train``); their model-batched
-jitted versions (``make_batched``)."""
+"""One model's SAC iteration and chunk loop (``make_train``: acting, storing, the learning block, the log row),
+composed of the replay queue (``replay``) and the learner (``learner``); their model-batched jitted versions
+(``make_batched``)."""
 
 from __future__ import annotations
 
@@ -8,17 +9,14 @@ from typing import Any, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
-import optax
-from brax.training import gradients
-from brax.training import replay_buffers
-from brax.training import types as brax_types
-from brax.training.agents.sac import losses as sac_losses
 from brax.training.agents.sac import networks as sac_networks
 
-from mjx_grasp import _mjx_compat, rollout
+from mjx_grasp import rollout
 from mjx_grasp.config import SACConfig
 from mjx_grasp.train.networks import embed_inputs, make_networks, make_policy_fn
+from mjx_grasp.train.learner import Learner
 from mjx_grasp.train.protocol import finished, learn_capacities, num_iterations, step_budget, validate
+from mjx_grasp.train.replay import Replay
 from mjx_grasp.train.shards import per_device
 from mjx_grasp.train.state import (SCOPE_ACT, SCOPE_LEARN, SCOPE_REPLAY, BatchedTrainFns, EpisodeLog, PyTree, TrainFns,
                                    TrainState)
@@ -65,29 +63,9 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
   policy_fn = make_policy_fn(networks)
   make_policy = sac_networks.make_inference_fn(networks)
 
-  policy_optimizer = optax.adam(sac_cfg.learning_rate)
-  q_optimizer = optax.adam(sac_cfg.learning_rate)
-  _, critic_loss, actor_loss = sac_losses.make_losses(
-      networks, reward_scaling=sac_cfg.reward_scaling, discounting=sac_cfg.discounting, action_size=act_size)
-  critic_update = gradients.gradient_update_fn(critic_loss, q_optimizer, pmap_axis_name=None)
-  actor_update = gradients.gradient_update_fn(actor_loss, policy_optimizer, pmap_axis_name=None)
-  # Fixed entropy coefficient (OI §5.1: ent_coef = 0.01, not learned), so brax's alpha loss is not used.
-  alpha = jnp.asarray(sac_cfg.entropy_coef, jnp.float32)
-  tau = sac_cfg.tau
-
-  dummy = brax_types.Transition(
-      observation=jnp.zeros((obs_size,), jnp.float32),
-      action=jnp.zeros((act_size,), jnp.float32),
-      reward=jnp.zeros((), jnp.float32),
-      discount=jnp.zeros((), jnp.float32),
-      next_observation=jnp.zeros((obs_size,), jnp.float32),
-  )
-  replay = replay_buffers.UniformSamplingQueue(
-      max_replay_size=sac_cfg.replay_size, dummy_data_sample=dummy, sample_batch_size=sac_cfg.batch_size)
+  replay = Replay(obs_size, act_size, sac_cfg, budget)
+  learner = Learner(networks, act_size, sac_cfg, replay)
   learn_threshold = max(sac_cfg.learning_starts, 1)
-  # Rows are stored only within the budget, and an insert writes num_envs rows from the queue's end.
-  never_wraps = sac_cfg.replay_size >= budget + num_envs
-  flatten_rows = jax.vmap(lambda x: jax.flatten_util.ravel_pytree(x)[0])  # brax's layout of a stored row
 
   maps = rollout.observation_maps(env)
   # A padded observation's variants: the networks of each variant's unpadded observation (see init_networks).
@@ -124,8 +102,8 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
         policy_params=policy_params,
         q_params=q_params,
         target_q_params=q_params,
-        policy_opt_state=policy_optimizer.init(policy_params),
-        q_opt_state=q_optimizer.init(q_params),
+        policy_opt_state=learner.policy_optimizer.init(policy_params),
+        q_opt_state=learner.q_optimizer.init(q_params),
         buffer_state=replay.init(k_buffer),
         env_states=rollout.reset_envs(env, k_env, num_envs, env_params),
         key=k_run,
@@ -135,119 +113,6 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
         iteration=jnp.zeros((), jnp.int32),
         episodes=jnp.zeros((), jnp.int32),
     )
-
-  def insert(buffer_state: replay_buffers.ReplayBufferState, tr: rollout.Transitions, store: jax.Array):
-    """Append only the rows where ``store`` (E,) is set: they are moved to the front and the queue end advances by
-    their count, so the rows past it are never sampled and are overwritten next time."""
-    order = jnp.argsort(~store, stable=True)
-    keep = store[order][:, None]
-    rows = brax_types.Transition(
-        observation=jnp.where(keep, tr.obs[order], 0.0), action=jnp.where(keep, tr.action[order], 0.0),
-        reward=jnp.where(keep[:, 0], tr.reward[order], 0.0), discount=tr.discount[order],
-        next_observation=jnp.where(keep, tr.next_obs[order], 0.0))
-    num_valid = jnp.sum(store).astype(jnp.int32)
-    if never_wraps:
-      # The queue holds the whole budget plus one iteration's rows, so brax's roll of a full queue never happens;
-      # under the model vmap its cond would still compute that roll of every model's buffer in every iteration.
-      data = jax.lax.dynamic_update_slice_in_dim(buffer_state.data, flatten_rows(rows), buffer_state.insert_position,
-                                                 axis=0)
-      return buffer_state.replace(data=data, insert_position=buffer_state.insert_position + num_valid)
-    out = replay.insert_internal(buffer_state, rows)
-    return out.replace(insert_position=out.insert_position - (num_envs - num_valid))
-
-  # brax's row layout of the replay queue, and its uniform sampling (UniformSamplingQueue.sample_internal) with the
-  # rows fetched by a function: a model's own queue, or (``models_iteration``) its rows of every model's queue.
-  unflatten_rows = jax.vmap(jax.flatten_util.ravel_pytree(dummy)[1])
-
-  def sample(buffer_key, sample_position, insert_position, rows):
-    buffer_key, k_sample = jax.random.split(buffer_key)
-    idx = jax.random.randint(k_sample, (sac_cfg.batch_size,), minval=sample_position, maxval=insert_position)
-    return buffer_key, unflatten_rows(rows(idx))
-
-  def grad_step(rows, carry, key):
-    policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state = carry
-    buffer_key, batch = sample(buffer_state.key, buffer_state.sample_position, buffer_state.insert_position, rows)
-    buffer_state = buffer_state.replace(key=buffer_key)
-    # No time-limit truncation exists in this task, so brax's truncation mask is all zeros.
-    batch = batch._replace(extras={"state_extras": {"truncation": jnp.zeros_like(batch.reward)}, "policy_extras": {}})
-    k_critic, k_actor = jax.random.split(key)
-    c_loss, q_params, q_opt = critic_update(
-        q_params, policy_params, None, target_q_params, alpha, batch, k_critic, optimizer_state=q_opt)
-    a_loss, policy_params, p_opt = actor_update(
-        policy_params, None, q_params, alpha, batch, k_actor, optimizer_state=p_opt)
-    target_q_params = jax.tree_util.tree_map(lambda t, q: t * (1.0 - tau) + q * tau, target_q_params, q_params)
-    return (policy_params, q_params, target_q_params, p_opt, q_opt, buffer_state), (c_loss, a_loss)
-
-  def learn_rows(rows, carry, key):
-    """One learning block (``grad_steps_per_iter`` gradient steps); ``carry``'s buffer state is read only for its
-    sampling key and positions, its rows come from ``rows(idx)``."""
-    keys = jax.random.split(key, sac_cfg.grad_steps_per_iter)
-    carry, (c_losses, a_losses) = jax.lax.scan(functools.partial(grad_step, rows), carry, keys)
-    return carry, jnp.mean(c_losses), jnp.mean(a_losses)
-
-  def learn(carry, key):
-    if sac_cfg.grad_steps_per_iter == 0:
-      return skip(carry, key)
-    data = carry[-1].data
-    return learn_rows(lambda idx: jnp.take(data, idx, axis=0, mode="wrap"), carry, key)
-
-  def skip(carry, key):
-    del key
-    return carry, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32)
-
-  def learn_models(carry, do_learn, keys, capacities):
-    """The learning blocks of M models (leading axis of every leaf) where ``do_learn`` (M,) is set.
-
-    Under the model vmap a cond is a select: every model would compute a block. ``capacities`` are the gathered
-    tiers, model counts below M (``learn_capacities``). When at most K of a tier are due this iteration (the smallest
-    such K), their blocks are computed for K models only: the due ones (and, to fill K, some that are not, whose
-    results are dropped), gathered, stepped and scattered back; each reads its own rows of the queues in place. When
-    more are due than the largest tier holds (always, with no tier), all M compute one (the select); when none is
-    (and there is a tier), nothing is computed. A model's block is the same in every case (to float rounding): which
-    models learn together never changes what one learns.
-    """
-    m = do_learn.shape[0]
-    zeros = jnp.zeros((m,), jnp.float32)
-    if sac_cfg.grad_steps_per_iter == 0:
-      return carry, zeros, zeros
-    # The queues' rows are only read: they stay out of the carry the branches step and return (no copy of them).
-    *nets, buffer_state = carry
-    data = buffer_state.data
-    n_rows = data.shape[1]
-    carry = (*nets, buffer_state.replace(data=jnp.zeros((m,), data.dtype)))
-
-    # Learning blocks of a batch of models (carries, model indices, keys), each reading its own rows of the queues.
-    blocks = jax.vmap(lambda c, model, k: learn_rows(lambda idx: data[model, jnp.mod(idx, n_rows)], c, k))
-
-    def everyone(carry):
-      # Every model computes a block and the due ones keep theirs: what a cond under the vmap would do, without its
-      # select over the branches' operands, which would broadcast the queues (closed over, unbatched) to every
-      # model: M copies of all M models' queues (1.1 TB for the paper's 280).
-      new, c_loss, a_loss = blocks(carry, jnp.arange(m), keys)
-      return _mjx_compat.where(do_learn, new, carry), jnp.where(do_learn, c_loss, 0), jnp.where(do_learn, a_loss, 0)
-
-    def some(capacity, carry):
-      *nets, rest = carry
-      sel = jnp.argsort(~do_learn, stable=True)[:capacity]  # the due models first, in model order
-      use = do_learn[sel]
-      sub = jax.tree_util.tree_map(lambda x: x[sel], (*nets, rest))
-      new, c_loss, a_loss = blocks(sub, sel, keys[sel])
-      out = jax.tree_util.tree_map(lambda full, x: full.at[sel].set(x), (*nets, rest), _mjx_compat.where(use, new, sub))
-      return out, zeros.at[sel].set(jnp.where(use, c_loss, 0)), zeros.at[sel].set(jnp.where(use, a_loss, 0))
-
-    def nobody(carry):
-      return carry, zeros, zeros
-
-    tiers = sorted({int(k) for k in capacities if 1 <= k < m})
-    if not tiers:
-      (*nets, rest), c_loss, a_loss = everyone(carry)
-    else:
-      count = jnp.sum(do_learn)
-      # 0: none due; j + 1: the j-th tier is the smallest that holds them all; len(tiers) + 1: more than any holds.
-      branch = jnp.where(count == 0, 0, 1 + sum((count > k).astype(jnp.int32) for k in tiers))
-      branches = (nobody, *(functools.partial(some, k) for k in tiers), everyone)
-      (*nets, rest), c_loss, a_loss = jax.lax.switch(branch, branches, carry)
-    return (*nets, rest.replace(data=data)), c_loss, a_loss
 
   def begin(ts: TrainState, env_params: PyTree):
     """An iteration up to its learning block: act, step the envs, store. Returns (what ``end`` needs, the learner's
@@ -271,7 +136,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     counted = acting & in_budget
     store = tr.valid & in_budget
     with jax.named_scope(SCOPE_REPLAY):
-      buffer_state = insert(ts.buffer_state, tr, store)
+      buffer_state = replay.insert(ts.buffer_state, tr, store)
 
     # Gradient steps are due once per num_envs policy steps (every iteration when every env acts); blocks due before
     # the buffer holds learning_starts transitions are skipped, as SB3 skips its train calls then.
@@ -317,7 +182,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     mid, carry, do_learn, k_learn = begin(ts, env_params)
     # Alone this cond skips the warmup's blocks; under a model vmap it is a select (see models_iteration).
     with jax.named_scope(SCOPE_LEARN):
-      carry, c_loss, a_loss = jax.lax.cond(do_learn, learn, skip, carry, k_learn)
+      carry, c_loss, a_loss = jax.lax.cond(do_learn, learner.learn, learner.skip, carry, k_learn)
     return end(mid, carry, c_loss, a_loss)
 
   def models_iteration(ts: TrainState, env_params: PyTree, capacities: Sequence[int]
@@ -327,7 +192,7 @@ def make_train(env: Any, sac_cfg: SACConfig) -> TrainFns:
     ``jax.vmap(iteration)``."""
     mid, carry, do_learn, k_learn = jax.vmap(begin)(ts, env_params)
     with jax.named_scope(SCOPE_LEARN):
-      carry, c_loss, a_loss = learn_models(carry, do_learn, k_learn, capacities)
+      carry, c_loss, a_loss = learner.learn_models(carry, do_learn, k_learn, capacities)
     return jax.vmap(end)(mid, carry, c_loss, a_loss)
 
   def run_chunk(train_state: TrainState, num_iters: int, env_params: PyTree = None):
