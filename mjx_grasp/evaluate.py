@@ -16,6 +16,7 @@ import numpy as np
 from mjx_grasp import _mjx_compat
 from mjx_grasp.env import EnvParams, EnvState, GraspEnv
 from mjx_grasp.rewards import TERM_NAMES
+from mjx_grasp.train.shards import per_device
 from mjx_grasp.types import END_REASONS, OBJECT_TYPES, WRIST_CASES, GraspCase
 
 PolicyFn = Callable[[object, jax.Array], jax.Array]
@@ -55,12 +56,8 @@ def make_batched(env: GraspEnv, policy: PolicyFn, *, over_models: bool, mesh: ja
   if over_models:
     reset_c = jax.vmap(reset_c, in_axes=(0, None, 0))
     step_c = jax.vmap(step_c, in_axes=(0, 0, 0))
-    if mesh is not None:
-      P = jax.sharding.PartitionSpec
-      models = P(mesh.axis_names[0])
-      # No collectives: a device's models run alone, so the result of a model does not depend on the device count.
-      reset_c = jax.shard_map(reset_c, mesh=mesh, in_specs=(models, P(), models), out_specs=models, check_vma=False)
-      step_c = jax.shard_map(step_c, mesh=mesh, in_specs=models, out_specs=models, check_vma=False)
+    reset_c = per_device(reset_c, mesh, replicated=(1,))  # every device tests its models on all the cases
+    step_c = per_device(step_c, mesh)
   elif mesh is not None:
     raise ValueError("make_batched: a mesh partitions the model axis; pass over_models=True")
   return jax.jit(reset_c), jax.jit(step_c, donate_argnums=0)

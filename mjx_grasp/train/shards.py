@@ -31,13 +31,29 @@ def replicated_sharding(mesh: jax.sharding.Mesh) -> jax.sharding.NamedSharding:
   return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
 
 
-def per_device(fn: Callable, mesh: jax.sharding.Mesh | None) -> Callable:
-  """``fn`` (vmapped over the leading model axis of every argument and result) run on each device's models."""
+def per_device(fn: Callable, mesh: jax.sharding.Mesh | None, replicated: tuple[int, ...] = ()) -> Callable:
+  """``fn`` (vmapped over the leading model axis of every argument and result) run on each device's models: the
+  one place where a model-batched function is spread over a mesh (training, ``sac.make_batched``; testing,
+  ``evaluate.make_batched``).
+
+  Args:
+    fn: the model-batched function.
+    mesh: a one-axis mesh (``model_mesh``), or None: ``fn`` itself.
+    replicated: positions of arguments without a model axis, which every device receives whole (the test cases).
+  """
   if mesh is None:
     return fn
   spec = jax.sharding.PartitionSpec(MODEL_AXIS)
-  # No collectives inside: each device's block of models is an independent vmapped program.
-  return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+  # No collectives inside: each device's block of models is an independent vmapped program, so a model's results do
+  # not depend on the device count.
+  if not replicated:
+    return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+
+  def run(*args):
+    in_specs = tuple(jax.sharding.PartitionSpec() if i in replicated else spec for i in range(len(args)))
+    return jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=spec, check_vma=False)(*args)
+
+  return run
 
 
 def padded_size(num_models: int, num_devices: int) -> int:
