@@ -127,7 +127,7 @@ def time_alternatives(out: Path, episode_parts) -> dict[str, float]:
   results.write_csv(out / "train_episodes_parsed.csv", rows(), sweep.TRAIN_COLUMNS)
   t["join_episode_files_parsed"] = time.perf_counter() - t0
   t0 = time.perf_counter()
-  stats._read_columns(out / "train_episodes.csv")
+  stats.read_columns(out / "train_episodes.csv")
   t["read_train_episodes_collecting"] = time.perf_counter() - t0
   same = (out / "train_episodes_parsed.csv").read_bytes() == (out / "train_episodes.csv").read_bytes()
   (out / "train_episodes_parsed.csv").unlink()

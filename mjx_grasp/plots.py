@@ -129,7 +129,7 @@ def _episodes_per_seed(episodes: Mapping[str, Any], config: str, object_type: st
   m = np.asarray(episodes["config"]).astype(str) == config
   if object_type != ALL and "object_type" in episodes:
     m &= np.asarray(episodes["object_type"]).astype(str) == object_type
-  m &= ~stats._nonfinite(episodes)
+  m &= ~stats.unscored(episodes)
   seeds, counts = np.unique(np.asarray(episodes["seed"])[m], return_counts=True)
   return [int(c) for c in counts]
 
