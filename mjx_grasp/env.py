@@ -171,6 +171,18 @@ class PhysicsReset:
   retries: jax.Array
 
 
+@struct.dataclass
+class ResetEnd:
+  """How a period ends a reset (``GraspEnv._end_of_reset``): start refining, retry (``case`` with its new wrist error
+  and its fresh physics ``reset``) or give up; all False while no reset ends."""
+
+  start_refine: jax.Array
+  retry: jax.Array
+  give_up: jax.Array
+  case: GraspCase
+  reset: PhysicsReset
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Rigid transforms (4x4).
 
@@ -523,27 +535,22 @@ class GraspEnv:
                       stage=new_stage.astype(jnp.int32), phase_tick=phase_tick.astype(jnp.int32),
                       ready=st.ready | settle_done), sample
 
-  def step(self, state: EnvState, action: jax.Array, params: EnvParams | None = None, *, ticks: bool = False
-           ) -> EnvState | tuple[EnvState, TickRecord]:
-    """Advance one policy period (1/3 s). ``action`` in [-1, 1]^9 is used only when ``state.acting``.
-
-    With ``ticks`` (static) also returns the period's tick records (:class:`TickRecord` with qpos and wrist controls,
-    leading axis ``schedule.ticks_per_step``), for recording an episode tick by tick; the state is the same."""
-    params = self.default_params() if params is None else params
+  def _apply_action(self, state: EnvState, action: jax.Array) -> TickCarry:
+    """The period's first carry: ``action``'s wrist and finger increments applied (only when ``state.acting``)."""
     ecfg = self.cfg.env
-    mx = model_lib.apply_case(self.scene, state.case)
-    acting = state.acting
-    a = jnp.clip(action, -1.0, 1.0) * acting
+    a = jnp.clip(action, -1.0, 1.0) * state.acting
     # Wrist increments in the shell frame about the shell origin (OI §4.2); fingers add to the commanded motor.
     delta = translation(a[:3] * ecfg.max_wrist_translation) @ transform(
         euler_sxyz(a[3:6] * np.deg2rad(ecfg.max_wrist_rotation_deg)), jnp.zeros(3))
     wrist_pose = state.wrist_pose @ delta
     motor = jnp.clip(state.motor + a[6:9] * np.deg2rad(ecfg.max_finger_increment_deg), 0.0, hand.MOTOR_MAX)
-    carry = TickCarry(data=state.data, case=state.case, stage=state.stage, phase_tick=state.phase_tick,
-                      approach_pose=state.approach_pose, wrist_pose=wrist_pose, motor=motor, lift_z=state.lift_z,
-                      touched=state.touched, ready=jnp.bool_(False), window=sensing.empty_window())
+    return TickCarry(data=state.data, case=state.case, stage=state.stage, phase_tick=state.phase_tick,
+                     approach_pose=state.approach_pose, wrist_pose=wrist_pose, motor=motor, lift_z=state.lift_z,
+                     touched=state.touched, ready=jnp.bool_(False), window=sensing.empty_window())
+
+  def _period(self, mx: mjx.Model, carry: TickCarry, record: bool) -> tuple[TickCarry, TickRecord]:
+    """The period's ticks from ``carry``: the last carry and every tick's record (leading axis ticks_per_step)."""
     sch = self.schedule
-    n_free = sch.reward_free_ticks
     # Ticks [0, quiet_ticks) read their sensors at their last substep only; the later ones (the observation window)
     # at every substep. With sensor_substeps "all" every tick reads every substep.
     quiet_ticks = 0
@@ -554,26 +561,66 @@ class GraspEnv:
     parts = []
     for lo, hi, quiet in ((0, quiet_ticks, mx_quiet), (quiet_ticks, sch.ticks_per_step, None)):
       if hi > lo:
-        carry, part = jax.lax.scan(lambda c, i, q=quiet: self._tick(mx, q, c, i, ticks), carry,
+        carry, part = jax.lax.scan(lambda c, i, q=quiet: self._tick(mx, q, c, i, record), carry,
                                    jnp.arange(lo, hi), unroll=self.cfg.sim.unroll == "period")
         parts.append(part)
     samples = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *parts) if len(parts) > 1 else parts[0]
+    return carry, samples
+
+  def _observe(self, carry: TickCarry, params: EnvParams, key: jax.Array) -> jax.Array:
+    """The observation at the period's end: contacts averaged over the observation window, in the shell frame,
+    with the joint features, per the model's sensing framework."""
+    d, idx = carry.data, self.scene.index
+    c_avg = sensing.window_mean(carry.window, self.schedule.obs_substeps)
+    c_shell = sensing.to_shell_frame(c_avg, d.xpos[idx.shell_body], d.xmat[idx.shell_body])
+    joints = sensing.joint_features(d.qpos[idx.finger_qpos], d.qpos[idx.preshape_qpos])
+    if self.layout is None:
+      return sensing.observation(self.channels, joints, c_shell, key)
+    return self.layout.observation(params.sensing_framework, joints, c_shell, key)
+
+  def _end_of_reset(self, state: EnvState, carry: TickCarry, policy_stage: jax.Array, key: jax.Array
+                    ) -> ResetEnd:
+    """The end of a reset in this period (the settle done): the knock-over check, then REFINE (or the lift, for a
+    scripted run), a retry with a new wrist error of the same norms, or giving up."""
+    ecfg, idx, d = self.cfg.env, self.scene.index, carry.data
+    ready = carry.ready & ~policy_stage
+    rest = state.obj_rest
+    moved = jnp.linalg.norm(d.qpos[idx.object_qpos:idx.object_qpos + 3] - rest[:3])
+    q_now = d.qpos[idx.object_qpos + 3:idx.object_qpos + 7]
+    tilt = 2.0 * jnp.arccos(jnp.clip(jnp.abs(jnp.sum(q_now * rest[3:])), 0.0, 1.0))
+    # A sphere that spins in its mount is not knocked over: for spheres only the shift counts (docs/fidelity.md).
+    tilted = (tilt > np.deg2rad(ecfg.knock_rotation_deg)) & (state.case.object_type != ObjectType.SPHERE)
+    knocked = ready & ((moved > ecfg.knock_shift) | tilted)
+    give_up = knocked & (state.retries >= ecfg.knock_retries)
+    retry = knocked & ~give_up
+    err = state.case.wrist_error
+    height = 2.0 * model_lib.object_half_height(state.case.object_type, state.case.size)
+    new_err = cases_lib.sample_wrist_error_with_norms(key, jnp.linalg.norm(err[:3]), jnp.linalg.norm(err[3:]),
+                                                      height=height)
+    retry_case = state.case.replace(wrist_error=new_err.astype(err.dtype))
+    case = jax.tree_util.tree_map(lambda a, b: jnp.where(retry, a, b), retry_case, state.case)
+    with jax.named_scope(SCOPE_RETRY):
+      re = self._physics_reset(key, retry_case, state.retries + 1)
+    return ResetEnd(start_refine=ready & ~knocked, retry=retry, give_up=give_up, case=case, reset=re)
+
+  def step(self, state: EnvState, action: jax.Array, params: EnvParams | None = None, *, ticks: bool = False
+           ) -> EnvState | tuple[EnvState, TickRecord]:
+    """Advance one policy period (1/3 s). ``action`` in [-1, 1]^9 is used only when ``state.acting``.
+
+    With ``ticks`` (static) also returns the period's tick records (:class:`TickRecord` with qpos and wrist controls,
+    leading axis ``schedule.ticks_per_step``), for recording an episode tick by tick; the state is the same."""
+    params = self.default_params() if params is None else params
+    ecfg = self.cfg.env
+    mx = model_lib.apply_case(self.scene, state.case)
+    carry, samples = self._period(mx, self._apply_action(state, action), ticks)
     # Reward samples: the ticks of the period's last window_fraction only.
-    sample_terms = self.reward_samples(jax.tree_util.tree_map(lambda x: x[n_free:], samples), state.case, params)
+    sample_terms = self.reward_samples(
+        jax.tree_util.tree_map(lambda x: x[self.schedule.reward_free_ticks:], samples), state.case, params)
     d = carry.data
     idx = self.scene.index
-
-    # Observation: contacts averaged over the last schedule.OBS_WINDOW seconds.
-    c_avg = sensing.window_mean(carry.window, sch.obs_substeps)
-    c_shell = sensing.to_shell_frame(c_avg, d.xpos[idx.shell_body], d.xmat[idx.shell_body])
-    fq = d.qpos[idx.finger_qpos]
-    joints = sensing.joint_features(fq, d.qpos[idx.preshape_qpos])
     key, k_noise, k_retry = jax.random.split(state.key, 3)
-    layout = self.layout
-    if layout is None:
-      obs = sensing.observation(self.channels, joints, c_shell, k_noise)
-    else:
-      obs = layout.observation(params.sensing_framework, joints, c_shell, k_noise)
+    # Observation: contacts averaged over the last schedule.OBS_WINDOW seconds.
+    obs = self._observe(carry, params, k_noise)
 
     # Reward: mean of the samples; beta's terminal bonus below.
     terms = jnp.mean(sample_terms, axis=0)
@@ -581,11 +628,11 @@ class GraspEnv:
 
     # Policy-stage bookkeeping.
     obj_pos = d.qpos[idx.object_qpos:idx.object_qpos + 3]
-    lifted = ~self.on_support(d)
+    fq = d.qpos[idx.finger_qpos]
     adv = stages.advance(state.stage, state.stage_step, ecfg,
                          moved_too_far=jnp.linalg.norm(obj_pos - state.obj_start) > ecfg.obj_shift_tol,
-                         joint_limit_hit=jnp.any(fq[:, 0] >= ecfg.joint_limit), lifted=lifted)
-    policy_stage = acting
+                         joint_limit_hit=jnp.any(fq[:, 0] >= ecfg.joint_limit), lifted=~self.on_support(d))
+    policy_stage = state.acting
     stage = jnp.where(policy_stage, adv.stage, carry.stage)
     stage_step = jnp.where(policy_stage, adv.stage_step, state.stage_step)
     lift_success = state.lift_success | (policy_stage & adv.lift_success)
@@ -599,31 +646,13 @@ class GraspEnv:
                                                    state.hold_slip)
 
     # End of the reset: knock-over check, then REFINE or a new wrist error with the same norms.
-    ready = carry.ready & ~policy_stage
-    rest = state.obj_rest
-    moved = jnp.linalg.norm(obj_pos - rest[:3])
-    q_now = d.qpos[idx.object_qpos + 3:idx.object_qpos + 7]
-    tilt = 2.0 * jnp.arccos(jnp.clip(jnp.abs(jnp.sum(q_now * rest[3:])), 0.0, 1.0))
-    # A sphere that spins in its mount is not knocked over: for spheres only the shift counts (docs/fidelity.md).
-    tilted = (tilt > np.deg2rad(ecfg.knock_rotation_deg)) & (state.case.object_type != ObjectType.SPHERE)
-    knocked = ready & ((moved > ecfg.knock_shift) | tilted)
-    give_up = knocked & (state.retries >= ecfg.knock_retries)
-    retry = knocked & ~give_up
-    start_refine = ready & ~knocked
+    end = self._end_of_reset(state, carry, policy_stage, k_retry)
+    retry, give_up, start_refine, case, re = end.retry, end.give_up, end.start_refine, end.case, end.reset
     # A scripted run (refine_steps = 0) goes straight to the lift.
     first_stage = Stage.REFINE if ecfg.refine_steps > 0 else Stage.LIFT
     stage = jnp.where(start_refine, first_stage, stage)
     stage = jnp.where(give_up, Stage.DONE, stage)
     stage_step = jnp.where(start_refine, 0, stage_step)
-
-    err = state.case.wrist_error
-    height = 2.0 * model_lib.object_half_height(state.case.object_type, state.case.size)
-    new_err = cases_lib.sample_wrist_error_with_norms(k_retry, jnp.linalg.norm(err[:3]), jnp.linalg.norm(err[3:]),
-                                                      height=height)
-    retry_case = state.case.replace(wrist_error=new_err.astype(err.dtype))
-    case = jax.tree_util.tree_map(lambda a, b: jnp.where(retry, a, b), retry_case, state.case)
-    with jax.named_scope(SCOPE_RETRY):
-      re = self._physics_reset(k_retry, retry_case, state.retries + 1)
 
     # Warp's flags are sticky until a reset: any dropped contact in the period's physics steps shows here.
     overflow = _mjx_compat.buffer_overflow(d)
