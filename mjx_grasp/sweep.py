@@ -324,7 +324,7 @@ def render_examples(run: RunDir, say: Callable[[str], None], cache: ProgramCache
   Rendering is a step after the sweep and never fails it: without an OpenGL backend the report keeps no renders and
   a warning says why.
   """
-  from mjx_grasp import render  # the render module builds on this one; imported only for this last step
+  from mjx_grasp import render  # the render package builds on this one; imported only for this last step
 
   if not run.is_finished():
     return

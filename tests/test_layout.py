@@ -49,11 +49,14 @@ def test_no_import_cycle():
 def test_layers_import_one_way():
   edges = _graph()
   assert "mjx_grasp.study.run" in edges and "mjx_grasp.sweep" in edges
-  top = {"mjx_grasp.sweep", "mjx_grasp.render"}
+  render = {name for name in edges if name == "mjx_grasp.render" or name.startswith("mjx_grasp.render.")}
+  assert "mjx_grasp.render.cli" in render
+  top = {"mjx_grasp.sweep"} | render
   for name, deps in edges.items():
     if name not in top:
       assert not deps & top, f"{name} imports {sorted(deps & top)}"
     if name not in top and not name.startswith("mjx_grasp.study"):
       study = sorted(d for d in deps if d.startswith("mjx_grasp.study"))
       assert not study, f"{name} (below study/) imports {study}"
-  assert not edges["mjx_grasp.render"] & {"mjx_grasp.sweep"}
+  for name in sorted(render):
+    assert "mjx_grasp.sweep" not in edges[name], f"{name} imports mjx_grasp.sweep"
