@@ -16,13 +16,14 @@ from mjx_grasp.types import REWARD_FRAMEWORKS
 class RewardWeights(NamedTuple):
   """A reward framework as weights (each () float32, traced, so models of different frameworks share one batch).
 
-  Every framework of the paper is linear in the same three terms: a sample's reward is ``eps * eps' + delta *
-  delta'`` (:func:`eps_term`, :func:`delta_term`), and the final step of an episode whose object is still held adds
-  ``bonus``.
+  Every framework of the paper is linear in the same three terms: a sample's reward is ``(eps * eps' + delta *
+  delta') / norm`` (:func:`eps_term`, :func:`delta_term`), and the final step of an episode whose object is still
+  held adds ``bonus``.
   """
 
   eps: jax.Array
   delta: jax.Array
+  norm: jax.Array
   bonus: jax.Array
 
 
@@ -30,7 +31,7 @@ def reward_weights(framework: str, cfg: RewardConfig) -> RewardWeights:
   """The weights of reward framework ``framework`` (one of REWARD_FRAMEWORKS) under ``cfg``'s ``w_delta``.
 
   eps_delta: (eps' + w_delta delta') / (1 + w_delta); eps: eps'; delta: delta'; beta: 0 per sample and +1 on a held
-  final step (SPEC §5).
+  final step (SPEC §5). Weights of 0 and 1 and a norm of 1 leave the other frameworks' rewards exactly their term.
 
   Raises:
     ValueError: ``framework`` is not one of REWARD_FRAMEWORKS (the message names ``env.reward.framework``).
@@ -38,9 +39,9 @@ def reward_weights(framework: str, cfg: RewardConfig) -> RewardWeights:
   if framework not in REWARD_FRAMEWORKS:
     raise ValueError(f"env.reward.framework must be one of {', '.join(REWARD_FRAMEWORKS)}; got {framework!r}")
   w = cfg.w_delta
-  eps, delta, bonus = {"eps_delta": (1.0 / (1.0 + w), w / (1.0 + w), 0.0), "eps": (1.0, 0.0, 0.0),
-                       "delta": (0.0, 1.0, 0.0), "beta": (0.0, 0.0, 1.0)}[framework]
-  return RewardWeights(*(jnp.float32(x) for x in (eps, delta, bonus)))
+  weights = {"eps_delta": (1.0, w, 1.0 + w, 0.0), "eps": (1.0, 0.0, 1.0, 0.0), "delta": (0.0, 1.0, 1.0, 0.0),
+             "beta": (0.0, 0.0, 1.0, 1.0)}[framework]
+  return RewardWeights(*(jnp.float32(x) for x in weights))
 
 
 def stack_weights(weights: Sequence[RewardWeights]) -> RewardWeights:
@@ -73,7 +74,7 @@ def sample_reward(weights: RewardWeights, epsilon_f, epsilon_tau, delta_cur, del
   """
   eps = eps_term(epsilon_f, epsilon_tau, cfg)
   delta = delta_term(jnp.where(refining, delta_task, delta_cur), cfg)
-  r = weights.eps * eps + weights.delta * delta
+  r = (weights.eps * eps + weights.delta * delta) / weights.norm
   terms = jnp.stack([epsilon_f, epsilon_tau, delta_cur, delta_task, eps, delta, r])
   return r, terms
 

@@ -313,7 +313,7 @@ def test_padded_env_sizes_and_params():
   assert env.observation_size == 70
   assert [len(m) for m in env.observation_maps] == [70, 56, 7]
   p = env.make_params("beta", "none")
-  assert tuple(map(float, p.reward)) == (0.0, 0.0, 1.0) and int(p.sensing_framework) == 3
+  assert tuple(map(float, p.reward)) == (0.0, 0.0, 1.0, 1.0) and int(p.sensing_framework) == 3
   assert int(env.observation_variant(p)) == 2 and int(env.observation_variant(None)) == 0
   with pytest.raises(ValueError, match="not in the observation layout"):
     env.make_params(sensing_framework="binary")
