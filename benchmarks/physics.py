@@ -134,8 +134,8 @@ def main(argv=None) -> int:
   unrolls = [int(u) for u in args.unroll.split(",") if u.strip()]
   impls = [i.strip() for i in args.impls.split(",") if i.strip()]
   for i in impls:
-    if i not in model_lib.PHYSICS_IMPLS:
-      raise SystemExit(f"--impls: {i!r} is not one of {model_lib.PHYSICS_IMPLS}")
+    if i not in model_lib.AUTO_IMPLS:
+      raise SystemExit(f"--impls: {i!r} is not one of {model_lib.AUTO_IMPLS}")
   cfg = config_lib.apply_overrides(config_lib.default_config(), args.set + ["sim.impl=jax"])
   env = GraspEnv.create(cfg)
   batches = [int(b) for b in args.batches.split(",")]

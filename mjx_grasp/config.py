@@ -18,7 +18,7 @@ from typing import Any
 from mjx_grasp.schedule import check_timestep, whole_ticks
 from mjx_grasp.types import REWARD_FRAMEWORKS, SENSING_FRAMEWORKS
 
-SIM_IMPLS = ("jax", "warp", "auto")
+SIM_IMPLS = ("jax", "warp", "c", "auto")
 #: Who captures MuJoCo Warp's kernels into CUDA graphs (``sim.warp_graph_mode``): "auto" (MJX's default: Warp on a
 #: GPU, JAX on the CPU), "warp" (Warp captures and replays one graph per call, a Python callback each time), "jax"
 #: (XLA captures the calls into its own command buffers, so a captured loop replays without Python), "warp_staged" and

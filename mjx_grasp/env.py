@@ -410,10 +410,12 @@ class GraspEnv:
     d = st.data.replace(ctrl=self._ctrl(pose, motor))
     first_obs_substep = sch.first_obs_substep
 
+    c_physics = self.scene.c_physics
+
     def substep(c, k, m=mx, read=True):
       d, acc = c
       with jax.named_scope(SCOPE_PHYSICS):
-        d = mjx.step(m, d)
+        d = mjx.step(m, d) if c_physics is None else c_physics.step(st.case, d)
       if not read:
         return (d, acc), None
       with jax.named_scope(SCOPE_SENSING):

@@ -8,6 +8,7 @@ the ground unless the object is a sphere. All of that is array data, so a new ba
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib.resources
 import xml.etree.ElementTree as ET
 
@@ -17,7 +18,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from mjx_grasp import _mjx_compat, hand
+from mjx_grasp import _mjx_compat, c_physics, hand
+from mjx_grasp.c_physics import CPhysics
 from mjx_grasp.config import SimConfig, check_contact_physics
 from mjx_grasp.types import OBJECT_TYPES, GraspCase, ObjectType, object_type_index
 
@@ -134,8 +136,10 @@ def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: 
   return _load(object_type, size, mass, sim, pairs_of=object_type if pairs == "object" else None, impl=impl)
 
 
-#: The MJX implementations a scene can be built for ("auto" in SimConfig.impl resolves to one of them).
-PHYSICS_IMPLS = ("jax", "warp")
+#: The implementations a scene can be built for: MJX-JAX, MuJoCo Warp and MuJoCo C (``c_physics``, CPU only).
+PHYSICS_IMPLS = ("jax", "warp", "c")
+#: The ones "auto" in SimConfig.impl chooses from (by the measured table).
+AUTO_IMPLS = ("jax", "warp")
 
 
 def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: str | None,
@@ -161,9 +165,10 @@ def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: 
     mesh.set("vertex", " ".join(map(repr, prism_vertices(sim.cylinder_sides).ravel().tolist())))
   cyl_scale = (size[0], size[0], size[1]) if t == ObjectType.CYLINDER else (tiny, tiny, tiny)
   mesh.set("scale", " ".join(map(repr, map(float, cyl_scale))))
-  if impl == "warp":
-    # A Warp model's mesh vertices are shared by every world, so no case could give the mesh its size; a primitive
-    # cylinder's size is per-world data (geom_size: radius, half-length).
+  if impl in ("warp", "c"):
+    # MuJoCo C collides a primitive cylinder with every shape. A Warp model's mesh vertices are shared by every
+    # world, so no case could give the mesh its size; a primitive cylinder's size is per-world data (geom_size:
+    # radius, half-length).
     cyl = geoms["object_cylinder"]
     cyl.attrib.pop("mesh", None)
     cyl.set("type", "cylinder")
@@ -299,6 +304,9 @@ class Scene:
   impl: str = "jax"
   #: Warp only: the initial Data every reset starts from, its buffers sized for the worlds of ``build``.
   warp_data: mjx.Data | None = None
+  #: MuJoCo C only: the host stepping of each case's C model (``c_physics.CPhysics``); ``mjx_model`` is then the
+  #: MJX-JAX model whose Data the env carries.
+  c_physics: CPhysics | None = None
 
 
 #: Worlds a Warp scene is sized for when its builder does not say (``build``'s ``worlds``).
@@ -306,7 +314,7 @@ DEFAULT_WARP_WORLDS = 8192
 
 
 def resolve_impl(sim: SimConfig, object_type: str | None = None, worlds: int | None = None) -> str:
-  """The implementation ``sim.impl`` names: "jax" or "warp"; "auto" picks the faster one from the package's table
+  """The implementation ``sim.impl`` names: "jax", "warp" or "c"; "auto" picks the faster one from the package's table
   of measured rates (``impl_table.json``, written by ``benchmarks/physics.py``) for this object type at the batch
   size nearest ``worlds``, and "jax" without a CUDA GPU or without MuJoCo Warp."""
   if sim.impl in PHYSICS_IMPLS:
@@ -342,13 +350,13 @@ def faster_impl(object_type: str | None, worlds: int) -> str:
   every type (the same shapes, more colliders); "jax" when neither is measured for both implementations."""
   table = impl_table().get("rates", {})
   rates = table.get(object_type or "all") or table.get("all", {})
-  if not all(i in rates and rates[i] for i in PHYSICS_IMPLS):
+  if not all(i in rates and rates[i] for i in AUTO_IMPLS):
     return "jax"
   batches = sorted({int(b) for b in rates["jax"]} & {int(b) for b in rates["warp"]})
   if not batches:
     return "jax"
   b = min(batches, key=lambda b: abs(np.log(b) - np.log(max(worlds, 1))))
-  return max(PHYSICS_IMPLS, key=lambda i: float(rates[i][str(b)]))
+  return max(AUTO_IMPLS, key=lambda i: float(rates[i][str(b)]))
 
 
 def build(sim: SimConfig | None = None, object_type: str | None = None, worlds: int | None = None) -> Scene:
@@ -376,6 +384,12 @@ def build(sim: SimConfig | None = None, object_type: str | None = None, worlds: 
   check_contact_physics(sim, impl)
   if impl == "warp" and not warp_available():
     raise ValueError("sim.impl = 'warp' needs MuJoCo Warp: pip install 'mjx_grasp[warp]' (and a CUDA GPU for speed)")
+  if impl == "c":
+    c_physics.check_backend()
+    m = _load("sphere", None, 0.25, sim, pairs_of=object_type, impl="jax")
+    load = functools.partial(_load, sim=sim, pairs_of=object_type, impl="c")
+    return Scene(mj_model=m, mjx_model=mjx.put_model(m, impl="jax"), index=hand_index(m), sim=sim,
+                 object_type=object_type, impl="c", c_physics=c_physics.CPhysics(load))
   # The sphere model carries the mount at its true place; apply_case lowers it for the other shapes.
   m = _load("sphere", None, 0.25, sim, pairs_of=object_type, impl=impl)
   idx = hand_index(m)

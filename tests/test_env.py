@@ -16,7 +16,7 @@ from mjx_grasp import env as env_lib
 from mjx_grasp import model as model_lib
 from mjx_grasp import rewards, sensing, stages
 from mjx_grasp.config import EnvConfig, RewardConfig, SensingConfig
-from mjx_grasp.types import SENSING_FRAMEWORKS, Contacts, Stage
+from mjx_grasp.types import SENSING_FRAMEWORKS, Contacts, ObjectType, Stage
 
 
 def _run_schedule(cfg: EnvConfig, lifted_per_step, early_at=None):
@@ -190,6 +190,50 @@ def test_whole_episode_schedule_and_success(episode):
   assert 0.0 <= float(jnp.min(last.obs)) and float(jnp.max(last.obs)) <= 1.0
   refine_rewards = np.array([float(s.reward[1]) for s in history[first_refine + 1:first_refine + 16]])
   assert (refine_rewards > 0).all()
+
+
+def test_mujoco_c_physics_runs_the_same_episode(episode):
+  """``sim.impl=c``: the episode of the fixture with MuJoCo C stepping each case's C model (the env's code above the
+  physics unchanged) goes through the same stages period by period as under MJX-JAX, with the same outcomes, no
+  non-finite state, and the object within 3 mm of its MJX-JAX position at every period (measured 2026-12-24: at most
+  1.5 mm for the box, 0.7 mm for the cylinder, which MJX-JAX collides as a 16-sided prism and C as a cylinder)."""
+  env, _, _, params, cases, history = episode
+  c_env = env_lib.GraspEnv.create(config_lib.apply_overrides(env.cfg, ["sim.impl=c"]))
+  assert c_env.scene.impl == "c" and c_env.scene.c_physics is not None
+  reset = jax.jit(jax.vmap(c_env.reset, in_axes=(0, 0, None)))
+  step = jax.jit(jax.vmap(c_env.step, in_axes=(0, None, None)))
+  state = reset(jax.random.split(jax.random.PRNGKey(0), 2), cases, params)
+  obj = slice(env.scene.index.object_qpos, env.scene.index.object_qpos + 3)
+  for t, want in enumerate(history):
+    if t:
+      state = step(state, jnp.zeros(9), params)
+    np.testing.assert_array_equal(np.asarray(state.stage), np.asarray(want.stage), err_msg=f"period {t}")
+    shift = np.linalg.norm(np.asarray(state.data.qpos[:, obj]) - np.asarray(want.data.qpos[:, obj]), axis=-1)
+    assert (shift < 3e-3).all(), (t, shift)
+  last = history[-1]
+  for name in ("lift_success", "hold_success", "end_reason", "nonfinite", "step_count"):
+    np.testing.assert_array_equal(np.asarray(getattr(state, name)), np.asarray(getattr(last, name)), err_msg=name)
+
+
+def test_mujoco_c_physics_honours_the_contact_options_and_refuses_a_gpu(monkeypatch):
+  """Each case's C model carries the scene's contact options (noslip included, which MJX-JAX refuses), the case's
+  object, its size and mass; off the CPU ``sim.impl=c`` is refused with the field named."""
+  cfg = config_lib.apply_overrides(config_lib.default_config(), ["sim.impl=c", "sim.noslip_iterations=7",
+                                                                 "sim.impratio=3"])
+  scene = model_lib.build(cfg.sim)
+  m = scene.c_physics.model(ObjectType.CYLINDER, (0.04, 0.16, 0.0), 0.25)
+  assert m.opt.noslip_iterations == 7 and m.opt.impratio == pytest.approx(3.0)
+  cyl = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object_cylinder")
+  assert m.geom_type[cyl] == mujoco.mjtGeom.mjGEOM_CYLINDER
+  np.testing.assert_allclose(m.geom_size[cyl][:2], (0.04, 0.08))
+  body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
+  assert m.body_mass[body] == pytest.approx(0.25)
+  assert scene.c_physics.model(ObjectType.CYLINDER, (0.04, 0.16, 0.0), 0.25) is m  # cached per case
+  with pytest.raises(ValueError, match="cannot be honoured by sim.impl=.jax."):
+    model_lib.build(config_lib.apply_overrides(config_lib.default_config(), ["sim.noslip_iterations=7"]).sim)
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+  with pytest.raises(ValueError, match=r"sim.impl='c' runs MuJoCo C on the CPU only"):
+    model_lib.build(cfg.sim)
 
 
 def test_reset_without_forward_gives_the_forwarded_episode(episode):
