@@ -181,7 +181,7 @@ def build_programs(cfg: Config, mesh: Any = None, num_models: int | None = None,
   batched_eval = lambda e: evaluate.make_batched(e, policy, over_models=True, mesh=mesh)
   test_env = env if not warp else GraspEnv.create(cfg, worlds=eval_worlds)
   test_typed = typed if not warp or typed is None else typed_envs(cfg, eval_worlds)
-  names = {"jax": "MJX-JAX", "warp": "MuJoCo Warp"}
+  names = {"jax": "MJX-JAX", "warp": "MuJoCo Warp", "c": "MuJoCo C"}
   scenes = [env] + list(typed or []) + [test_env] + list(test_typed or [])
   used = sorted({names[e.scene.impl] for e in scenes})
   return Programs(
