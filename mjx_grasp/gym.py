@@ -20,8 +20,10 @@ terminates when the env's stages end it; ``info`` then holds ``lift_success``, `
 (never scored); a case whose object is knocked over on every retry of the closing cannot start an episode, and
 ``reset`` draws another (training cases) or raises (a test case).
 
-The physics is the config's (``overrides``, e.g. ``("sim.timestep=1/240",)``); each call steps one env, so this is
-the slow path next to the batched sweep, meant for comparing algorithms, not for the paper's protocol.
+The physics is the config's (``overrides``, e.g. ``("sim.timestep=1/240",)``), on the CPU MuJoCo C unless the
+overrides name ``sim.impl`` (``sim.impl=c``: the reference physics, and its one-env step compiles in seconds); each
+call steps one env, so this is the slow path next to the batched sweep, meant for comparing algorithms, not for the
+paper's protocol.
 """
 
 from __future__ import annotations
@@ -58,7 +60,10 @@ class GraspRefinementEnv(gymnasium.Env):
 
   def __init__(self, reward: str = "eps_delta", sensing: str = "full", overrides: Sequence[str] = (),
                cases: str | None = "authors"):
-    cfg = config_lib.apply_overrides(config_lib.default_config(reward=reward, sensing=sensing), list(overrides))
+    overrides = list(overrides)
+    if jax.default_backend() == "cpu" and not any(o.strip().startswith("sim.impl=") for o in overrides):
+      overrides.insert(0, "sim.impl=c")  # one env at a time on the host: MuJoCo C itself, the reference physics
+    cfg = config_lib.apply_overrides(config_lib.default_config(reward=reward, sensing=sensing), overrides)
     self.config = cfg
     self.env = GraspEnv.create(cfg)
     params = self.env.make_params(reward, sensing)

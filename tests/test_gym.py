@@ -1,7 +1,7 @@
 """mjx_grasp.gym: the Gymnasium env of one episode passes Gymnasium's own checker and runs an episode to its end.
 
-One env of the CPU physics at 1/120 s with a short refine, lift and hold (the sweep tests' sizes), compiled once for
-the module.
+One env of the CPU physics (MuJoCo C, the env's default on the CPU) at 1/120 s with a short refine, lift and hold
+(the sweep tests' sizes), compiled once for the module.
 """
 
 from __future__ import annotations
@@ -27,6 +27,8 @@ def test_passes_gymnasiums_env_checker(env):
 
   check_env(env, skip_render_check=True)
   assert env.observation_space.shape == (70,) and env.action_space.shape == (9,)
+  assert env.config.sim.impl == "c"  # the CPU default: MuJoCo C
+  assert GraspRefinementEnv(overrides=("sim.impl=jax",), cases=None).config.sim.impl == "jax"
 
 
 def test_an_episode_on_a_test_case_ends_with_its_outcome(env):
