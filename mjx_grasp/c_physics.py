@@ -21,7 +21,6 @@ import threading
 from collections.abc import Callable
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
@@ -110,22 +109,17 @@ class CPhysics:
     """One MuJoCo C physics step of the env whose case is ``case`` and physics ``d`` (traced; vmap outside)."""
     f32 = lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype)
     nbody = d.xpos.shape[-2]
-    has_act = d.act.shape[-1] > 0  # no empty arrays through the callback (XLA's CPU runtime crashed on one)
     shapes = (f32(d.qpos), f32(d.qvel), f32(d.act), f32(d.time), f32(d.qacc_warmstart), f32(d.sensordata),
               jax.ShapeDtypeStruct((nbody, 3), d.xpos.dtype), jax.ShapeDtypeStruct((nbody, 3, 3), d.xmat.dtype))
-    keep = [i for i in range(len(shapes)) if has_act or i != 2]
-    act_in = d.act if has_act else jnp.zeros(d.act.shape[:-1] + (1,), d.act.dtype)
 
     def host(*args):
-      outs = self._host_step(*args)
-      return tuple(np.asarray(outs[i], shapes[i].dtype) for i in keep)
+      return tuple(np.asarray(o, s.dtype) for o, s in zip(self._host_step(*args), shapes))
 
-    got = jax.pure_callback(
-        host, tuple(shapes[i] for i in keep), case.object_type, case.size, case.mass, d.qpos, d.qvel, act_in, d.ctrl,
-        d.time, d.qacc_warmstart, vmap_method="broadcast_all")
-    out = dict(zip(keep, got))
-    return d.replace(qpos=out[0], qvel=out[1], act=out[2] if has_act else d.act, time=out[3], qacc_warmstart=out[4],
-                     sensordata=out[5], xpos=out[6], xmat=out[7])
+    qpos, qvel, act, time, warm, sens, xpos, xmat = jax.pure_callback(
+        host, shapes, case.object_type, case.size, case.mass, d.qpos, d.qvel, d.act, d.ctrl, d.time,
+        d.qacc_warmstart, vmap_method="broadcast_all")
+    return d.replace(qpos=qpos, qvel=qvel, act=act, time=time, qacc_warmstart=warm, sensordata=sens, xpos=xpos,
+                     xmat=xmat)
 
 
 def check_backend() -> None:
