@@ -36,9 +36,9 @@ OBJECT_SAMPLINGS = ("episode", "slot")
 SENSOR_SUBSTEPS = ("auto", "all", "read")
 #: Which of the env's loops are unrolled in the compiled program (``sim.unroll``): "none" (a period is a loop over its
 #: ticks, each a loop over its physics steps), "substeps" (each tick's physics steps written out) or "period" (the
-#: whole period written out, no loop). The same arithmetic in each; they differ in compile time and, on a GPU, in how
-#: often the host waits on the device between loop iterations (each iteration of an XLA loop whose body calls MuJoCo
-#: Warp reads its condition back on the host).
+#: whole period written out, no loop). The same arithmetic in each; they differ in compile time and speed. On one H100
+#: (the protocol's 280 models, 2026-12-24): "substeps" 452.9 ms per training iteration against 463.0 for "none"
+#: (within the spread of the repeats) and a shorter compile, "period" 1,241.7 ms (docs/performance.md).
 UNROLLS = ("none", "substeps", "period")
 
 
@@ -229,10 +229,11 @@ _CHOICES = {
 
 #: Contact-physics profiles that the sweep applies before its preset and ``--set`` (``--physics``), each a physics
 #: that holds a squeezed object (docs/fidelity.md, "Contact physics"; benchmarks/results/contact_physics_*.json):
-#: "gpu": MuJoCo Warp at dt 1/240 (the timestep study's bound), the SimConfig contact defaults;
+#: "gpu": MuJoCo Warp at dt 1/240 (the timestep study's bound), the SimConfig contact defaults, each tick's physics
+#: steps unrolled (the setting of the recorded full protocol of 2026-12-24);
 #: "cpu": the SimConfig defaults (MJX-JAX, dt 1/480).
 PHYSICS_PROFILES: dict[str, tuple[str, ...]] = {
-    "gpu": ("sim.impl=warp", "sim.timestep=1/240"),
+    "gpu": ("sim.impl=warp", "sim.timestep=1/240", "sim.unroll=substeps"),
     "cpu": (),
 }
 

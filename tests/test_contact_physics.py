@@ -132,7 +132,7 @@ def test_pad_contacts_on_a_cylinder_side_are_radial_and_it_is_held():
 
 def test_the_gpu_profile_is_a_valid_warp_configuration():
   cfg = config_lib.apply_overrides(config_lib.Config(), list(config_lib.PHYSICS_PROFILES["gpu"]))
-  assert cfg.sim.impl == "warp" and cfg.sim.timestep == pytest.approx(1 / 240)
+  assert cfg.sim.impl == "warp" and cfg.sim.timestep == pytest.approx(1 / 240) and cfg.sim.unroll == "substeps"
   assert (cfg.sim.cone, cfg.sim.impratio) == (SimConfig().cone, SimConfig().impratio)
   assert config_lib.apply_overrides(config_lib.Config(), list(config_lib.PHYSICS_PROFILES["cpu"])) == config_lib.Config()
 
