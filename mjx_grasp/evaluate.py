@@ -6,6 +6,7 @@ over models in ``evaluate_models``); finished episodes are frozen until the slow
 
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import Callable
 
@@ -180,14 +181,22 @@ def run_keyed(env: GraspEnv, cases: GraspCase, keys: jax.Array, *, policy_params
   say = (print if progress is True else progress) if progress else None
   state = reset(keys, cases, env_params)
   t0 = time.time()
-  for i in range(max_periods):
-    state = step(state, policy_params, env_params)
-    # Checked every period (a scalar read; a period of a large batch takes seconds): the batch stops as soon as its
-    # slowest episode ends.
-    frac = float(jnp.mean(state.done))
-    if say is not None and (i % 5 == 4 or i == max_periods - 1 or frac == 1.0):
-      rate = (i + 1) * state.done.size / max(time.time() - t0, 1e-9)
-      say(f"  eval period {i + 1}: {frac:.1%} episodes done, {rate:,.0f} env-periods/s")
-    if frac == 1.0:
-      break
+  try:
+    for i in range(max_periods):
+      state = step(state, policy_params, env_params)
+      # Checked every period (a scalar read; a period of a large batch takes seconds): the batch stops as soon as
+      # its slowest episode ends.
+      frac = float(jnp.mean(state.done))
+      if say is not None and (i % 5 == 4 or i == max_periods - 1 or frac == 1.0):
+        rate = (i + 1) * state.done.size / max(time.time() - t0, 1e-9)
+        say(f"  eval period {i + 1}: {frac:.1%} episodes done, {rate:,.0f} env-periods/s")
+      if frac == 1.0:
+        break
+  except BaseException:
+    if env.scene.c_physics is not None:
+      # MuJoCo C steps in host callbacks: a period still running when the interpreter exits would call back into a
+      # finalizing Python and abort the process, so it ends first.
+      with contextlib.suppress(Exception):
+        jax.block_until_ready(state)
+    raise
   return state

@@ -398,6 +398,15 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       if thread is not None:
         with contextlib.suppress(Exception):
           thread.join()
+    if _host_physics(progs):
+      # MuJoCo C steps in host callbacks: a chunk still running when the interpreter exits would call back into a
+      # finalizing Python and abort the process. The chunk dispatched ahead, and the tail program's compile, end
+      # first.
+      with contextlib.suppress(Exception):
+        jax.block_until_ready(pending)
+      if tail_prog is not None:
+        with contextlib.suppress(Exception):
+          tail_prog.wait()
     raise
   done_models = counts["env_steps"] >= model_budget
   unfinished = [f"{c}/seed{s}" for c, s, d in zip(group.model_configs, group.model_seeds, done_models) if not d]
@@ -423,6 +432,11 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
 
     info["finish"] = finish
   return ts, chunk, info
+
+
+def _host_physics(progs: Programs) -> bool:
+  """Whether the group's physics runs on the host, in callbacks from the compiled programs (MuJoCo C)."""
+  return getattr(progs.train_env.scene, "c_physics", None) is not None
 
 
 class _Thread(threading.Thread):
