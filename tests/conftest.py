@@ -69,8 +69,10 @@ def _max_map_count() -> int:
 #: are let go of after a test module: half the kernel's limit on mappings (vm.max_map_count, 65,530 by default), and
 #: half the machine's memory. (Measured 2026-12-23: the test sweep's programs hold about 15,500 mappings, its tail
 #: program about 7,000 more; of test_sharding, test_sweep and test_warp none added more than 16,000.)
+#: Under pytest-xdist each worker gets its share of both.
+_WORKERS = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
 MAX_MAPPINGS = _max_map_count() // 2
-MAX_RSS_BYTES = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+MAX_RSS_BYTES = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // (2 * _WORKERS)
 
 
 def _mappings() -> int:
@@ -111,3 +113,22 @@ def _release(program_cache) -> None:
   program_cache.clear()
   jax.clear_caches()
   gc.collect()
+
+
+#: Modules that read the session's test sweep (``tiny_sweep_run``): one xdist worker runs them all, so that it runs
+#: once.
+_SWEEP_MODULES = ("test_sweep.py", "test_sharding.py")
+#: The modules that take longest on two cores (cold compile cache), started first so that the workers of
+#: ``pytest -n 2 --dist loadgroup`` end at about the same time; the rest follow in their usual order.
+_FIRST = ("test_warp.py", "test_sweep.py", "test_sharding.py", "test_metrics.py", "test_physics.py", "test_train.py",
+          "test_env.py", "test_benchmarks.py", "test_render.py", "test_contact_physics.py")
+
+
+def pytest_collection_modifyitems(config, items):
+  """Each module is one xdist group (``--dist loadgroup``: its module-scoped fixtures are built once, in one worker;
+  the sweep modules share one), and the slowest modules come first. Without xdist only the order changes."""
+  first = {name: i for i, name in enumerate(_FIRST)}
+  items.sort(key=lambda item: first.get(item.path.name, len(first)))  # stable: each module keeps its order
+  for item in items:
+    name = item.path.name
+    item.add_marker(pytest.mark.xdist_group("tiny_sweep" if name in _SWEEP_MODULES else name))

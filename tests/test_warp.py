@@ -332,27 +332,27 @@ def test_warp_matches_mujoco_c_closing_trajectory():
 
 @pytest.fixture(scope="module")
 def scripted_runs(paper_cases_path):
-  """Scripted episodes of a few paper cases under MJX-JAX (the CPU default physics) and MuJoCo Warp (the GPU
-  default: ``PHYSICS_PROFILES["gpu"]``, dt 1/240), and under Warp with a contact buffer too small for them (two of
-  the cases: every episode overflows at its first contact)."""
+  """Scripted episodes of a few paper cases under MuJoCo C (the reference physics, ``sim.impl=c``, at the CPU
+  default dt 1/480) and MuJoCo Warp (the GPU default: ``PHYSICS_PROFILES["gpu"]``, dt 1/240), and under Warp with a
+  contact buffer too small for them (two of the cases: every episode overflows at its first contact)."""
   ts = scripted.load_cases(str(paper_cases_path))
   rows = np.array([0, 9, 80, 89, 160, 169])  # box, cylinder, sphere; wrist cases A and B
   cases = jax.tree_util.tree_map(lambda x: x[rows], ts)
   gpu = list(config_lib.PHYSICS_PROFILES["gpu"])
   out = {}
-  for name, sets, n in [("jax", ["sim.impl=jax"], len(rows)), ("warp", gpu, len(rows)),
+  for name, sets, n in [("c", ["sim.impl=c"], len(rows)), ("warp", gpu, len(rows)),
                         ("tiny", [*gpu, "sim.warp_contacts_per_world=1"], 2)]:
     cfg = scripted.scripted_config(sets)
     out[name] = scripted.run_scripted(cfg, jax.tree_util.tree_map(lambda x: x[:n], cases), progress=False)
   return out
 
 
-def test_scripted_outcomes_agree_with_mjx_jax(scripted_runs):
-  jx, wp = scripted_runs["jax"], scripted_runs["warp"]
-  assert wp["nonfinite"].sum() == 0 and wp["overflow"].sum() == 0
-  assert wp["finished"].all()
+def test_scripted_outcomes_agree_with_mujoco_c(scripted_runs):
+  c, wp = scripted_runs["c"], scripted_runs["warp"]
+  assert wp["nonfinite"].sum() == 0 and wp["overflow"].sum() == 0 and c["nonfinite"].sum() == 0
+  assert wp["finished"].all() and c["finished"].all()
   # Case A of the box and the cylinder is held under both; the whole small set agrees on at least 5 of 6.
-  assert (wp["hold_success"] == jx["hold_success"]).sum() >= 5
+  assert (wp["hold_success"] == c["hold_success"]).sum() >= 5
   assert wp["lift_success"].sum() > 0
 
 

@@ -16,11 +16,14 @@ CHUNK = 8
 STEPS = 8
 
 # The smoke preset made smaller still: one env per model, an 8-step budget, a 3-step refine stage and a 2-step lift
-# and hold, and physics at 1/120 s (a quarter of the paper's rate; the CPU cost is almost all physics).
+# and hold, and physics at 1/120 s (a quarter of the paper's rate), stepped by MuJoCo C (``sim.impl=c``): the
+# training and test programs then hold no traced physics, which cuts their compile from about 300 s to 80 s on two
+# cores. The env's step under MJX-JAX, the CPU default, is checked against C episode by episode in tests/test_env.py;
+# tests/test_warp.py runs this sweep under MuJoCo Warp.
 ARGS = [
     "--preset", "smoke", "--configs", ",".join(CONFIGS), "--seeds", str(SEEDS), "--steps", str(STEPS),
     "--envs-per-model", "1", "--test-cases", str(TEST_CASES),
-    "--set", "sim.timestep=1/120", "--set", "env.refine_steps=3", "--set", "env.lift_steps=2",
+    "--set", "sim.impl=c", "--set", "sim.timestep=1/120", "--set", "env.refine_steps=3", "--set", "env.lift_steps=2",
     "--set", "env.hold_steps=2", "--set", f"sac.checkpoint_every_iters={CHUNK}", "--set", "sac.max_iterations=64",
     "--set", "sac.learning_starts=4", "--set", "sac.batch_size=8", "--no-render",
 ]
