@@ -1,8 +1,10 @@
-"""``report.md``: a run's settings and results beside the paper's numbers.
+"""``report.md``: a run's settings and results beside its study's reference numbers (the paper's by default).
 
 The report is built only from the dict of :func:`mjx_grasp.stats.summarize`, the figure paths of
-:func:`mjx_grasp.plots.make_figures` and a free-form ``config_info`` mapping (seeds, steps, card, versions, ...),
-so it can be regenerated from a run directory without jax or MuJoCo.
+:func:`mjx_grasp.plots.make_figures`, a free-form ``config_info`` mapping (seeds, steps, card, versions, ...) and
+the run's study (:class:`mjx_grasp.specs.Study`; its ``paper`` table), so it can be regenerated from a run directory
+without jax or MuJoCo. A number the study does not give has no column or sentence: a study without reference
+numbers gives a report of the run's results alone.
 """
 
 from __future__ import annotations
@@ -13,8 +15,10 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from mjx_grasp.stats import ALL, PAPER
+from mjx_grasp import specs
 from mjx_grasp.names import END_REASONS
+from mjx_grasp.specs import Study
+from mjx_grasp.stats import ALL
 
 #: ``config_info`` keys read for the protocol comparison (first present wins).
 SEED_KEYS = ("n_seeds", "seeds")
@@ -22,6 +26,8 @@ STEP_KEYS = ("total_env_steps", "env_steps", "steps")
 
 _OBJECT_ORDER = (ALL, "box", "cylinder", "sphere")
 _SIGNIFICANCE = 0.01  # the paper's threshold ("p < 0.01")
+#: The protocol sizes of a study's ``paper`` table that :func:`protocol_gaps` compares with.
+_PROTOCOL_KEYS = ("n_seeds", "total_env_steps", "n_test_cases")
 
 
 def _num(v: Any) -> float:
@@ -119,33 +125,105 @@ def _rel(path: Path, run_dir: Path) -> str:
   return Path(os.path.relpath(Path(path).resolve(), run_dir.resolve())).as_posix()
 
 
-def protocol_gaps(stats: Mapping[str, Any], config_info: Mapping[str, Any], paper: Mapping[str, Any] = PAPER
-                  ) -> list[str]:
-  """Ways in which this run is smaller than the paper's protocol (empty if none is known).
+def has_reference(paper: Mapping[str, Any]) -> bool:
+  """Whether a study's ``paper`` table gives any reference number (a protocol size, a success rate, a difference,
+  a p-value)."""
+  return (any(paper.get(k) is not None for k in _PROTOCOL_KEYS)
+          or any(v is not None for per in (paper.get("hold_success") or {}).values() for v in per.values())
+          or bool(paper.get("differences")) or bool(paper.get("pvalues")))
+
+
+def protocol_gaps(stats: Mapping[str, Any], config_info: Mapping[str, Any], paper: Mapping[str, Any] | None = None,
+                  study: Study = specs.PAPER_STUDY) -> list[str]:
+  """Ways in which this run is smaller than the study's reference protocol (empty if none is known).
 
   Args:
     stats: dict of :func:`mjx_grasp.stats.summarize`.
     config_info: run settings; seeds are read from ``n_seeds``/``seeds`` or, failing that, from the data, and
       steps from ``total_env_steps``/``env_steps``/``steps``.
-    paper: the paper's numbers (:data:`mjx_grasp.stats.PAPER`).
+    paper: reference numbers overriding the study's (default ``study.paper``).
+    study: the run's study (default: the paper's); a size its ``paper`` table does not give is not compared.
 
   Returns:
     One sentence per gap.
   """
+  paper = study.paper if paper is None else paper
   gaps = []
-  data_seeds = [v for v in (stats.get("n_seeds") or {}).values()]
-  seeds = min(data_seeds) if data_seeds else _first(config_info, SEED_KEYS)
-  if seeds is not None and int(seeds) < paper["n_seeds"]:
-    gaps.append(f"{int(seeds)} seed(s) per configuration (the paper: {paper['n_seeds']})")
-  steps = _first(config_info, STEP_KEYS)
-  if steps is None:
-    gaps.append("the number of training steps per model is not recorded")
-  elif int(steps) < paper["total_env_steps"]:
-    gaps.append(f"{int(steps):,} env steps per model (the paper: {paper['total_env_steps']:,})")
+  if paper.get("n_seeds") is not None:
+    data_seeds = [v for v in (stats.get("n_seeds") or {}).values()]
+    seeds = min(data_seeds) if data_seeds else _first(config_info, SEED_KEYS)
+    if seeds is not None and int(seeds) < paper["n_seeds"]:
+      gaps.append(f"{int(seeds)} seed(s) per configuration (the paper: {paper['n_seeds']})")
+  if paper.get("total_env_steps") is not None:
+    steps = _first(config_info, STEP_KEYS)
+    if steps is None:
+      gaps.append("the number of training steps per model is not recorded")
+    elif int(steps) < paper["total_env_steps"]:
+      gaps.append(f"{int(steps):,} env steps per model (the paper: {paper['total_env_steps']:,})")
   cases = [v for v in (stats.get("n_cases") or {}).values()]
-  if cases and min(cases) < paper["n_test_cases"]:
+  if paper.get("n_test_cases") is not None and cases and min(cases) < paper["n_test_cases"]:
     gaps.append(f"{min(cases)} test cases per model (the paper: {paper['n_test_cases']})")
   return gaps
+
+
+def _rates_table(exp: Mapping[str, Any], paper: Mapping[str, Any]) -> list[str]:
+  """The success rates of an experiment's labels per object type, with the reference's beside them where it gives
+  any for these labels and object types."""
+  rates = exp["rates"]
+  objects = [o for o in _OBJECT_ORDER if any(o in rates[lab] for lab in exp["labels"])]
+  objects += sorted({o for lab in exp["labels"] for o in rates[lab]} - set(objects))
+  paper_hold = paper.get("hold_success") or {}
+  with_paper = any(paper_hold.get(lab, {}).get(o) is not None for lab in exp["labels"] for o in objects)
+  header = ["Framework", "Config", "Seeds"]
+  for o in objects:
+    name = "All" if o == ALL else o
+    header += [f"{name} (run)", f"{name} (paper)"] if with_paper else [name]
+  rows = []
+  for lab in exp["labels"]:
+    overall = rates[lab].get(ALL, {}).get(ALL, {})
+    row = [lab, exp["configs"][lab], overall.get("n_seeds", "—")]
+    for o in objects:
+      r = rates[lab].get(o, {}).get(ALL)
+      row.append(_pct_pm(r["rate"], r["se"]) if r else "—")
+      if with_paper:
+        row.append(_paper_val(paper_hold.get(lab, {}).get(o)))
+    rows.append(row)
+  metric = exp.get("metric", "hold_success").replace("_", " ")
+  return ([f"Test {metric} [%], all wrist-error cases (run: mean over seeds ± 2 SE across seeds):", ""]
+          + _table(header, rows) + [""])
+
+
+def _differences_table(exp: Mapping[str, Any], paper: Mapping[str, Any]) -> list[str]:
+  refs = paper.get("differences") or {}
+  with_paper = any(key in refs for key in exp["differences"])
+  rows = []
+  for key, d in exp["differences"].items():
+    diff, se = _num(d["diff"]), _num(d["se"])
+    run = "—" if not math.isfinite(diff) else (
+        f"{100 * diff:+.1f} ± {200 * se:.1f}" if math.isfinite(se) else f"{100 * diff:+.1f}")
+    p = refs.get(key)
+    rows.append([f"{d['label_a']} − {d['label_b']}", run] + (["—" if p is None else f"{p:+.1f}"] if with_paper
+                                                               else []))
+  header = ["Difference", "This run"] + (["Paper"] if with_paper else [])
+  return (["Differences of overall success [percentage points] (run: ± 2 SE of the seed-paired difference):", ""]
+          + _table(header, rows) + [""])
+
+
+def _tests_table(exp: Mapping[str, Any], paper: Mapping[str, Any]) -> list[str]:
+  refs = paper.get("pvalues") or {}
+  with_paper = any(key in refs for key in exp["tests"])
+  rows = []
+  for key, t in exp["tests"].items():
+    p_run = _num(t["pvalue"])
+    sig = "—" if not math.isfinite(p_run) else ("yes" if p_run < _SIGNIFICANCE else "no")
+    stat, mean_diff = _num(t["statistic"]), _num(t["mean_diff"])
+    rows.append([f"μ({t['label_a']}) > μ({t['label_b']})", t["n"], "—" if not math.isfinite(stat) else
+                 f"{stat:.2f}", f"{100 * mean_diff:+.2f}" if math.isfinite(mean_diff) else "—",
+                 format_pvalue(p_run), sig] + ([format_pvalue(refs.get(key), paper=True)] if with_paper else []))
+  header = ["Test", "Pairs", "t", "Mean diff [pts]", "p (run)", f"p < {_SIGNIFICANCE}"]
+  header += ["p (paper)"] if with_paper else []
+  return (["One-sided paired t-tests on per-grasp outcomes (pairs matched by seed and case; nonfinite pairs "
+           "dropped):", ""] + _table(header, rows) + [""])
 
 
 def _experiment_section(name: str, exp: Mapping[str, Any], paper: Mapping[str, Any]) -> list[str]:
@@ -154,51 +232,11 @@ def _experiment_section(name: str, exp: Mapping[str, Any], paper: Mapping[str, A
     lines += [f"Frameworks without data in this run: {', '.join(exp['missing'])}.", ""]
   if not exp["labels"]:
     return lines + ["No configuration of this experiment was run.", ""]
-  rates = exp["rates"]
-  objects = [o for o in _OBJECT_ORDER if any(o in rates[lab] for lab in exp["labels"])]
-  objects += sorted({o for lab in exp["labels"] for o in rates[lab]} - set(objects))
-  header = ["Framework", "Config", "Seeds"]
-  for o in objects:
-    header += [f"{'All' if o == ALL else o} (run)", f"{'All' if o == ALL else o} (paper)"]
-  rows = []
-  paper_hold = paper.get("hold_success", {})
-  for lab in exp["labels"]:
-    cfg = exp["configs"][lab]
-    overall = rates[lab].get(ALL, {}).get(ALL, {})
-    row = [lab, cfg, overall.get("n_seeds", "—")]
-    for o in objects:
-      r = rates[lab].get(o, {}).get(ALL)
-      row += [_pct_pm(r["rate"], r["se"]) if r else "—", _paper_val(paper_hold.get(lab, {}).get(o))]
-    rows.append(row)
-  metric = exp.get("metric", "hold_success").replace("_", " ")
-  lines += [f"Test {metric} [%], all wrist-error cases (run: mean over seeds ± 2 SE across seeds):", ""]
-  lines += _table(header, rows) + [""]
-
+  lines += _rates_table(exp, paper)
   if exp.get("differences"):
-    rows = []
-    for key, d in exp["differences"].items():
-      diff, se = _num(d["diff"]), _num(d["se"])
-      run = "—" if not math.isfinite(diff) else (
-          f"{100 * diff:+.1f} ± {200 * se:.1f}" if math.isfinite(se) else f"{100 * diff:+.1f}")
-      p = paper.get("differences", {}).get(key)
-      rows.append([f"{d['label_a']} − {d['label_b']}", run, "—" if p is None else f"{p:+.1f}"])
-    lines += ["Differences of overall success [percentage points] (run: ± 2 SE of the seed-paired difference):",
-              ""]
-    lines += _table(["Difference", "This run", "Paper"], rows) + [""]
-
+    lines += _differences_table(exp, paper)
   if exp.get("tests"):
-    rows = []
-    for key, t in exp["tests"].items():
-      p_run, p_paper = _num(t["pvalue"]), paper.get("pvalues", {}).get(key)
-      sig = "—" if not math.isfinite(p_run) else ("yes" if p_run < _SIGNIFICANCE else "no")
-      stat = _num(t["statistic"])
-      rows.append([f"μ({t['label_a']}) > μ({t['label_b']})", t["n"], "—" if not math.isfinite(stat) else
-                   f"{stat:.2f}", f"{100 * _num(t['mean_diff']):+.2f}" if math.isfinite(_num(t["mean_diff"]))
-                   else "—", format_pvalue(p_run), sig, format_pvalue(p_paper, paper=True)])
-    lines += ["One-sided paired t-tests on per-grasp outcomes (pairs matched by seed and case; nonfinite pairs "
-              "dropped):", ""]
-    lines += _table(["Test", "Pairs", "t", "Mean diff [pts]", "p (run)", f"p < {_SIGNIFICANCE}", "p (paper)"],
-                    rows) + [""]
+    lines += _tests_table(exp, paper)
   return lines
 
 
@@ -278,33 +316,7 @@ def end_reasons_section(table: Mapping[str, Any]) -> list[str]:
   return lines + _table(["Config", "Object", "Cases", *reasons, "Slip (mm)"], rows) + [""]
 
 
-def write_report(run_dir: str | os.PathLike, stats_dict: Mapping[str, Any], figure_paths: Any,
-                 config_info: Mapping[str, Any], paper: Mapping[str, Any] = PAPER,
-                 media: Sequence[tuple[str, str | os.PathLike]] | None = None, title: str | None = None,
-                 renders: Mapping[str, Sequence[Sequence[Any]]] | None = None) -> Path:
-  """Write ``run_dir/report.md``.
-
-  Args:
-    run_dir: the run directory (created if needed); links in the report are relative to it.
-    stats_dict: dict of :func:`mjx_grasp.stats.summarize` (or its JSON round trip).
-    figure_paths: ``{key: path}`` as from :func:`mjx_grasp.plots.make_figures`, or a list of paths or of
-      (label, path) pairs.
-    config_info: run settings shown verbatim (nested mappings flattened to dotted keys), e.g. n_seeds,
-      total_env_steps, device, versions; see :func:`protocol_gaps` for the keys it reads.
-    paper: the paper's numbers, default :data:`mjx_grasp.stats.PAPER`.
-    media: optional (label, path) pairs (images, videos) to embed or link after the figures.
-    title: report title.
-    renders: optional rendered test episodes per object type (see :func:`renders_section`), shown after the
-      figures.
-
-  Returns:
-    Path of the written report.
-  """
-  run_dir = Path(run_dir)
-  run_dir.mkdir(parents=True, exist_ok=True)
-  lines = [f"# {title or 'Grasp refinement sweep: results'}", ""]
-
-  lines += ["## Settings", ""]
+def _settings_section(stats_dict: Mapping[str, Any], config_info: Mapping[str, Any]) -> list[str]:
   settings = _flatten(config_info)
   seeds = stats_dict.get("n_seeds") or {}
   cases = stats_dict.get("n_cases") or {}
@@ -312,42 +324,57 @@ def write_report(run_dir: str | os.PathLike, stats_dict: Mapping[str, Any], figu
                ("seeds with test results per configuration",
                 ", ".join(f"{c}: {n}" for c, n in seeds.items()) or "—"),
                ("test cases per model", ", ".join(sorted({str(v) for v in cases.values()})) or "—")]
-  lines += _table(["Setting", "Value"], [(k, v) for k, v in settings]) + [""]
+  return ["## Settings", ""] + _table(["Setting", "Value"], [(k, v) for k, v in settings]) + [""]
 
+
+def _protocol_note(stats_dict: Mapping[str, Any], config_info: Mapping[str, Any], paper: Mapping[str, Any]
+                   ) -> list[str]:
+  """The run's size against the reference protocol's: its gaps, or that it matches; nothing where the study gives
+  no protocol size."""
   gaps = protocol_gaps(stats_dict, config_info, paper)
   if gaps:
-    lines += ["> **Not the paper's protocol.** This run has " + "; ".join(gaps) + ". Its success rates, "
-              "differences and p-values are therefore not comparable in magnitude with the paper's (fewer seeds "
-              "give wider error bars and larger p-values; fewer training steps give less trained policies). Read "
-              "the side-by-side numbers as a check of direction and plumbing only.", ""]
-  else:
-    lines += [f"The run matches the paper's protocol in size ({paper['n_seeds']} seeds, "
-              f"{paper['total_env_steps']:,} steps per model, {paper['n_test_cases']} test cases).", ""]
+    return ["> **Not the paper's protocol.** This run has " + "; ".join(gaps) + ". Its success rates, "
+            "differences and p-values are therefore not comparable in magnitude with the paper's (fewer seeds "
+            "give wider error bars and larger p-values; fewer training steps give less trained policies). Read "
+            "the side-by-side numbers as a check of direction and plumbing only.", ""]
+  if all(paper.get(k) is not None for k in _PROTOCOL_KEYS):
+    return [f"The run matches the paper's protocol in size ({paper['n_seeds']} seeds, "
+            f"{paper['total_env_steps']:,} steps per model, {paper['n_test_cases']} test cases).", ""]
+  return []
 
-  lines += ["## Results beside the paper", "",
-            f"Paper: {paper.get('source', '')}. Paper numbers are printed as given (percent); '—' marks a number "
-            "the paper does not state. This run's error margins are ±2 standard errors across seeds (the paper's "
-            "plots show seaborn's bootstrap interval over grasps).", ""]
+
+def _results_section(stats_dict: Mapping[str, Any], paper: Mapping[str, Any]) -> list[str]:
+  if has_reference(paper):
+    lines = ["## Results beside the paper", "",
+             f"Paper: {paper.get('source') or '—'}. Paper numbers are printed as given (percent); '—' marks a "
+             "number the paper does not state. This run's error margins are ±2 standard errors across seeds (the "
+             "paper's plots show seaborn's bootstrap interval over grasps).", ""]
+  else:
+    lines = ["## Results", "", "Error margins are ±2 standard errors across seeds.", ""]
   for name, exp in (stats_dict.get("experiments") or {}).items():
     lines += _experiment_section(name, exp, paper)
-
   lift = (stats_dict.get("success") or {}).get("lift_success")
   if lift:
     rows = [[r["config"], _pct_pm(r["rate"], r["se"])] for r in lift
             if r["object_type"] == ALL and r["wrist_case"] == ALL]
     lines += ["### Lift success (all objects and cases)", ""]
     lines += _table(["Config", "Lift success [%] (± 2 SE)"], rows) + [""]
+  return lines
 
-  lines += ["## Cases not scored", "",
-            "Nonfinite cases (the physics state became non-finite) are excluded from rates and t-tests. Knocked-over "
-            "objects at reset get a new wrist error of the same norms; the counts say how often.", ""]
+
+def _unscored_section(stats_dict: Mapping[str, Any]) -> list[str]:
+  lines = ["## Cases not scored", "",
+           "Nonfinite cases (the physics state became non-finite) are excluded from rates and t-tests. Knocked-over "
+           "objects at reset get a new wrist error of the same norms; the counts say how often.", ""]
   counts = stats_dict.get("counts") or {}
   rows = [[c, v["n_cases"], v["n_nonfinite"], v["n_knocked_cases"], v["knocked_retries"]]
           for c, v in counts.items()]
-  lines += _table(["Config", "Cases", "Nonfinite", "Cases with knocked retries", "Knocked retries"], rows) + [""]
+  return lines + _table(["Config", "Cases", "Nonfinite", "Cases with knocked retries", "Knocked retries"], rows) + [""]
 
-  lines += end_reasons_section(stats_dict.get("end_reasons") or {})
 
+def _media_sections(figure_paths: Any, media: Sequence[tuple[str, str | os.PathLike]] | None,
+                    renders: Mapping[str, Sequence[Sequence[Any]]] | None, run_dir: Path) -> list[str]:
+  lines: list[str] = []
   figures = _figure_items(figure_paths)
   if figures:
     lines += ["## Figures", ""]
@@ -362,11 +389,48 @@ def write_report(run_dir: str | os.PathLike, stats_dict: Mapping[str, Any], figu
     lines += ["## Media", ""]
     for label, path in media:
       rel = _rel(Path(path), run_dir)
-      if Path(path).suffix.lower() in (".png", ".jpg", ".jpeg", ".gif", ".svg", ".webp"):
+      if Path(path).suffix.lower() in _IMAGE_SUFFIXES:
         lines += [f"![{label}]({rel})", ""]
       else:
         lines += [f"- [{label}]({rel})", ""]
+  return lines
 
+
+def write_report(run_dir: str | os.PathLike, stats_dict: Mapping[str, Any], figure_paths: Any,
+                 config_info: Mapping[str, Any], paper: Mapping[str, Any] | None = None,
+                 media: Sequence[tuple[str, str | os.PathLike]] | None = None, title: str | None = None,
+                 renders: Mapping[str, Sequence[Sequence[Any]]] | None = None,
+                 study: Study = specs.PAPER_STUDY) -> Path:
+  """Write ``run_dir/report.md``.
+
+  Args:
+    run_dir: the run directory (created if needed); links in the report are relative to it.
+    stats_dict: dict of :func:`mjx_grasp.stats.summarize` (or its JSON round trip).
+    figure_paths: ``{key: path}`` as from :func:`mjx_grasp.plots.make_figures`, or a list of paths or of
+      (label, path) pairs.
+    config_info: run settings shown verbatim (nested mappings flattened to dotted keys), e.g. n_seeds,
+      total_env_steps, device, versions; see :func:`protocol_gaps` for the keys it reads.
+    paper: reference numbers overriding the study's (default ``study.paper``).
+    media: optional (label, path) pairs (images, videos) to embed or link after the figures.
+    title: report title.
+    renders: optional rendered test episodes per object type (see :func:`renders_section`), shown after the
+      figures.
+    study: the run's study (default: the paper's): its reference numbers stand beside the run's; those it does
+      not give have no column or sentence.
+
+  Returns:
+    Path of the written report.
+  """
+  paper = study.paper if paper is None else paper
+  run_dir = Path(run_dir)
+  run_dir.mkdir(parents=True, exist_ok=True)
+  lines = [f"# {title or 'Grasp refinement sweep: results'}", ""]
+  lines += _settings_section(stats_dict, config_info)
+  lines += _protocol_note(stats_dict, config_info, paper)
+  lines += _results_section(stats_dict, paper)
+  lines += _unscored_section(stats_dict)
+  lines += end_reasons_section(stats_dict.get("end_reasons") or {})
+  lines += _media_sections(figure_paths, media, renders, run_dir)
   out = run_dir / "report.md"
   out.write_text("\n".join(lines))
   return out

@@ -447,8 +447,11 @@ class RunDir:
     with open(self.config_path) as f:
       return json.load(f)
 
-  def check_compatible(self, run_config: Mapping[str, Any]) -> None:
+  def check_compatible(self, run_config: Mapping[str, Any], defaults: Mapping[str, Any] | None = None) -> None:
     """Raise unless the stored run computes the same thing as ``run_config`` (versions, times may differ).
+
+    ``defaults`` gives the value of a top-level field that the stored record lacks (one added to the records since
+    it was written).
 
     Raises:
       FileNotFoundError: there is no stored run to compare with.
@@ -456,7 +459,7 @@ class RunDir:
     """
     if not self.exists():
       raise FileNotFoundError(f"{self.path} holds no run to resume ({CONFIG_JSON} is missing)")
-    diffs = differing_fields(self.read_config(), run_config)
+    diffs = differing_fields({**(defaults or {}), **self.read_config()}, run_config)
     if diffs:
       raise RunMismatchError(
           f"{self.path} holds a different run; {describe_differences(diffs)}. Resume with the "

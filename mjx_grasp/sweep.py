@@ -3,6 +3,7 @@
     python -m mjx_grasp.sweep --seeds 40                  # the paper's 7 configurations x 40 seeds, 25,000 steps
     python -m mjx_grasp.sweep --preset smoke              # a CPU-sized run that finishes in minutes
     python -m mjx_grasp.sweep --experiment sensing --seeds 8 --out runs/sensing8
+    python -m mjx_grasp.sweep --experiment my_study.toml:grip   # an experiment of your own spec file
     python -m mjx_grasp.sweep --resume --seeds 40         # continue an interrupted run (same options)
     python -m mjx_grasp.sweep --seeds 40 --devices 4      # spread the models over 4 of the visible devices
 
@@ -17,6 +18,13 @@ never move their weights, so a model trains as it would on its own observation (
 ``train.make_train``). ``--sensing-groups separate`` trains each sensing framework in a group of its own instead
 (unpadded observations). Seed k of every configuration starts from the same key, ``fold_in(PRNGKey(base_seed), k)``,
 alone or among any number of seeds.
+
+Studies: the configurations, experiments, statistics and reference numbers come from a spec file, by default the
+paper's (experiments/paper.toml). ``--experiment FILE.toml`` runs every experiment of another spec file in that
+layout (the union of their configurations) and ``--experiment FILE.toml:NAME`` one of them; stats.json and the
+report then compute that study's t-tests and differences, beside its reference numbers where its ``[paper]`` table
+gives any. config.json records the study, so ``--resume``, ``--models-from`` and ``mjx_grasp.render`` reproduce the
+run without the file (a spec file given to ``--resume`` or ``--models-from`` that is gone is taken from the run).
 
 Each group trains in chunks of ``sac.checkpoint_every_iters`` iterations (one compiled call each) until every model
 has spent its budget of policy steps. The chunk's training episodes are written after each chunk, a checkpoint after
@@ -48,6 +56,7 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
 from mjx_grasp.names import CASE_SETS
 from mjx_grasp.results import NotARunError, RunDir, RunExistsError, RunMismatchError
+from mjx_grasp.specs import PAPER_STUDY, Study
 
 # The library's names, re-exported: the sweep's callers (benchmarks, tools, tests) reach them here.
 from mjx_grasp.study.plan import (  # noqa: F401
@@ -62,21 +71,28 @@ from mjx_grasp.study.plan import (  # noqa: F401
     PRESETS,
     Preset,
     SENSING_GROUPINGS,
+    SPEC_SUFFIX,
     STATS_EXPERIMENT,
     SweepInterrupted,
     SweepSpec,
     UserError,
     EVAL_STREAM,
     build_config,
+    check_study,
     check_test_selection,
+    experiment_configs,
     group_key,
+    load_study,
     load_test_cases,
     make_groups,
     objects_per_type,
     parse_configs,
+    record_defaults,
     resolve_config_name,
     run_config,
     select_test_cases,
+    split_experiment,
+    study_from_record,
     test_cases_path,
 )
 from mjx_grasp.study.programs import (  # noqa: F401
@@ -193,12 +209,14 @@ def build_parser() -> argparse.ArgumentParser:
       formatter_class=argparse.RawDescriptionHelpFormatter,
       epilog=f"presets:\n{presets}\n\nrun directory:\n{layout}\n\nexit codes: 0 done, 2 bad options or run "
              "directory state, 130 interrupted (resume with --resume)")
-  p.add_argument("--experiment", choices=tuple(EXPERIMENT_CONFIGS), default=None,
-                 help="which of the paper's experiments to run (experiments/paper.toml; default: all = the 7 distinct "
-                      "configurations; smoke preset: eps_delta and beta)")
+  p.add_argument("--experiment", default=None, metavar=f"NAME|FILE{SPEC_SUFFIX}[:NAME]",
+                 help=f"which experiment to run: one of the paper's ({', '.join(EXPERIMENT_CONFIGS)}; "
+                      "experiments/paper.toml; default: all = the 7 distinct configurations; smoke preset: eps_delta "
+                      f"and beta), or a spec file in that layout, FILE{SPEC_SUFFIX} (all its experiments) or "
+                      f"FILE{SPEC_SUFFIX}:NAME (one of them; docs/usage.md, 'Your own study: a spec file')")
   p.add_argument("--configs", default=None, metavar="A,B,...",
-                 help=f"comma-separated configurations instead of an experiment's, from {list(CONFIGS)} "
-                      "('full' = eps_delta)")
+                 help="comma-separated configurations instead of an experiment's, from the study's (the paper's: "
+                      f"{', '.join(CONFIGS)}; 'full' = eps_delta); the statistics are its experiments' over them")
   p.add_argument("--seeds", type=_positive, default=None, metavar="N",
                  help="seeds per configuration, ids 0..N-1 (default: 40; smoke preset: 2)")
   p.add_argument("--base-seed", type=_seed, default=0, metavar="S", help="root PRNG seed of every model (default 0)")
@@ -263,22 +281,57 @@ def build_parser() -> argparse.ArgumentParser:
   return p
 
 
+def _out_dir(args: argparse.Namespace) -> str:
+  return args.out or os.path.join("runs", args.preset)
+
+
+def _recorded_study(args: argparse.Namespace) -> Study | None:
+  """The study recorded by the run that ``--resume`` continues or ``--models-from`` tests (None: neither, or a run
+  that records none)."""
+  if getattr(args, "models_from", None) is not None:
+    run = RunDir(args.models_from)
+  elif getattr(args, "resume", False):
+    run = RunDir(_out_dir(args))
+  else:
+    return None
+  try:
+    record = run.read_config() if run.exists() else {}
+  except (OSError, ValueError):
+    return None
+  return study_from_record(record) if "study" in record else None
+
+
+def study_of(args: argparse.Namespace) -> tuple[Study, str]:
+  """``(study, experiment name or 'all')`` of ``--experiment`` (absent: the paper's, ``all``); a spec file that is
+  gone is taken from the run that ``--resume`` continues or ``--models-from`` tests, where it is recorded.
+
+  Raises:
+    UserError: no such file (and no run recording a study), a malformed one, or a framework the library lacks.
+  """
+  path, name = split_experiment(args.experiment or "all")
+  if path is None:
+    return PAPER_STUDY, name
+  if not os.path.isfile(path):
+    recorded = _recorded_study(args)
+    if recorded is not None:
+      return recorded, name
+  return load_study(path), name
+
+
 def spec_from_args(args: argparse.Namespace) -> SweepSpec:
   """The SweepSpec of parsed arguments (preset defaults filled in).
 
   Raises:
-    UserError: an unknown configuration name.
+    UserError: an unknown configuration or experiment name, or a bad spec file (see :func:`study_of`).
   """
   preset = PRESETS[args.preset]
+  study, experiment = study_of(args)
   if args.configs is not None:
-    configs = parse_configs(args.configs)
-    experiments = PAPER_EXPERIMENTS
+    configs, experiments = parse_configs(args.configs, study), tuple(study.experiments)
   elif args.experiment is None and preset.configs is not None:
-    configs, experiments = preset.configs, PAPER_EXPERIMENTS
+    configs, experiments = preset.configs, tuple(study.experiments)
   else:
-    experiment = args.experiment or "all"
-    configs = EXPERIMENT_CONFIGS[experiment]
-    experiments = PAPER_EXPERIMENTS if experiment == "all" else (experiment,)
+    configs, experiments = experiment_configs(study, experiment)
   seeds = args.seeds if args.seeds is not None else preset.seeds
   steps = args.steps if args.steps is not None else preset.steps
   envs = args.envs_per_model if args.envs_per_model is not None else preset.envs_per_model
@@ -290,7 +343,8 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
   test_cases = args.test_cases if args.test_cases is not None else preset.test_cases
   return SweepSpec(configs=tuple(configs), seeds=tuple(range(seeds)), base_seed=args.base_seed,
                    overrides=tuple(overrides), cases=args.cases, test_objects=test_objects, test_cases=test_cases,
-                   experiments=tuple(experiments), preset=args.preset, sensing_groups=args.sensing_groups)
+                   experiments=tuple(experiments), preset=args.preset, sensing_groups=args.sensing_groups,
+                   study=study)
 
 
 def _init_distributed() -> None:
@@ -355,7 +409,7 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
     if not args.quiet or "WARNING" in line or line.startswith(("done in", "results written in")):
       print(line, flush=True)
 
-  out = args.out or os.path.join("runs", args.preset)
+  out = _out_dir(args)
   try:
     if args.distributed:
       _init_distributed()
@@ -363,6 +417,9 @@ def main(argv: Sequence[str] | None = None, *, stop_after_chunks: int | None = N
       raise UserError("--resume and --force exclude each other")
     check_out_dir(out, resume=args.resume)
     spec = spec_from_args(args)
+    experiment_file = split_experiment(args.experiment or "all")[0]
+    if experiment_file is not None and not os.path.isfile(experiment_file):
+      say(f"--experiment {experiment_file}: no such file; the study recorded in the run is used")
     if args.cases not in CASE_SETS and not os.path.isfile(args.cases):
       raise UserError(f"--cases {args.cases}: no such file (allowed: {', '.join(CASE_SETS)} or a CSV file)")
     if args.test_objects is not None or args.test_cases is not None:

@@ -141,7 +141,7 @@ class LoadedModel:
 
 def _group_of(info: RunInfo, config: str):
   try:
-    cfgs = {n: study_plan.build_config(n, info.spec.overrides) for n in info.configs}
+    cfgs = {n: study_plan.build_config(n, info.spec.overrides, info.spec.study) for n in info.configs}
   except ValueError as e:
     raise UserError(f"cannot rebuild the configurations of {info.run.path}: {e}") from e
   return cfgs, next(g for g in study_plan.make_groups(cfgs, info.seeds, info.spec.shared_sensing) if config in g.configs)

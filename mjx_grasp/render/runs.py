@@ -54,7 +54,7 @@ class RunInfo:
   Attributes:
     run: the RunDir.
     record: config.json.
-    spec: the SweepSpec that reproduces the run's test cases and configs.
+    spec: the SweepSpec that reproduces the run's test cases and configs (and its study, from config.json).
     cases: (N,) GraspCase of the run's test cases (numpy leaves).
     results: rows of test_results.csv (empty if the run has none yet).
     cache: the compiled programs the rendering builds and reuses (the group's programs, the env's jitted reset and
@@ -123,7 +123,7 @@ def resolve_model(info: RunInfo, config: str, seed: int) -> tuple[str, int]:
   Raises:
     UserError: the configuration or the seed is not in the run (the message lists the run's).
   """
-  name = study_plan.ALIASES.get(config.strip(), config.strip())
+  name = info.spec.study.aliases.get(config.strip(), config.strip())
   if name not in info.configs:
     raise UserError(f"--config: unknown configuration {config!r} for this run; choose from {info.configs}")
   if seed not in info.seeds:

@@ -16,9 +16,10 @@ Conventions:
     bootstrap error bars approximate (OI §5.4).
 
 The package in pieces, each importing only those before it: ``tables`` (reading, writing and selecting tables),
-``rates`` (success rates with their standard errors, failure counts, end reasons), ``paper`` (the paper's experiments,
-t-tests, point differences and numbers; the statistics of an experiment), ``compare`` (two runs of one protocol
-compared), ``curves`` (training curves) and ``summary`` (stats.json). The names below are re-exported here.
+``rates`` (success rates with their standard errors, failure counts, end reasons), ``paper`` (a study's experiments,
+t-tests and point differences, the paper's as module tables; the statistics of an experiment), ``compare`` (two runs
+of one protocol compared), ``curves`` (training curves) and ``summary`` (stats.json; :func:`summarize` takes the
+study, default the paper's). The names below are re-exported here.
 
 Every module of this package imports only numpy, scipy and the spec reader (no jax), so results can be analysed
 without jax or MuJoCo installed.
@@ -30,7 +31,8 @@ from mjx_grasp.stats.tables import (ALL, TEST_READ_COLUMNS, TEST_REQUIRED_COLUMN
                                     save_table, select, unscored)
 from mjx_grasp.stats.rates import end_reasons, failure_counts, lookup, rate_row, success_table
 from mjx_grasp.stats.paper import (EXPERIMENTS, PAPER, PAPER_DIFFERENCES, PAPER_TESTS, REWARD_EXPERIMENT,
-                                   SENSING_EXPERIMENT, experiment_stats, paired_ttest, rate_difference)
+                                   SENSING_EXPERIMENT, experiment_stats, paired_ttest, rate_difference,
+                                   study_differences, study_experiments, study_tests)
 from mjx_grasp.stats.compare import compare_runs
 from mjx_grasp.stats.curves import mean_and_se, moving_average, training_curve, training_curves
 from mjx_grasp.stats.summary import summarize, to_jsonable, write_stats_json
@@ -69,6 +71,9 @@ __all__ = [
     "read_columns",
     "save_table",
     "select",
+    "study_differences",
+    "study_experiments",
+    "study_tests",
     "success_table",
     "summarize",
     "to_jsonable",

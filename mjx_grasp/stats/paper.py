@@ -1,5 +1,5 @@
-"""The paper's experiments, tests and numbers, and the statistics of an experiment: one-sided paired t-tests and
-point differences of success rates."""
+"""A study's experiments, tests and reference numbers (the paper's by default), and the statistics of an
+experiment: one-sided paired t-tests and point differences of success rates."""
 
 from __future__ import annotations
 
@@ -11,20 +11,36 @@ import numpy as np
 import scipy.stats
 
 from mjx_grasp import specs
+from mjx_grasp.specs import Study
 from mjx_grasp.stats.rates import rate_row, success_table
 from mjx_grasp.stats.tables import check_columns, configs_of, unscored
 
+
+def study_experiments(study: Study = specs.PAPER_STUDY) -> dict[str, dict[str, str]]:
+  """``{stats key: {label: config name}}`` of the study's experiments."""
+  return {e.stats_key: dict(e.labels) for e in study.experiments.values()}
+
+
+def study_tests(study: Study = specs.PAPER_STUDY) -> dict[str, tuple[tuple[str, str], ...]]:
+  """``{stats key: (a, b) label pairs}`` of the one-sided paired t-tests "mu_a > mu_b" of the study's experiments."""
+  return {e.stats_key: e.tests for e in study.experiments.values()}
+
+
+def study_differences(study: Study = specs.PAPER_STUDY) -> dict[str, tuple[tuple[str, str], ...]]:
+  """``{stats key: (a, b) label pairs}`` of the point differences "a - b" of overall hold success."""
+  return {e.stats_key: e.differences for e in study.experiments.values()}
+
+
+# The paper's study as module tables (public names; every function here takes the study instead).
 #: The paper's experiments, tests and numbers, from its spec (``experiments/paper.toml``, :mod:`mjx_grasp.specs`).
 #: Experiments by stats key ("reward", "sensing"): label -> config name of this project's sweep.
-EXPERIMENTS: dict[str, dict[str, str]] = {e.stats_key: dict(e.labels) for e in specs.PAPER_STUDY.experiments.values()}
+EXPERIMENTS: dict[str, dict[str, str]] = study_experiments(specs.PAPER_STUDY)
 REWARD_EXPERIMENT: dict[str, str] = EXPERIMENTS["reward"]
 SENSING_EXPERIMENT: dict[str, str] = EXPERIMENTS["sensing"]
 #: One-sided paired t-tests of the paper (Tables II and III), as (a, b) experiment labels for "mu_a > mu_b".
-PAPER_TESTS: dict[str, tuple[tuple[str, str], ...]] = {
-    e.stats_key: e.tests for e in specs.PAPER_STUDY.experiments.values()}
+PAPER_TESTS: dict[str, tuple[tuple[str, str], ...]] = study_tests(specs.PAPER_STUDY)
 #: Point differences of overall hold success the paper states in its text, as (a, b) labels for "a - b".
-PAPER_DIFFERENCES: dict[str, tuple[tuple[str, str], ...]] = {
-    e.stats_key: e.differences for e in specs.PAPER_STUDY.experiments.values()}
+PAPER_DIFFERENCES: dict[str, tuple[tuple[str, str], ...]] = study_differences(specs.PAPER_STUDY)
 #: The paper's numbers (Koenig et al., IROS 2022, Sec. V; SPEC §9), in percent. ``None`` where the paper gives none.
 #: Keys of ``hold_success`` and ``differences`` use the experiment labels above ("full" is the eps_delta models).
 PAPER: dict[str, Any] = dict(specs.PAPER_STUDY.paper)

@@ -11,7 +11,9 @@ from typing import Any
 import numpy as np
 
 from mjx_grasp.stats.curves import training_curves
-from mjx_grasp.stats.paper import EXPERIMENTS, PAPER_DIFFERENCES, PAPER_TESTS, experiment_stats
+from mjx_grasp import specs
+from mjx_grasp.specs import Study
+from mjx_grasp.stats.paper import experiment_stats, study_differences, study_experiments, study_tests
 from mjx_grasp.stats.rates import failure_counts, success_table
 from mjx_grasp.stats.tables import configs_of
 
@@ -20,16 +22,17 @@ def summarize(results: Mapping[str, np.ndarray], episodes: Mapping[str, np.ndarr
               experiments: Mapping[str, Mapping[str, str]] | None = None,
               tests: Mapping[str, Iterable[tuple[str, str]]] | None = None,
               differences: Mapping[str, Iterable[tuple[str, str]]] | None = None,
-              window: int = 30) -> dict[str, Any]:
+              window: int = 30, study: Study = specs.PAPER_STUDY) -> dict[str, Any]:
   """Everything the plots and the report need, as a JSON-ready dict (see :func:`to_jsonable`).
 
   Args:
     results: test-results table.
     episodes: training-episodes table, or None to skip training curves.
-    experiments: ``{experiment name: {label: config}}``; default :data:`EXPERIMENTS` (the paper's two).
-    tests: ``{experiment name: (a, b) pairs}``; default :data:`PAPER_TESTS`.
-    differences: ``{experiment name: (a, b) pairs}``; default :data:`PAPER_DIFFERENCES`.
+    experiments: ``{experiment name: {label: config}}``; default the study's experiments by stats key.
+    tests: ``{experiment name: (a, b) pairs}``; default the study's.
+    differences: ``{experiment name: (a, b) pairs}``; default the study's.
     window: moving-average kernel size for training curves.
+    study: the study whose experiments, tests and differences the defaults are (default: the paper's).
 
   Returns:
     Dict with keys configs, n_seeds ({config: seeds with test rows}), n_cases ({config: distinct case ids}),
@@ -37,9 +40,9 @@ def summarize(results: Mapping[str, np.ndarray], episodes: Mapping[str, np.ndarr
     (:func:`failure_counts`), experiments ({name: :func:`experiment_stats`}), training (:func:`training_curves`
     output or None), window.
   """
-  experiments = EXPERIMENTS if experiments is None else experiments
-  tests = PAPER_TESTS if tests is None else tests
-  differences = PAPER_DIFFERENCES if differences is None else differences
+  experiments = study_experiments(study) if experiments is None else experiments
+  tests = study_tests(study) if tests is None else tests
+  differences = study_differences(study) if differences is None else differences
   configs = configs_of(results)
   cfg = np.asarray(results["config"]).astype(str)
   out: dict[str, Any] = {

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from mjx_grasp.results import RunDir
-from mjx_grasp.study.plan import STATS_EXPERIMENT, SweepSpec
+from mjx_grasp.study.plan import SweepSpec
 
 
 def _count_flag(table: dict[str, np.ndarray], name: str) -> int:
@@ -17,15 +17,14 @@ def _count_flag(table: dict[str, np.ndarray], name: str) -> int:
 
 
 def experiments_of(spec: SweepSpec) -> dict[str, dict[str, str]]:
-  """The stats experiments of a run: ``{stats name: {label: config}}``, restricted to configurations run."""
-  from mjx_grasp import stats
-
+  """The stats experiments of a run: ``{stats key: {label: config}}`` of its study's experiments, restricted to
+  configurations run."""
   out = {}
   for name in spec.experiments:
-    key = STATS_EXPERIMENT[name]
-    labels = {lab: c for lab, c in stats.EXPERIMENTS[key].items() if c in spec.configs}
+    experiment = spec.study.experiments[name]
+    labels = {lab: c for lab, c in experiment.labels.items() if c in spec.configs}
     if labels:
-      out[key] = labels
+      out[experiment.stats_key] = labels
   # An experiment of one framework compares nothing; keep those only when no experiment has two.
   if any(len(v) >= 2 for v in out.values()):
     out = {k: v for k, v in out.items() if len(v) >= 2}
@@ -55,7 +54,7 @@ def write_analysis(run: RunDir, spec: SweepSpec, config_info: dict[str, Any], sa
       "n_invalid_excluded": n_invalid,
       "n_invalid_training_episodes_excluded": n_invalid_train,
   }
-  summary = stats.summarize(all_results, episodes, experiments=experiments_of(spec))
+  summary = stats.summarize(all_results, episodes, experiments=experiments_of(spec), study=spec.study)
   summary["evaluation"] = evaluation
   summary["end_reasons"] = stats.end_reasons(all_results)
   summary["run"] = config_info
@@ -67,6 +66,6 @@ def write_analysis(run: RunDir, spec: SweepSpec, config_info: dict[str, Any], sa
   if evaluation["fraction_overflow"]:
     info["of them, MuJoCo Warp buffer overflows"] = f"{100 * evaluation['fraction_overflow']:.1f}%"
   info["test cases knocked over on every retry (invalid, excluded)"] = f"{100 * evaluation['fraction_invalid']:.1f}%"
-  report.write_report(run.path, summary, figures, info)
+  report.write_report(run.path, summary, figures, info, study=spec.study)
   say(f"wrote {run.stats_path.name}, {len(figures)} figures and {run.report_path.name}")
   return summary

@@ -1,11 +1,13 @@
-"""What a sweep computes: the paper's configurations and presets, the run's specification (``SweepSpec``), its
-groups of configurations that share one compiled program, and the test cases it selects.
+"""What a sweep computes: the study whose configurations and experiments it runs (the paper's, or a spec file's),
+the presets, the run's specification (``SweepSpec``), its groups of configurations that share one compiled program,
+and the test cases it selects.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -16,10 +18,14 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
 from mjx_grasp import specs
 from mjx_grasp.config import Config
+from mjx_grasp.specs import Study
+from mjx_grasp.types import REWARD_FRAMEWORKS, SENSING_FRAMEWORKS
 
 
 FORMAT = "mjx_grasp.sweep.v1"
 
+# The paper's study as module tables (the defaults of the command line's help and of callers that name the paper's
+# configurations); everything that computes takes a Study (``SweepSpec.study``) instead.
 #: The paper's configurations: name -> (reward framework, sensing framework); from its spec
 #: (``experiments/paper.toml``, :mod:`mjx_grasp.specs`), as are the tables below.
 CONFIGS: dict[str, tuple[str, str]] = dict(specs.PAPER_STUDY.configurations)
@@ -32,6 +38,9 @@ EXPERIMENT_CONFIGS: dict[str, tuple[str, ...]] = {
 PAPER_EXPERIMENTS: tuple[str, ...] = tuple(specs.PAPER_STUDY.experiments)
 #: CLI experiment name -> key of :data:`mjx_grasp.stats.EXPERIMENTS`.
 STATS_EXPERIMENT: dict[str, str] = {name: e.stats_key for name, e in specs.PAPER_STUDY.experiments.items()}
+
+#: How ``--experiment`` names a spec file: ``PATH.toml`` (the union of its experiments) or ``PATH.toml:NAME`` (one).
+SPEC_SUFFIX = ".toml"
 
 #: How configurations of different sensing frameworks are grouped: "shared" (one group, padded observations) or
 #: "separate" (a group per sensing framework, each with its own observation size).
@@ -102,6 +111,96 @@ class SweepInterrupted(KeyboardInterrupt):
 
 
 # ----------------------------------------------------------------------------------------------------------------
+# Studies: the configurations and experiments a run draws on.
+
+
+def check_study(study: Study) -> Study:
+  """``study`` if every configuration's frameworks are ones this library simulates.
+
+  Raises:
+    UserError: the field (``configurations.NAME.reward`` or ``.sensing``) and the allowed values.
+  """
+  for name, (reward, sensing) in study.configurations.items():
+    for field, value, allowed in (("reward", reward, REWARD_FRAMEWORKS), ("sensing", sensing, SENSING_FRAMEWORKS)):
+      if value not in allowed:
+        raise UserError(f"{study.source}: configurations.{name}.{field} is {value!r}; the {field} frameworks are "
+                        f"{', '.join(allowed)}")
+  return study
+
+
+def split_experiment(text: str) -> tuple[str | None, str]:
+  """``(spec file or None, experiment name)`` of an ``--experiment`` value: ``NAME`` (an experiment of the paper's
+  study, or ``all``), ``PATH.toml`` (all of the file's experiments) or ``PATH.toml:NAME`` (one of them)."""
+  text = text.strip()
+  if text.endswith(SPEC_SUFFIX):
+    return text, "all"
+  path, sep, name = text.rpartition(":")
+  if sep and path.endswith(SPEC_SUFFIX):
+    return path, name.strip() or "all"
+  return None, text
+
+
+def load_study(path: str | os.PathLike) -> Study:
+  """The study of spec file ``path``, checked (:func:`check_study`).
+
+  Raises:
+    UserError: no such file, one that cannot be read, or a malformed spec (the message names the field).
+  """
+  p = Path(path)
+  if not p.is_file():
+    raise UserError(f"--experiment {path}: no such file (give a spec file PATH{SPEC_SUFFIX}[:EXPERIMENT] in the "
+                    "layout of experiments/paper.toml, or an experiment of the paper: "
+                    f"{', '.join(EXPERIMENT_CONFIGS)})")
+  try:
+    study = specs.load(p)
+  except UnicodeDecodeError as e:
+    raise UserError(f"--experiment {path}: not a text file ({e})") from None
+  except OSError as e:
+    raise UserError(f"--experiment {path}: cannot read it ({e.strerror or e})") from None
+  except ValueError as e:  # specs names the field
+    raise UserError(f"--experiment {e}") from None
+  return check_study(study)
+
+
+def experiment_configs(study: Study, name: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+  """``(configurations, experiments)`` that ``--experiment`` ``name`` of ``study`` runs: one experiment's, or with
+  ``all`` the union of the study's configurations and all its experiments.
+
+  Raises:
+    UserError: ``name`` is not an experiment of ``study`` (the message lists them).
+  """
+  if name == "all":
+    return study.all_configs(), tuple(study.experiments)
+  if name not in study.experiments:
+    hint = f" or a spec file FILE{SPEC_SUFFIX}[:EXPERIMENT]" if study is specs.PAPER_STUDY else ""
+    raise UserError(f"--experiment: unknown experiment {name!r} of {study.source}; choose from "
+                    f"{', '.join([*study.experiments, 'all'])}{hint}")
+  return study.experiments[name].configs, (name,)
+
+
+def study_from_record(record: Mapping[str, Any]) -> Study:
+  """The study a run's config.json record (:func:`run_config`) ran; records without one ran the paper's.
+
+  Raises:
+    UserError: the recorded study is malformed (config.json edited by hand).
+  """
+  data = record.get("study")
+  if data is None:
+    return specs.PAPER_STUDY
+  try:
+    study = specs.from_data(data, "the study in config.json")
+  except (TypeError, ValueError, AttributeError) as e:
+    raise UserError(f"config.json: its study is malformed: {e}") from None
+  return specs.PAPER_STUDY if study == specs.PAPER_STUDY else check_study(study)
+
+
+def record_defaults() -> dict[str, Any]:
+  """What the fields a config.json record gained since a run was recorded mean for that run (its study: the
+  paper's), so that such a run resumes, or gives its models, as it would have before."""
+  return {"study": specs.PAPER_STUDY.to_data()}
+
+
+# ----------------------------------------------------------------------------------------------------------------
 # Specification: what a run computes.
 
 
@@ -110,7 +209,7 @@ class SweepSpec:
   """Everything that decides a sweep's results (config.json records it; a resume must match it).
 
   Attributes:
-    configs: configuration names in run order (each a key of :data:`CONFIGS`).
+    configs: configuration names in run order (each a configuration of ``study``).
     seeds: seed ids.
     base_seed: root of every model's key.
     overrides: config overrides applied to every configuration, in order (preset's, then options, then ``--set``).
@@ -118,9 +217,14 @@ class SweepSpec:
       test-case file.
     test_objects: objects per type kept from the test set (None: all).
     test_cases: number of test cases kept, evenly spaced over the (object-subset) set (None: all).
-    experiments: CLI experiment names whose statistics are computed (restricted to the configurations run).
+    experiments: names of ``study``'s experiments whose statistics are computed (restricted to the configurations
+      run); None: all of them.
     preset: preset name.
     sensing_groups: one of :data:`SENSING_GROUPINGS`.
+    study: the study whose configurations and experiments these are (default: the paper's).
+
+  Raises:
+    UserError: an experiment or a configuration that ``study`` lacks, or a framework this library does not know.
   """
 
   configs: tuple[str, ...]
@@ -130,9 +234,21 @@ class SweepSpec:
   cases: str | None = "authors"
   test_objects: int | None = None
   test_cases: int | None = None
-  experiments: tuple[str, ...] = PAPER_EXPERIMENTS
+  experiments: tuple[str, ...] | None = None
   preset: str = "paper"
   sensing_groups: str = "shared"
+  study: Study = specs.PAPER_STUDY
+
+  def __post_init__(self):
+    if self.experiments is None:
+      object.__setattr__(self, "experiments", tuple(self.study.experiments))
+    bad = [e for e in self.experiments if e not in self.study.experiments]
+    if bad:
+      raise UserError(f"unknown experiment(s) {bad} of {self.study.source}; choose from {list(self.study.experiments)}")
+    for name in self.configs:
+      resolve_config_name(name, self.study)
+    if self.study is not specs.PAPER_STUDY:
+      check_study(self.study)
 
   @property
   def shared_sensing(self) -> bool:
@@ -142,41 +258,42 @@ class SweepSpec:
   @classmethod
   def from_record(cls, record: Mapping[str, Any]) -> SweepSpec:
     """The spec a run's config.json record (:func:`run_config`) was written from; records of older runs give the
-    settings those runs had (test cases named by file, one group per sensing framework)."""
+    settings those runs had (test cases named by file, one group per sensing framework, the paper's study)."""
     cases_info = record.get("cases") or {}
     source = str(cases_info.get("source", ""))
+    study = study_from_record(record)
     return cls(
         configs=tuple(record["configs"]), seeds=tuple(int(s) for s in record["seeds"]),
         base_seed=int(record.get("base_seed", 0)), overrides=tuple(record.get("overrides", ())),
         # "set" names a packaged set ("authors", "generated") or the file; runs before it recorded the file as source.
         cases=cases_info.get("set") or (None if source.startswith("generated") or not source else source),
         test_objects=cases_info.get("objects_per_type"), test_cases=cases_info.get("num_cases"),
-        experiments=tuple(record.get("experiments", PAPER_EXPERIMENTS)), preset=record.get("preset", "paper"),
+        experiments=tuple(record.get("experiments", study.experiments)), preset=record.get("preset", "paper"),
         # A run recorded before sensing frameworks shared groups had one group per sensing framework.
-        sensing_groups=record.get("sensing_groups", "separate"))
+        sensing_groups=record.get("sensing_groups", "separate"), study=study)
 
 
-def resolve_config_name(name: str) -> str:
-  """Canonical configuration name of ``name`` (aliases resolved).
+def resolve_config_name(name: str, study: Study = specs.PAPER_STUDY) -> str:
+  """Canonical configuration name of ``name`` in ``study`` (aliases resolved).
 
   Raises:
     UserError: unknown name.
   """
   name = name.strip()
-  name = ALIASES.get(name, name)
-  if name not in CONFIGS:
-    choices = list(CONFIGS) + list(ALIASES)
+  name = study.aliases.get(name, name)
+  if name not in study.configurations:
+    choices = list(study.configurations) + list(study.aliases)
     raise UserError(f"unknown configuration {name!r}; choose from {choices}")
   return name
 
 
-def parse_configs(text: str) -> tuple[str, ...]:
-  """Comma-separated configuration names -> canonical names, duplicates dropped, order kept."""
+def parse_configs(text: str, study: Study = specs.PAPER_STUDY) -> tuple[str, ...]:
+  """Comma-separated configuration names of ``study`` -> canonical names, duplicates dropped, order kept."""
   out: list[str] = []
   for part in text.split(","):
     if not part.strip():
       continue
-    c = resolve_config_name(part)
+    c = resolve_config_name(part, study)
     if c not in out:
       out.append(c)
   if not out:
@@ -184,8 +301,8 @@ def parse_configs(text: str) -> tuple[str, ...]:
   return tuple(out)
 
 
-def build_config(name: str, overrides: Sequence[str] = ()) -> Config:
-  """The Config of configuration ``name`` with ``overrides`` applied.
+def build_config(name: str, overrides: Sequence[str] = (), study: Study = specs.PAPER_STUDY) -> Config:
+  """The Config of configuration ``name`` of ``study`` with ``overrides`` applied.
 
   The replay buffer is sized to hold a model's whole budget (SPEC §7) plus one iteration's rows unless
   ``sac.replay_size`` is overridden.
@@ -194,13 +311,13 @@ def build_config(name: str, overrides: Sequence[str] = ()) -> Config:
     UserError: unknown name, or an override of a field that the configuration name decides.
     ValueError: a bad override (the config module's message).
   """
-  name = resolve_config_name(name)
+  name = resolve_config_name(name, study)
   for item in overrides:
     key = item.split("=", 1)[0].strip()
     if key in _NAMED_FIELDS:
       raise UserError(f"--set {key} is decided by the configuration name; choose configurations with --configs "
-                      f"(from {list(CONFIGS)})")
-  reward, sensing = CONFIGS[name]
+                      f"(from {list(study.configurations)})")
+  reward, sensing = study.configurations[name]
   cfg = config_lib.apply_overrides(config_lib.default_config(name, reward, sensing), list(overrides))
   if not any(item.split("=", 1)[0].strip() == "sac.replay_size" for item in overrides):
     from mjx_grasp import train  # heavy (jax, brax) but needed by every path that builds a config to run
@@ -278,8 +395,6 @@ def make_groups(cfgs: Mapping[str, Config], seeds: Sequence[int], shared_sensing
   ``layout_frameworks`` the union in :data:`~mjx_grasp.types.SENSING_FRAMEWORKS` order. A group of one framework
   keeps that framework's own observation.
   """
-  from mjx_grasp.types import SENSING_FRAMEWORKS
-
   by_key: dict[Config, list[str]] = {}
   for name, cfg in cfgs.items():
     by_key.setdefault(group_key(cfg, shared_sensing), []).append(name)
@@ -423,6 +538,7 @@ def run_config(spec: SweepSpec, cfgs: Mapping[str, Config], groups: Sequence[Gro
       "preset": spec.preset,
       "configs": list(spec.configs),
       "experiments": list(spec.experiments),
+      "study": spec.study.to_data(),
       "seeds": list(spec.seeds),
       "n_seeds": len(spec.seeds),
       "base_seed": spec.base_seed,

@@ -23,7 +23,7 @@ from mjx_grasp.study.analysis import write_analysis
 from mjx_grasp.study.driver import (TEST_KEY_COLUMNS, TRAIN_COLUMNS, evaluate_group, precompile_tests, start_thread,
                                     start_warp_kernels, train_group)
 from mjx_grasp.study.plan import (DEFAULT_CHECKPOINT_EVERY_S, FORMAT, Group, SweepInterrupted, SweepSpec, UserError,
-                                  build_config, load_test_cases, make_groups, run_config)
+                                  build_config, load_test_cases, make_groups, record_defaults, run_config)
 from mjx_grasp.study.programs import Devices, ProgramCache, group_params, model_keys, select_devices
 from mjx_grasp.study.progress import CallEstimate, ChunkProgress, hms
 
@@ -51,7 +51,7 @@ def prepare_run(out: str | os.PathLike, record: Mapping[str, Any], *, resume: bo
       if write:
         run.clear()
     elif resume:
-      run.check_compatible(record)
+      run.check_compatible(record, record_defaults())
       return run, True
     else:
       raise RunExistsError(f"{run.path} holds a finished run; choose another --out or pass --force to overwrite it")
@@ -61,7 +61,7 @@ def prepare_run(out: str | os.PathLike, record: Mapping[str, Any], *, resume: bo
       if write:
         run.clear()
     elif resume:
-      run.check_compatible(record)
+      run.check_compatible(record, record_defaults())
       say(f"resuming the run in {run.path}")
     else:
       raise RunExistsError(f"{run.path} holds an unfinished run; pass --resume to continue it (with the same "
@@ -109,7 +109,7 @@ def check_models_from(models_from: str | os.PathLike, out: str | os.PathLike,
   if not source.is_finished():
     raise UserError(f"--models-from {models_from}: its run is not finished (finish it with --resume first)")
   ignore = set(results_lib.VOLATILE_KEYS) | {"cases", "models_from"}
-  diffs = results_lib.differing_fields(source.read_config(), record, ignore=ignore)
+  diffs = results_lib.differing_fields({**record_defaults(), **source.read_config()}, record, ignore=ignore)
   if diffs:
     raise UserError(f"--models-from {models_from}: its run trained other models; "
                     f"{results_lib.describe_differences(diffs)}. Give the options of that run (its command is in {source.config_path}) and "
@@ -249,7 +249,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, resume: bool = False, 
   if not writer:
     say = lambda line: None
   try:
-    cfgs = {name: build_config(name, spec.overrides) for name in spec.configs}
+    cfgs = {name: build_config(name, spec.overrides, spec.study) for name in spec.configs}
     groups = make_groups(cfgs, spec.seeds, spec.shared_sensing)
     cases, cases_info = load_test_cases(spec)
     check_groups(groups)
@@ -412,7 +412,8 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
 
   stored = run.read_config()
   config_info = {
-      "preset": spec.preset, "configs": ", ".join(spec.configs), "n_seeds": len(spec.seeds),
+      "preset": spec.preset, "study": spec.study.source, "configs": ", ".join(spec.configs),
+      "n_seeds": len(spec.seeds),
       "total_env_steps": stored["total_env_steps"], "envs_per_model": stored["envs_per_model"],
       "test cases": f"{cases_info['n_cases']} ({cases_info['source']})",
       "device": f"{stored['versions'].get('device_kind')} ({stored['versions'].get('backend')})",
