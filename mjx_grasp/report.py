@@ -345,10 +345,11 @@ def _protocol_note(stats_dict: Mapping[str, Any], config_info: Mapping[str, Any]
 
 def _results_section(stats_dict: Mapping[str, Any], paper: Mapping[str, Any]) -> list[str]:
   if has_reference(paper):
+    source = f"Paper: {paper['source']}. " if paper.get("source") else ""
     lines = ["## Results beside the paper", "",
-             f"Paper: {paper.get('source') or '—'}. Paper numbers are printed as given (percent); '—' marks a "
-             "number the paper does not state. This run's error margins are ±2 standard errors across seeds (the "
-             "paper's plots show seaborn's bootstrap interval over grasps).", ""]
+             f"{source}Paper numbers are printed as given (percent); '—' marks a number the paper does not state. "
+             "This run's error margins are ±2 standard errors across seeds (the paper's plots show seaborn's "
+             "bootstrap interval over grasps).", ""]
   else:
     lines = ["## Results", "", "Error margins are ±2 standard errors across seeds.", ""]
   for name, exp in (stats_dict.get("experiments") or {}).items():

@@ -559,6 +559,50 @@ def test_sweep_resume_and_force(capsys, no_training, tmp_path):
   _untouched(out)
 
 
+_STUDY = """
+[configurations]
+touch = { reward = "eps_delta", sensing = "binary" }
+blind = { reward = "beta", sensing = "none" }
+[experiments.grip]
+stats_key = "grip"
+configs = ["touch", "blind"]
+labels = { touch = "touch", blind = "blind" }
+tests = [["touch", "blind"]]
+differences = [["touch", "blind"]]
+"""
+
+
+@pytest.mark.parametrize("text, suffix, extra, fragments", [
+    (None, "", (), ("--experiment", "no such file", "study.toml", "rewards, sensing, all")),
+    (_STUDY, ":nope", (), ("unknown experiment 'nope'", "study.toml", "choose from grip, all")),
+    (_STUDY.replace("[experiments.grip]", "[experiments.grip"), "", (), ("study.toml", "not valid TOML")),
+    (_STUDY.replace('labels = { touch = "touch", blind = "blind" }', 'labels = { touch = "touch" }'), ":grip", (),
+     ("study.toml", "experiments.grip.labels", "['touch', 'blind']")),
+    (_STUDY.replace('"beta"', '"sparse"'), "", (),
+     ("study.toml", "configurations.blind.reward is 'sparse'", "eps_delta, eps, delta, beta")),
+    (_STUDY.replace('sensing = "binary"', 'sensing = "tactile"'), "", (),
+     ("study.toml", "configurations.touch.sensing is 'tactile'", "full, normal, binary, none")),
+    (_STUDY, "", ("--configs", "eps_delta"), ("unknown configuration 'eps_delta'", "['touch', 'blind']")),
+    (b"\xff\xfe\x00binary", "", (), ("study.toml", "not a text file")),
+])
+def test_sweep_bad_experiment_file(capsys, no_training, tmp_path, text, suffix, extra, fragments):
+  path = tmp_path / "study.toml"
+  if isinstance(text, bytes):
+    path.write_bytes(text)
+  elif text is not None:
+    path.write_text(text)
+  out = tmp_path / "run"
+  _sweep_error(_sweep(capsys, no_training, "--experiment", f"{path}{suffix}", *extra, "--out", str(out)), *fragments)
+  _untouched(out)
+
+
+def test_sweep_unknown_experiment_name(capsys, no_training, tmp_path):
+  out = tmp_path / "run"
+  _sweep_error(_sweep(capsys, no_training, "--experiment", "grasping", "--out", str(out)),
+               "unknown experiment 'grasping'", "rewards, sensing, all", "FILE.toml[:EXPERIMENT]")
+  _untouched(out)
+
+
 @pytest.mark.parametrize("seed", [str(2 ** 64), "zero"])
 def test_sweep_base_seed_out_of_range(capsys, tmp_path, seed):
   from mjx_grasp import sweep

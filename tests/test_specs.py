@@ -4,6 +4,7 @@ configurations and experiments and of the statistics' tests and paper numbers.""
 from __future__ import annotations
 
 import importlib.resources
+import re
 import tomllib
 from pathlib import Path
 
@@ -93,4 +94,41 @@ def test_a_bad_spec_is_refused_naming_the_field(change, field):
   old, new = change
   assert old in _GOOD
   with pytest.raises(ValueError, match=field.replace(".", r"\.").replace("[", r"\[")):
+    specs.parse(_GOOD.replace(old, new, 1), "my.toml")
+
+
+@pytest.mark.parametrize("study", [specs.PAPER_STUDY, specs.parse(_GOOD, "good.toml")], ids=["paper", "small"])
+def test_the_tables_of_a_study_round_trip_through_json(study):
+  import json
+
+  data = json.loads(json.dumps(study.to_data(), allow_nan=False))
+  back = specs.from_data(data, "the record")
+  assert back == study and hash(back) == hash(study) and back.source == "the record"
+  assert back.paper == study.paper and back.experiments == study.experiments
+  assert "null" not in json.dumps(data)  # numbers a file does not give are left out, as in the file
+
+
+def test_equal_studies_are_those_of_equal_content():
+  a, b = specs.parse(_GOOD, "a.toml"), specs.parse(_GOOD, "b.toml")
+  assert a == b and a.source != b.source
+  assert specs.parse(_GOOD.replace("all = 50.0", "all = 51.0")) != a
+
+
+def test_the_papers_frameworks_are_the_librarys():
+  assert plan.check_study(specs.PAPER_STUDY) is specs.PAPER_STUDY
+  with pytest.raises(plan.UserError, match=r"my\.toml: configurations\.a\.sensing is 'skin'; the sensing frameworks "
+                                           r"are full, normal, binary, none"):
+    plan.check_study(specs.parse(_GOOD.replace('sensing = "full"', 'sensing = "skin"', 1), "my.toml"))
+
+
+@pytest.mark.parametrize("change, field", [
+    (("[configurations]\n", "configurations = 3\n[x]\n"), "configurations must be a table"),
+    (("[paper.hold_success.A]\nall = 50.0", '[paper.pvalues]\n"A>B" = "small"'), "paper.pvalues.A>B must be a number"),
+    (('configs = ["a", "b"]', 'configs = "a"'), "experiments.x.configs must be a list"),
+    (('labels = { A = "a", B = "b" }', 'labels = "A"'), "experiments.x.labels must be a table"),
+])
+def test_a_spec_of_wrong_types_is_refused_naming_the_field(change, field):
+  old, new = change
+  assert old in _GOOD
+  with pytest.raises(ValueError, match=re.escape(field)):
     specs.parse(_GOOD.replace(old, new, 1), "my.toml")

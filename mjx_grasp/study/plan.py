@@ -159,7 +159,10 @@ def load_study(path: str | os.PathLike) -> Study:
     raise UserError(f"--experiment {path}: cannot read it ({e.strerror or e})") from None
   except ValueError as e:  # specs names the field
     raise UserError(f"--experiment {e}") from None
-  return check_study(study)
+  try:
+    return check_study(study)
+  except UserError as e:
+    raise UserError(f"--experiment {e}") from None
 
 
 def experiment_configs(study: Study, name: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
