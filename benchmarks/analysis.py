@@ -32,7 +32,7 @@ def protocol_spec(out: Path, models_per_config: int):
 
   spec = sweep.spec_from_args(sweep.build_parser().parse_args(
       ["--seeds", str(models_per_config), "--out", str(out)]))
-  cfgs = {c: sweep.build_config(c, spec.overrides) for c in spec.configs}
+  cfgs = {c: sweep.build_config(c, spec.overrides, spec.study) for c in spec.configs}
   (group,) = sweep.make_groups(cfgs, spec.seeds, spec.shared_sensing)
   return spec, group
 
@@ -102,11 +102,12 @@ def time_analysis(out: Path, test_parts, episode_parts, spec) -> dict[str, float
                                                         sweep.TRAIN_COLUMNS))
   tests = step("read_test_results", lambda: stats.load_test_results(out / "test_results.csv"))
   episodes = step("read_train_episodes", lambda: stats.load_train_episodes(out / "train_episodes.csv"))
-  summary = step("statistics", lambda: stats.summarize(tests, episodes, experiments=sweep.experiments_of(spec)))
+  summary = step("statistics", lambda: stats.summarize(tests, episodes, experiments=sweep.experiments_of(spec),
+                                                       study=spec.study))
   summary["evaluation"], summary["run"] = {}, {}
   step("stats_json", lambda: stats.write_stats_json(summary, out / "stats.json"))
   figures = step("figures", lambda: plots.make_figures(summary, out / "figures"))
-  step("report", lambda: report.write_report(out, summary, figures, {}))
+  step("report", lambda: report.write_report(out, summary, figures, {}, study=spec.study))
   t["figures_written"] = len(figures)
   return t
 

@@ -229,7 +229,7 @@ class Chunk:
   def __init__(self, sweep_argv, overrides, iters):
     spec = sweep_lib.spec_from_args(sweep_lib.build_parser().parse_args(list(sweep_argv)))
     overrides = (*spec.overrides, *overrides)
-    cfgs = {n: sweep_lib.build_config(n, overrides) for n in spec.configs}
+    cfgs = {n: sweep_lib.build_config(n, overrides, spec.study) for n in spec.configs}
     self.group = g = sweep_lib.make_groups(cfgs, spec.seeds, spec.shared_sensing)[0]
     progs = sweep_lib.ProgramCache().programs(g.cfg, None, num_models=g.num_models, num_cases=None)
     # MuJoCo Warp's kernels build in a child process while the chunk compiles, as the sweep does.

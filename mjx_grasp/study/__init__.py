@@ -1,6 +1,7 @@
 """The study behind ``python -m mjx_grasp.sweep``, one module per stage (each imports only those above it):
 
-- ``plan``: what a run computes (configurations, presets, ``SweepSpec``, groups, test-case selection);
+- ``plan``: what a run computes (the study and its configurations, presets, ``SweepSpec``, groups, test-case
+  selection);
 - ``programs``: a group's compiled programs and the devices;
 - ``progress``: heartbeats, progress lines and the call's ETA;
 - ``driver``: one group trained in chunks and tested;
