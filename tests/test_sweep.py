@@ -249,9 +249,9 @@ def test_user_errors(tmp_path, capsys):
   assert "error" in capsys.readouterr().err
   assert sweep.main(["--set", "env.sensing.framework=full", "--out", str(tmp_path / "x")]) == 2
   assert "--configs" in capsys.readouterr().err
-  with pytest.raises(SystemExit) as e:
-    sweep.main(["--experiment", "nonsense"])
-  assert e.value.code == 2
+  assert sweep.main(["--experiment", "nonsense", "--out", str(tmp_path / "x")]) == 2
+  err = capsys.readouterr().err
+  assert "unknown experiment 'nonsense'" in err and "rewards, sensing, all" in err
   for bad in ("-1", "soon", "nan"):
     with pytest.raises(SystemExit) as e:
       sweep.main(["--checkpoint-every", bad, "--out", str(tmp_path / "x")])
