@@ -170,11 +170,17 @@ def _paper(raw: Mapping[str, Any], experiments: Mapping[str, Experiment], source
                        f"from {list(HOLD_KEYS)}, got {got!r}")
   paper["hold_success"] = {lab: {k: hold.get(lab, {}).get(k) for k in HOLD_KEYS} for lab in dict.fromkeys(
       [*every_label, *hold])}
+  # A reference number must name something the study computes: "a-b" one of its differences, "a>b" one of its tests.
+  named = {"differences": [f"{a}-{b}" for e in experiments.values() for a, b in e.differences],
+           "pvalues": [f"{a}>{b}" for e in experiments.values() for a, b in e.tests]}
   for key in ("differences", "pvalues"):
     paper[key] = {}
     for k, v in _table(raw.get(key), f"{source}: paper.{key}").items():
       if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ValueError(f"{source}: paper.{key}.{k} must be a number, got {v!r}")
+      if str(k) not in named[key]:
+        raise ValueError(f"{source}: paper.{key}.{k} is not one of the experiments' "
+                         f"{'differences' if key == 'differences' else 't-tests'}: {named[key]}")
       paper[key][str(k)] = float(v)
   return paper
 

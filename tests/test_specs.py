@@ -77,6 +77,8 @@ def test_a_small_spec_parses():
   assert study.experiments["x"].tests == (("A", "B"),)
   assert study.paper["hold_success"]["A"] == {"all": 50.0, "box": None, "cylinder": None, "sphere": None}
   assert study.paper["hold_success"]["B"]["all"] is None
+  extra = '\n[paper.pvalues]\n"A>B" = 0.01\n[paper.differences]\n"A-B" = 3.0\n'
+  assert specs.parse(_GOOD + extra).paper["pvalues"] == {"A>B": 0.01}  # a reference of a test the study runs
 
 
 @pytest.mark.parametrize("change, field", [
@@ -89,6 +91,8 @@ def test_a_small_spec_parses():
     (("[paper.hold_success.A]", "[paper.hold_success.Z]"), "paper.hold_success.Z"),
     (("[experiments.x]", "[experiments.all]"), "'all'"),
     (("[experiments.x]", "[experiments.x"), "not valid TOML"),
+    (("all = 50.0", "all = 50.0\n[paper.pvalues]\n\"B>A\" = 0.01"), "paper.pvalues.B>A is not one of"),
+    (("all = 50.0", "all = 50.0\n[paper.differences]\n\"A-C\" = 3.0"), "paper.differences.A-C is not one of"),
 ])
 def test_a_bad_spec_is_refused_naming_the_field(change, field):
   old, new = change
