@@ -356,48 +356,25 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
       warning = cpu_lapack_warning(batch, progs.env.scene.impl, jax.default_backend(), jax.lib.__version__)
       if warning:
         say(f"[{gi}/{len(groups)} {group.name}] {what}: {warning}")
-    # The test programs compile in a thread while the group trains (first while its training chunk compiles).
-    tests_ahead: dict[str, Any] = {}
-    ahead = start_thread(lambda p=progs, k=keys, q=params: tests_ahead.update(
-        fns=precompile_tests(p, k, q, cases, dev, cache)))
-    try:
-      ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=len(groups),
-                                     say=say, on_chunk=counting, devices=dev, write=writer,
-                                     checkpoint_every_s=checkpoint_every_s, background_final=True,
-                                     call_eta=lambda prog: estimate.remaining(prog, groups_done), kernels=kernels,
-                                     cache=cache)
-    except BaseException:
-      with contextlib.suppress(Exception):
-        ahead.join()
-      raise
-    finish = info.pop("finish", None)
-    try:
-      try:
-        ahead.join()
-      except Exception as e:  # noqa: BLE001 -- the test programs then compile at their first call, as without it
-        say(f"[{gi}/{len(groups)} {group.name}] note: compiling the test programs ahead failed "
-            f"({type(e).__name__}: {e}); they compile now")
-      test_fns = tests_ahead.get("fns")
-      # The group's last checkpoint is written while its models are tested.
-      cols = evaluate_group(group, progs, ts, keys, params, cases, say, devices=dev, fns=test_fns)
-    except BaseException:
-      if finish is not None:
-        finish(notify=False)  # an interrupted evaluation still leaves the finished training resumable
-      raise
-    if finish is not None:
-      finish()
-    del ts
-    if writer:
-      order = list(TEST_KEY_COLUMNS) + [c for c in cols if c not in TEST_KEY_COLUMNS]
-      results_lib.write_columns(test_path, cols, order)
-    info["physics"] = progs.impls
-    info["tests_compiled_ahead"] = test_fns is not None and test_fns.fallbacks == 0
+    info = _train_and_test(run, group, gi, len(groups), progs, keys, params, cases, dev, writer, test_path, say=say,
+                           on_chunk=counting, checkpoint_every_s=checkpoint_every_s,
+                           call_eta=lambda prog: estimate.remaining(prog, groups_done), kernels=kernels,
+                           cache=cache)
     group_info[group.name] = info
     groups_done.append(group.name)
 
   _barrier("mjx_grasp.sweep.tested")
   if not writer:
     return run
+
+  return _write_run_results(run, spec, groups, group_info, cases_info, dev, t0, say)
+
+
+def _write_run_results(run: RunDir, spec: SweepSpec, groups: Sequence[Group], group_info: Mapping[str, Any],
+                       cases_info: Mapping[str, Any], dev: Devices, t0: float, say: Callable[[str], None]) -> RunDir:
+  """The whole run's tables (from every group's files, in group order), its statistics, figures and report, and
+  its DONE mark (the end of :func:`_sweep_groups`, in the writing process)."""
+  import jax
 
   # Tables of the whole run, in group order (finished groups' rows come from their files).
   test_parts = [run.group_test_path(g.name) for g in groups]
@@ -439,3 +416,48 @@ def _sweep_groups(run: RunDir, spec: SweepSpec, cfgs: Mapping[str, Config], grou
                     "devices": dev.describe()})
   say(f"results written in {hms(time.time() - t0)}: {run.report_path}")
   return run
+
+
+def _train_and_test(run: RunDir, group: Group, gi: int, num_groups: int, progs, keys, params, cases, dev: Devices,
+                    writer: bool, test_path, *, say: Callable[[str], None],
+                    on_chunk: Callable[[ChunkProgress], None], checkpoint_every_s: float,
+                    call_eta: Callable[[ChunkProgress], Any], kernels, cache: ProgramCache) -> dict[str, Any]:
+  """Train one group to its end (resuming from its last checkpoint), test its models while its last checkpoint is
+  written, and write its test results (in the writing process); returns the group's info for DONE."""
+  # The test programs compile in a thread while the group trains (first while its training chunk compiles).
+  tests_ahead: dict[str, Any] = {}
+  ahead = start_thread(lambda p=progs, k=keys, q=params: tests_ahead.update(
+      fns=precompile_tests(p, k, q, cases, dev, cache)))
+  try:
+    ts, chunks, info = train_group(run, group, progs, keys, params, group_index=gi, num_groups=num_groups,
+                                   say=say, on_chunk=on_chunk, devices=dev, write=writer,
+                                   checkpoint_every_s=checkpoint_every_s, background_final=True,
+                                   call_eta=call_eta, kernels=kernels,
+                                   cache=cache)
+  except BaseException:
+    with contextlib.suppress(Exception):
+      ahead.join()
+    raise
+  finish = info.pop("finish", None)
+  try:
+    try:
+      ahead.join()
+    except Exception as e:  # noqa: BLE001 -- the test programs then compile at their first call, as without it
+      say(f"[{gi}/{num_groups} {group.name}] note: compiling the test programs ahead failed "
+          f"({type(e).__name__}: {e}); they compile now")
+    test_fns = tests_ahead.get("fns")
+    # The group's last checkpoint is written while its models are tested.
+    cols = evaluate_group(group, progs, ts, keys, params, cases, say, devices=dev, fns=test_fns)
+  except BaseException:
+    if finish is not None:
+      finish(notify=False)  # an interrupted evaluation still leaves the finished training resumable
+    raise
+  if finish is not None:
+    finish()
+  del ts
+  if writer:
+    order = list(TEST_KEY_COLUMNS) + [c for c in cols if c not in TEST_KEY_COLUMNS]
+    results_lib.write_columns(test_path, cols, order)
+  info["physics"] = progs.impls
+  info["tests_compiled_ahead"] = test_fns is not None and test_fns.fallbacks == 0
+  return info
