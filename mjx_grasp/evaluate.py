@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_grasp import _mjx_compat
+from mjx_grasp import _mjx_compat, sensing
 from mjx_grasp.env import EnvParams, EnvState, GraspEnv
 from mjx_grasp.rewards import TERM_NAMES
 from mjx_grasp.train.shards import per_device
@@ -154,6 +154,27 @@ def records(state: EnvState | dict) -> dict[str, np.ndarray]:
   for k, name in enumerate(TERM_NAMES):
     out[f"final_{name}"] = terms[:, k]
   return out
+
+
+def final_physics(env: GraspEnv, state: EnvState) -> dict[str, np.ndarray]:
+  """What the final physics states (a batch, flattened over leading axes) show of each grasp, read as the env reads
+  its sensors (``GraspEnv.contacts``), on the host: ``object_pos`` (N, 3) the object's centre, m; ``pad_force``
+  (N, 7) the normal force of each pad on the object (``Contacts.force_local[:, 0]``), N; ``pad_active`` (N, 7)
+  touching pads; ``pad_contacts`` (N, 7) the contacts of each pad's sensors that the env reads (per sensor its
+  ``found`` count, at most its slots). The same fields under every implementation: they come from the scene's
+  contact sensors, not from MuJoCo's contact arrays."""
+  idx = env.scene.index
+  lead = np.shape(state.done)
+  n = int(np.prod(lead, dtype=np.int64))
+  sens = np.asarray(state.data.sensordata).reshape(n, -1)
+  xpos = np.asarray(state.data.xpos).reshape(n, -1, 3)
+  xmat = np.asarray(state.data.xmat).reshape(n, -1, 3, 3)
+  c = jax.vmap(lambda s, m: sensing.pad_contacts(s, idx.pad_sensor_adr, idx.sensor_slots, m))(
+      jnp.asarray(sens), jnp.asarray(xmat[:, idx.pad_frame_bodies]))
+  found = np.minimum(sens[:, np.asarray(idx.pad_sensor_adr)], idx.sensor_slots)  # (N, 7, S)
+  return {"object_pos": xpos[:, idx.object_body].astype(np.float64),
+          "pad_force": np.asarray(c.force_local[..., 0], np.float64), "pad_active": np.asarray(c.active, bool),
+          "pad_contacts": np.rint(found.sum(axis=-1)).astype(int)}
 
 
 def run_keyed(env: GraspEnv, cases: GraspCase, keys: jax.Array, *, policy_params, env_params: EnvParams, fns,

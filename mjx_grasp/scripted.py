@@ -87,7 +87,7 @@ def make_env(cfg: config_lib.Config, n_cases: int, batch: int | None = None) -> 
 
 
 def run_scripted(cfg: config_lib.Config, cases, seed: int = 0, progress: bool = True, batch: int | None = None,
-                 env: GraspEnv | None = None, say: Callable[[str], None] = print) -> dict[str, np.ndarray]:
+                 env: GraspEnv | None = None, say: Callable[[str], None] = print, final: bool = False):
   """Run the scripted baseline on ``cases``; one row per case, in order.
 
   Args:
@@ -101,6 +101,10 @@ def run_scripted(cfg: config_lib.Config, cases, seed: int = 0, progress: bool = 
       deadlock above that, else every case in one batch.
     env: the env (``make_env(cfg, N, batch)``; built here by default).
     say: receives the notice printed when the cases are split.
+    final: also return what the episodes' final states show (``evaluate.final_physics``, one row per case).
+
+  Returns:
+    The rows (``evaluate.records``), or with ``final`` the pair (rows, final physics).
   """
   n = int(jax.numpy.shape(cases.mass)[0])
   env = make_env(cfg, n, batch) if env is None else env
@@ -117,7 +121,8 @@ def run_scripted(cfg: config_lib.Config, cases, seed: int = 0, progress: bool = 
   key = jax.random.PRNGKey(seed)
   if len(plan) == 1:
     state = evaluate.run(env, cases, key, progress=progress)
-    return evaluate.records(state)
+    rows = evaluate.records(state)
+    return (rows, evaluate.final_physics(env, state)) if final else rows
 
   size = len(plan[0].indices)
   pad = size * len(plan) - n
@@ -130,7 +135,7 @@ def run_scripted(cfg: config_lib.Config, cases, seed: int = 0, progress: bool = 
   keys = jax.random.split(key, n)
   fns = evaluate.make_batched(env, evaluate.zero_policy, over_models=False)  # one program for every chunk
   env_params = env.default_params()
-  parts = []
+  parts, finals = [], []
   for i, chunk in enumerate(plan):
     if progress:
       say(f"batch {i + 1}/{len(plan)}: cases {int(chunk.indices[0])}..{int(chunk.indices[chunk.n_real - 1])}")
@@ -138,7 +143,10 @@ def run_scripted(cfg: config_lib.Config, cases, seed: int = 0, progress: bool = 
                                env_params=env_params, fns=fns, progress=progress)
     rows = evaluate.records(state)
     parts.append({k: v[:chunk.n_real] for k, v in rows.items()})
-  return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    if final:
+      finals.append({k: v[:chunk.n_real] for k, v in evaluate.final_physics(env, state).items()})
+  join = lambda ps: {k: np.concatenate([p[k] for p in ps]) for k in ps[0]}
+  return (join(parts), join(finals)) if final else join(parts)
 
 
 def write_csv(rows: dict[str, np.ndarray], path: str | Path) -> None:

@@ -73,3 +73,49 @@ def test_sensor_substeps_benchmark_times_both_modes_on_the_same_states(tmp_path)
   all_s, read_s = (r["s_per_period"] for r in got["rows"])
   assert got["read_time_vs_all"] == pytest.approx(read_s / all_s)
   assert 0.0 <= got["acting_share"] <= 1.0 and got["batch"] == 2 and got["impl"] == "warp"
+
+
+def test_agreement_benchmark_compares_each_implementation_with_mujoco_c(tmp_path):
+  """Three cases (a sphere, a cylinder, a box) at dt 1/120 under MuJoCo C, MuJoCo Warp (on the CPU) and MuJoCo C again:
+  the JSON's structure, percentages in [0, 100], the CSV's rows agreeing with the JSON, and MuJoCo C against itself
+  agreeing in full (the same outcomes, positions, forces and contact counts)."""
+  import csv
+
+  import pytest
+
+  pytest.importorskip("warp")
+  from benchmarks import agreement
+
+  assert list(agreement.select_rows(240, "3")) == [0, 120, 239]
+  assert agreement.main(["--out", str(tmp_path), "--impls", "warp,c", "--rows", "20,100,200", "--timestep", "1/120",
+                         "--squeeze", "paper"]) == 0
+  got = json.loads((tmp_path / "agreement.json").read_text())
+  s = got["settings"]
+  assert s["n_cases"] == 3 and s["reference"] == "c" and s["impls"] == ["warp", "c"]
+  assert s["sim"]["timestep"] == pytest.approx(1 / 120) and "impl" not in s["sim"]
+  assert [(r["impl"], r["resolved_impl"]) for r in got["runs"]] == [("c", "c"), ("warp", "warp"), ("c", "c")]
+  assert all(r["wall_s"] > 0 and r["nonfinite"] == 0 for r in got["runs"])
+  assert {"platform", "jax", "mujoco"} <= set(got["info"])
+  warp, self_c = got["comparisons"]
+  for comp in (warp, self_c):
+    g = comp["groups"]
+    assert list(g) == ["box", "cylinder", "sphere", "all"]
+    assert sum(g[t]["n"] for t in ("box", "cylinder", "sphere")) == g["all"]["n"] == 3
+    for cell in g.values():
+      for k, v in cell.items():
+        if k.endswith("_pct") and v is not None:
+          assert 0.0 <= v <= 100.0, (comp["impl"], k, v)
+  c_all = self_c["groups"]["all"]
+  assert c_all["hold_agreement_pct"] == c_all["end_reason_agreement_pct"] == 100.0
+  assert c_all["pos_diff_mm_median"] == c_all["pos_diff_mm_p90"] == 0.0
+  assert c_all["n_force"] >= 1 and c_all["grip_force_rel_diff_pct_p90"] == 0.0  # the held cylinder grips
+  assert c_all["n_touching"] >= 1 and c_all["same_contact_counts_pct"] == 100.0
+  assert c_all["contacts_per_touching_pad"] == c_all["contacts_per_touching_pad_ref"] >= 1.0
+  with open(tmp_path / "agreement_cases.csv") as f:
+    rows = list(csv.DictReader(f))
+  assert [r["impl"] for r in rows] == ["c"] * 3 + ["warp"] * 3 + ["c"] * 3
+  assert {r["case_id"] for r in rows} == {"20", "100", "200"}
+  ref = {r["case_id"]: r for r in rows[:3]}
+  same = [r["hold_success"] == ref[r["case_id"]]["hold_success"] for r in rows[3:6]]
+  assert warp["groups"]["all"]["hold_agreement_pct"] == pytest.approx(100.0 * sum(same) / 3, abs=0.05)
+  assert all(float(r["pos_diff_mm"]) >= 0.0 and int(r["same_hold"]) == s_ for r, s_ in zip(rows[3:6], same))
