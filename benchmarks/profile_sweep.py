@@ -165,7 +165,7 @@ def read_trace(trace_dir: str, scopes_of: dict[str, str]) -> dict:
   by_scope, count_scope = collections.Counter(), collections.Counter()
   by_kernel, count_kernel = collections.Counter(), collections.Counter()
   by_scope_kernel, count_scope_kernel = collections.Counter(), collections.Counter()
-  intervals, unmatched, samples = [], collections.Counter(), []
+  intervals, unmatched, samples, labels = [], collections.Counter(), [], []
   by_kernel_name = kernel_scopes(scopes_of)
   via_kernel_ns = 0.0
   # Device kernels on an accelerator; on a CPU the thunks on the host's threads (hlo_op set), loops and calls apart
@@ -202,6 +202,7 @@ def read_trace(trace_dir: str, scopes_of: dict[str, str]) -> dict:
         by_scope_kernel[(scope, ev.name)] += dur
         count_scope_kernel[(scope, ev.name)] += 1
         intervals.append((float(ev.start_ns), float(ev.start_ns) + dur))
+        labels.append((scope, ev.name))
   if not intervals:
     raise RuntimeError(f"the trace {paths[-1]} holds no device events (planes: {[p.name for p in data.planes]})")
   span = max(e for _, e in intervals) - min(s for s, _ in intervals)
@@ -214,7 +215,54 @@ def read_trace(trace_dir: str, scopes_of: dict[str, str]) -> dict:
               for sc in by_scope},
           "unmatched_hlo_ops": [{"hlo_op": k, "ns": v} for k, v in unmatched.most_common(20)],
           "attributed_by_kernel_name_ns": via_kernel_ns,
+          "gaps": idle_gaps(intervals, labels),
+          "host_events": host_events(data),
           "event_samples": samples}
+
+
+#: Upper edges (ns) of the idle-gap histogram's bins.
+GAP_BINS_NS = (2e3, 10e3, 50e3, 200e3, 1e6, 5e6, np.inf)
+
+
+def idle_gaps(intervals: list[tuple[float, float]], labels: list[tuple[str, str]]) -> dict:
+  """Where the device waits: every gap between busy stretches (the union of kernel intervals), binned by length and
+  attributed to the kernel that ends it (its scope and name: what the device waited to start)."""
+  order = np.argsort([s for s, _ in intervals], kind="stable")
+  by_scope, by_kernel, count_kernel = collections.Counter(), collections.Counter(), collections.Counter()
+  bins_ns, bins_n = [0.0] * len(GAP_BINS_NS), [0] * len(GAP_BINS_NS)
+  end = None
+  for i in order:
+    s, e = intervals[i]
+    if end is not None and s > end:
+      gap = s - end
+      scope, name = labels[i]
+      by_scope[scope] += gap
+      by_kernel[(scope, name)] += gap
+      count_kernel[(scope, name)] += 1
+      b = next(j for j, edge in enumerate(GAP_BINS_NS) if gap <= edge)
+      bins_ns[b] += gap
+      bins_n[b] += 1
+    end = e if end is None else max(end, e)
+  return {"ns_by_next_scope": dict(by_scope),
+          "bins": [{"up_to_ns": None if not np.isfinite(edge) else edge, "count": n, "ns": t}
+                   for edge, n, t in zip(GAP_BINS_NS, bins_n, bins_ns)],
+          "top_next_kernels": [{"scope": sc, "name": k, "ns": v, "count": count_kernel[(sc, k)]}
+                               for (sc, k), v in by_kernel.most_common(25)]}
+
+
+def host_events(data, top: int = 30) -> list[dict]:
+  """The host threads' trace events (XLA's thunks, the Python callbacks of MuJoCo Warp's calls), total time by name
+  and thread line, the longest first."""
+  total, count = collections.Counter(), collections.Counter()
+  for plane in data.planes:
+    if not plane.name.startswith("/host:"):
+      continue
+    for line in plane.lines:
+      for ev in line.events:
+        key = (line.name or "", ev.name)
+        total[key] += float(ev.duration_ns)
+        count[key] += 1
+  return [{"line": ln, "name": nm, "ns": v, "count": count[(ln, nm)]} for (ln, nm), v in total.most_common(top)]
 
 
 class Chunk:
@@ -342,6 +390,16 @@ def main(argv=None) -> int:
   say(f"| idle (span - busy) | {(span - prof['busy_ns']) / n / 1e6:.2f} | {(span - prof['busy_ns']) / span:.1%} | |")
   say("top kernels: " + "; ".join(f"{k['name'][:60]} {k['ns'] / n / 1e6:.2f} ms x{k['count'] / n:.0f}"
                                   for k in prof["top_kernels"][:12]))
+  gaps = prof["gaps"]
+  say("idle gaps by length: " + "; ".join(
+      f"{'<= %g us' % (b['up_to_ns'] / 1e3) if b['up_to_ns'] else 'longer'}: {b['count'] / n:,.0f} per iteration, "
+      f"{b['ns'] / n / 1e6:.2f} ms" for b in gaps["bins"]))
+  say("idle before (scope): " + "; ".join(f"{k} {v / n / 1e6:.2f} ms" for k, v in
+                                          sorted(gaps["ns_by_next_scope"].items(), key=lambda kv: -kv[1])))
+  say("idle before (kernel): " + "; ".join(f"{g['scope']}:{g['name'][:50]} {g['ns'] / n / 1e6:.2f} ms "
+                                           f"x{g['count'] / n:.0f}" for g in gaps["top_next_kernels"][:10]))
+  say("host events: " + "; ".join(f"{h['line'][:30]}:{h['name'][:50]} {h['ns'] / n / 1e6:.2f} ms x{h['count'] / n:.0f}"
+                                  for h in prof["host_events"][:15]))
 
   return _variants(args, sweep_argv, out, t, say)
 

@@ -67,3 +67,14 @@ def test_kernels_inside_a_command_buffer_take_their_instruction_scope():
   # A kernel name that two instructions of different scopes would share is not guessed.
   clash = ps.kernel_scopes({"fusion.1": env_lib.SCOPE_PHYSICS, "fusion_1": train_lib.SCOPE_LEARN})
   assert "fusion_1" not in clash
+
+
+def test_idle_gaps_are_binned_and_charged_to_the_kernel_that_ends_them():
+  # Busy [0, 10) and [5, 20) overlap; then a 30 us gap before a physics kernel, a 2 ms gap before a learner kernel.
+  intervals = [(0.0, 10.0), (5.0, 20.0), (30_020.0, 30_100.0), (2_030_100.0, 2_030_200.0)]
+  labels = [("other", "a"), ("other", "b"), ("env.physics", "ccd"), ("train.learn", "gemm")]
+  gaps = ps.idle_gaps(intervals, labels)
+  assert gaps["ns_by_next_scope"] == {"env.physics": 30_000.0, "train.learn": 2_000_000.0}
+  counts = {b["up_to_ns"]: b["count"] for b in gaps["bins"]}
+  assert counts[50e3] == 1 and counts[5e6] == 1 and sum(counts.values()) == 2
+  assert gaps["top_next_kernels"][0] == {"scope": "train.learn", "name": "gemm", "ns": 2_000_000.0, "count": 1}
