@@ -214,9 +214,7 @@ def run_keyed(env: GraspEnv, cases: GraspCase, keys: jax.Array, *, policy_params
       if frac == 1.0:
         break
   except BaseException:
-    if env.scene.c_physics is not None:
-      # MuJoCo C steps in host callbacks: a period still running when the interpreter exits would call back into a
-      # finalizing Python and abort the process, so it ends first.
+    if env.scene.host_physics:  # a period still running ends first (model.Scene.host_physics)
       with contextlib.suppress(Exception):
         jax.block_until_ready(state)
     raise

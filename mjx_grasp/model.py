@@ -308,6 +308,12 @@ class Scene:
   #: MJX-JAX model whose Data the env carries.
   c_physics: CPhysics | None = None
 
+  @property
+  def host_physics(self) -> bool:
+    """Whether the physics steps on the host, in callbacks from the compiled programs (MuJoCo C): a program still
+    running when the interpreter exits would call back into a finalizing Python, so callers let it end first."""
+    return self.c_physics is not None
+
 
 #: Worlds a Warp scene is sized for when its builder does not say (``build``'s ``worlds``).
 DEFAULT_WARP_WORLDS = 8192

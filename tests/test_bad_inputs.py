@@ -20,6 +20,8 @@ import mjx_grasp
 from mjx_grasp import cases, plots, scripted, stats
 from mjx_grasp.study import run as study_run
 
+import study_specs  # tests/ is on sys.path (conftest)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -559,30 +561,20 @@ def test_sweep_resume_and_force(capsys, no_training, tmp_path):
   _untouched(out)
 
 
-_STUDY = """
-[configurations]
-touch = { reward = "eps_delta", sensing = "binary" }
-blind = { reward = "beta", sensing = "none" }
-[experiments.grip]
-stats_key = "grip"
-configs = ["touch", "blind"]
-labels = { touch = "touch", blind = "blind" }
-tests = [["touch", "blind"]]
-differences = [["touch", "blind"]]
-"""
+_STUDY = study_specs.TWO_CONFIGS
 
 
 @pytest.mark.parametrize("text, suffix, extra, fragments", [
     (None, "", (), ("--experiment", "no such file", "study.toml", "rewards, sensing, all")),
     (_STUDY, ":nope", (), ("unknown experiment 'nope'", "study.toml", "choose from grip, all")),
     (_STUDY.replace("[experiments.grip]", "[experiments.grip"), "", (), ("study.toml", "not valid TOML")),
-    (_STUDY.replace('labels = { touch = "touch", blind = "blind" }', 'labels = { touch = "touch" }'), ":grip", (),
+    (_STUDY.replace('labels = { sensed = "touch", unsensed = "blind" }', 'labels = { sensed = "touch" }'), ":grip", (),
      ("study.toml", "experiments.grip.labels", "['touch', 'blind']")),
     (_STUDY.replace('"beta"', '"sparse"'), "", (),
      ("study.toml", "configurations.blind.reward is 'sparse'", "eps_delta, eps, delta, beta")),
     (_STUDY.replace('sensing = "binary"', 'sensing = "tactile"'), "", (),
      ("study.toml", "configurations.touch.sensing is 'tactile'", "full, normal, binary, none")),
-    (_STUDY, "", ("--configs", "eps_delta"), ("unknown configuration 'eps_delta'", "['touch', 'blind']")),
+    (_STUDY, "", ("--configs", "eps_delta"), ("unknown configuration 'eps_delta'", "['touch', 'blind', 't']")),
     (b"\xff\xfe\x00binary", "", (), ("study.toml", "not a text file")),
 ])
 def test_sweep_bad_experiment_file(capsys, no_training, tmp_path, text, suffix, extra, fragments):

@@ -916,11 +916,16 @@ def test_search_layouts_and_formulations_agree():
       "wrap-100-one": H(search="wrap", reduce="one_pass", wrap_chunk=100),  # 100 does not divide C(28, 2) = 378
       "wrap-100-two": H(search="wrap", reduce="two_pass", wrap_chunk=100),
   }
-  out, wrap = {}, {}
+  out, wrap, fns = {}, {}, {}
   for mu in (1.0, 0.0):  # mu = 0: the force primitives are the normals, flat and degenerate hulls
     for label, options in configs.items():
-      wrap[label] = M.resolve_options(options).search == "wrap"
-      (ef, et), grads = _epsilon_value_and_grad(options)(*args, jnp.float32(mu))
+      resolved = M.resolve_options(options)
+      wrap[label] = resolved.search == "wrap"
+      # One program per distinct resolved option set (built from the first label's options, None for "default"),
+      # for both values of mu (a traced argument).
+      if resolved not in fns:
+        fns[resolved] = _epsilon_value_and_grad(options)
+      (ef, et), grads = fns[resolved](*args, jnp.float32(mu))
       out[label, mu] = [np.asarray(x) for x in (ef, et, *grads)]
     ref = out["all", mu]
     assert np.mean(ref[0] > 0) > 0.3 and np.mean(ref[1] > 0) > 0.3 if mu else np.any(ref[0] == 0)
@@ -937,6 +942,7 @@ def test_search_layouts_and_formulations_agree():
       np.testing.assert_array_equal(got[0] > 0, ref[0] > 0)
       np.testing.assert_array_equal(got[1] > 0, ref[1] > 0)
   assert wrap["wrap"] and not wrap["chunked-default"]
+  assert len(fns) == len(configs) - 1  # "default" is one of the others, resolved for this backend
 
 
 def _hull_test_points(seed: int, batch: int, num: int = 28) -> tuple[np.ndarray, np.ndarray]:

@@ -259,11 +259,13 @@ def _run_20_steps(mx, d):
   return d.qpos, d.sensordata
 
 
-@pytest.mark.parametrize("object_type,size", [("box", (0.07, 0.065, 0.18)), ("cylinder", (0.04, 0.18, 0.0)),
-                                              ("sphere", (0.07, 0.0, 0.0))])
-def test_scene_of_one_object_type_moves_like_the_scene_of_all(object_type, size):
-  """MJX: from a closed grasp, the scene built for one object type (fewer colliders) gives the same joint positions
-  and pad contacts as the scene of every type, for a case of that type."""
+def test_scene_of_one_object_type_moves_like_the_scene_of_all(object_type="cylinder", size=(0.04, 0.18, 0.0)):
+  """MJX-JAX: from a closed grasp, the scene built for one object type (fewer colliders) gives the same joint positions
+  and pad contacts as the scene of every type, for a case of that type. The cylinder: under MJX-JAX its collider is
+  a prism mesh that ``model.apply_case`` rescales per case, in a scene whose geoms are numbered otherwise; which pairs
+  each type's scene keeps, and that they close on every type as the full scene does, is checked under MuJoCo C for
+  all three (``test_object_pairs_only_drops_pairs_that_never_touch``; each MJX-JAX scene takes about a minute to
+  compile on two cores)."""
   full, alone = model_lib.build(SIM), model_lib.build(SIM, object_type=object_type)
   assert alone.object_type == object_type and alone.mj_model.npair < full.mj_model.npair
   m, d_c, case = _closed_c_state(object_type, size, 0.3, motor=np.array([2.6, 2.6, 2.6]), steps=400)

@@ -13,24 +13,11 @@ import pytest
 from mjx_grasp import report, results, specs, stats, sweep
 from mjx_grasp.study import analysis, plan
 
+import study_specs  # tests/ is on sys.path (conftest)
+
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Two configurations, one experiment with one t-test and one difference, no reference numbers.
-SPEC = """
-[configurations]
-touch = { reward = "eps_delta", sensing = "binary" }
-blind = { reward = "beta", sensing = "none" }
-
-[aliases]
-t = "touch"
-
-[experiments.grip]
-stats_key = "grip_stats"
-configs = ["touch", "blind"]
-labels = { sensed = "touch", unsensed = "blind" }
-tests = [["sensed", "unsensed"]]
-differences = [["sensed", "unsensed"]]
-"""
+SPEC = study_specs.TWO_CONFIGS
 P_HOLD = {"touch": 0.8, "blind": 0.3}
 SEEDS = (0, 1, 2)
 OBJECTS = ("box", "cylinder", "sphere")

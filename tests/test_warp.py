@@ -148,7 +148,7 @@ def test_sensors_only_where_read_give_the_same_episode():
   runs = {}
   for mode in ("all", "read"):
     cfg = config_lib.apply_overrides(config_lib.default_config(),
-                                     ["sim.impl=warp", f"sim.sensor_substeps={mode}", "sim.timestep=1/240"])
+                                     ["sim.impl=warp", f"sim.sensor_substeps={mode}", "sim.timestep=1/120"])
     env = env_lib.GraspEnv.create(cfg, worlds=2)
     params = env.default_params()
     step = jax.jit(jax.vmap(env.step, in_axes=(0, None, None)))
@@ -270,14 +270,14 @@ for name, argv in json.loads(sys.argv[2]):
 
 
 def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
-  """The test sweep (6 models, here 10 policy steps each in chunks of 2 iterations) under MuJoCo Warp with a 3-model
-  tail program (``sac.tail_share=0.34``) against the same sweep without one: the tail program (its own Warp buffers,
-  the gathered worlds on them) compiles and runs the group's last chunks, and the results are the same: test results
-  exactly (so the tail's learning steps are the full program's), episodes exactly but for float32 rounding of the
-  reward-term means (the reward's metrics compiled for 3 models instead of 6). tests/test_sweep.py checks the same
-  under MJX-JAX. Under the current physics the tail's chunks of this tiny sweep end no episode (its models' last
-  episodes end two or more chunks before their budgets: measured at 9, 10, 11, 12, 14 and 16 steps, with 1 or 2 envs
-  per model and tail shares 0.34 and 0.67), so which model a row goes to is checked here for the rows before the tail.
+  """The test sweep (6 models, here 10 policy steps each in chunks of 2 iterations, physics at dt 1/60: one step per
+  tick, since MuJoCo Warp on the CPU takes tens of milliseconds per step whatever the batch: 186 s for both sweeps
+  against 255 s at 1/120, measured alone on the 2-core machine) under MuJoCo Warp with a
+  3-model tail program (``sac.tail_share=0.34``) against the same sweep without one: the tail program (its own Warp
+  buffers, the gathered worlds on them) compiles and runs the group's last chunks, and the results are the same: test
+  results exactly (so the tail's learning steps are the full program's), episodes exactly but for float32 rounding of
+  the reward-term means (the reward's metrics compiled for 3 models instead of 6), episodes that end in the tail's
+  chunks included (at dt 1/60 two of them do; at 1/120 none did). tests/test_sweep.py checks the same under MuJoCo C.
 
   Both sweeps run through ``sweep.main`` in one fresh process (the tail sweep first; the other then reuses its
   group programs from the same ``ProgramCache``), with XLA's own messages kept. In the process of the whole test
@@ -291,8 +291,9 @@ def test_a_warp_sweep_trains_its_last_models_in_the_tail_program(tmp_path):
 
   from tiny_sweep import ARGS, GROUP
 
-  sweeps = [(name, [*ARGS, "--set", "sim.impl=warp", "--set", f"sac.tail_share={share}", "--steps", "10", "--set",
-                    "sac.checkpoint_every_iters=2", "--checkpoint-every", "1e9", "--out", str(tmp_path / name)])
+  sweeps = [(name, [*ARGS, "--set", "sim.impl=warp", "--set", "sim.timestep=1/60", "--set", f"sac.tail_share={share}",
+                    "--steps", "10", "--set", "sac.checkpoint_every_iters=2", "--checkpoint-every", "1e9",
+                    "--out", str(tmp_path / name)])
             for name, share in (("tail", "0.34"), ("base", "0"))]
   proc = subprocess.run([sys.executable, "-c", _TAIL_SCRIPT, jax.config.jax_compilation_cache_dir, json.dumps(sweeps)],
                         capture_output=True, text=True, timeout=2400,

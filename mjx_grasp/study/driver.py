@@ -398,10 +398,8 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
       if thread is not None:
         with contextlib.suppress(Exception):
           thread.join()
-    if _host_physics(progs):
-      # MuJoCo C steps in host callbacks: a chunk still running when the interpreter exits would call back into a
-      # finalizing Python and abort the process. The chunk dispatched ahead, and the tail program's compile, end
-      # first.
+    if progs.train_env.scene.host_physics:
+      # The chunk dispatched ahead, and the tail program's compile, end first (model.Scene.host_physics).
       with contextlib.suppress(Exception):
         jax.block_until_ready(pending)
       if tail_prog is not None:
@@ -432,11 +430,6 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
 
     info["finish"] = finish
   return ts, chunk, info
-
-
-def _host_physics(progs: Programs) -> bool:
-  """Whether the group's physics runs on the host, in callbacks from the compiled programs (MuJoCo C)."""
-  return getattr(progs.train_env.scene, "c_physics", None) is not None
 
 
 class _Thread(threading.Thread):
