@@ -3,6 +3,12 @@ on the test cases under MuJoCo C (``sim.impl=c``, the reference) and under each 
 
     python -m benchmarks.agreement --out DIR [--impls warp,jax] [--cases PATH] [--squeeze paper,max]
         [--timestep 1/240] [--rows N | --rows I,J,K] [--seed 0]
+    python -m benchmarks.agreement --out DIR --policy RUN[:CONFIG[:SEED]] [--impls warp] [--rows ...]
+
+With ``--policy`` the episodes are a trained model's test episodes instead of the scripted grasp: the model (by
+default the run's first configuration and seed) from its group's newest checkpoint, on the run's own test cases
+with the run's reset keys and physics settings, only ``sim.impl`` changed (``--squeeze``, ``--cases``,
+``--timestep`` and ``--seed`` do not apply; the squeeze column reads "policy").
 
 Every run has the same physics settings: the timestep given and ``SimConfig``'s defaults for everything else (contact
 physics, solver), only ``sim.impl`` differs; the same reset keys (``--seed``), so a knocked-over grasp is retried with
@@ -85,6 +91,43 @@ def run_one(impl: str, squeeze: str, cases, timestep: str, seed: int) -> dict:
   sim = {k: v for k, v in dataclasses.asdict(cfg.sim).items() if k != "impl"}
   return {"impl": impl, "resolved_impl": env.scene.impl, "squeeze": squeeze, "rows": rows, "final": final,
           "wall_s": time.perf_counter() - t0, "sim": sim}
+
+
+def load_policy(text: str):
+  """``RUN[:CONFIG[:SEED]]`` -> (the run opened, its model's deterministic policy); the first configuration and
+  seed of the run by default."""
+  from mjx_grasp.render import record, runs
+
+  run_dir, config, seed = (text.split(":") + ["", ""])[:3]
+  info = runs.open_run(run_dir)
+  model = record.load_model(info, config or info.configs[0], int(seed) if seed else info.seeds[0],
+                            say=lambda line: print(line, flush=True))
+  return info, model
+
+
+def run_policy(impl: str, info, model, pick: np.ndarray) -> dict:
+  """A trained model's test episodes of the run's cases ``pick`` under ``impl`` (the run's settings otherwise, the
+  run's reset keys): as :func:`run_one` returns."""
+  import dataclasses
+
+  import jax
+
+  from mjx_grasp import config as config_lib
+  from mjx_grasp import evaluate
+  from mjx_grasp.env import GraspEnv
+  from mjx_grasp.study.plan import EVAL_STREAM
+
+  cfg = config_lib.apply_overrides(model.cfg, [f"sim.impl={impl}"])
+  t0 = time.perf_counter()
+  env = GraspEnv.create(cfg, worlds=len(pick))
+  params = env.make_params(model.reward, model.sensing)
+  keys = jax.random.split(jax.random.fold_in(model.key, EVAL_STREAM), info.num_cases)[pick]
+  cases = jax.tree_util.tree_map(lambda x: x[pick], info.cases)
+  state = evaluate.run_keyed(env, cases, keys, policy_params=model.policy_params, env_params=params,
+                             fns=evaluate.make_batched(env, model.policy_fn, over_models=False), progress=False)
+  sim = {k: v for k, v in dataclasses.asdict(cfg.sim).items() if k != "impl"}
+  return {"impl": impl, "resolved_impl": env.scene.impl, "squeeze": "policy", "rows": evaluate.records(state),
+          "final": evaluate.final_physics(env, state), "wall_s": time.perf_counter() - t0, "sim": sim}
 
 
 def _pct(x) -> float | None:
@@ -217,38 +260,49 @@ def main(argv=None) -> int:
   p.add_argument("--timestep", default="1/240", help="physics timestep of every run (a fraction is allowed)")
   p.add_argument("--rows", default=None, help="a subset: N rows spread over the set, or row indices I,J,K")
   p.add_argument("--seed", type=int, default=0, help="reset keys of every run")
+  p.add_argument("--policy", default=None, metavar="RUN[:CONFIG[:SEED]]",
+                 help="a trained model's test episodes of a sweep run instead of the scripted grasp")
   a = p.parse_args(argv)
   impls = choice_list("--impls", a.impls, IMPLS)
-  squeezes = choice_list("--squeeze", a.squeeze, SQUEEZES)
+  squeezes = choice_list("--squeeze", a.squeeze, SQUEEZES) if a.policy is None else ["policy"]
   if not impls or not squeezes:
     raise SystemExit("--impls and --squeeze need at least one entry each")
   import jax
 
   from mjx_grasp import scripted
 
-  cases_path = a.cases or paper_test_cases_path()
-  all_cases = scripted.load_cases(str(cases_path))
-  pick = select_rows(int(np.shape(all_cases.mass)[0]), a.rows)
-  cases = jax.tree_util.tree_map(lambda x: x[pick], all_cases)
   say = lambda s: print(s, flush=True)
+  if a.policy is None:
+    cases_path = a.cases or paper_test_cases_path()
+    all_cases = scripted.load_cases(str(cases_path))
+    pick = select_rows(int(np.shape(all_cases.mass)[0]), a.rows)
+    cases = jax.tree_util.tree_map(lambda x: x[pick], all_cases)
+    episodes = lambda impl, sq: run_one(impl, sq, cases, a.timestep, a.seed)
+    source = str(a.cases) if a.cases else "authors' 240 cases (package data)"
+  else:
+    run_info, model = load_policy(a.policy)
+    pick = select_rows(run_info.num_cases, a.rows)
+    episodes = lambda impl, sq: run_policy(impl, run_info, model, pick)
+    source = f"the test cases of {run_info.run.path} ({(run_info.record.get('cases') or {}).get('source', '')})"
   info = device_info()
-  say(f"agreement with MuJoCo C: {len(pick)} cases, impls {impls}, squeezes {squeezes}, dt {a.timestep}, "
-      f"{info['platform']} {info['device']}")
+  say(f"agreement with MuJoCo C: {len(pick)} cases, impls {impls}, squeezes {squeezes}, "
+      f"dt {a.timestep if a.policy is None else 'of the run'}, {info['platform']} {info['device']}")
   payload = {"info": info, "note": NOTE,
-             "settings": {"cases": str(a.cases) if a.cases else "authors' 240 cases (package data)",
-                          "n_cases": int(len(pick)), "rows": a.rows, "timestep": a.timestep, "seed": a.seed,
-                          "reference": REFERENCE, "impls": impls, "squeezes": {s: SQUEEZES[s] for s in squeezes},
-                          "force_floor_n": FORCE_FLOOR_N},
+             "settings": {"cases": source, "n_cases": int(len(pick)), "rows": a.rows,
+                          "timestep": a.timestep if a.policy is None else None,
+                          "seed": a.seed if a.policy is None else None, "policy": a.policy,
+                          "reference": REFERENCE, "impls": impls,
+                          "squeezes": {s: SQUEEZES.get(s) for s in squeezes}, "force_floor_n": FORCE_FLOOR_N},
              "runs": [], "comparisons": []}
   csv_rows = []
   for sq in squeezes:
-    ref = run_one(REFERENCE, sq, cases, a.timestep, a.seed)
+    ref = episodes(REFERENCE, sq)
     payload["settings"].setdefault("sim", ref["sim"])
     payload["runs"].append(_summary(ref))
     csv_rows += case_rows(ref, None)
     say(f"  {REFERENCE} {sq}: held {payload['runs'][-1]['held']}/{len(pick)} ({ref['wall_s']:.0f} s)")
     for impl in impls:
-      run = run_one(impl, sq, cases, a.timestep, a.seed)
+      run = episodes(impl, sq)
       if run["sim"] != ref["sim"]:
         raise RuntimeError(f"{impl}: physics settings differ from MuJoCo C's: {run['sim']} vs {ref['sim']}")
       payload["runs"].append(_summary(run))

@@ -474,3 +474,28 @@ def test_call_estimate_counts_training_testing_and_what_follows():
   later = sweep.ChunkProgress(**{**base, "group": "b", "chunk": 3, "eta": 5.0}, compiled=False)
   assert est.remaining(later, ["a"]) == pytest.approx(5 + 3000 / f + sweep.ANALYSIS_S + 60)
   assert "whole call ETA ~0:01:15" in dataclasses.replace(prog, call_eta=75.0).line()
+
+
+def test_agreement_benchmark_replays_a_trained_models_test_episodes(full_run, tmp_path):
+  """``benchmarks.agreement --policy``: a trained model of the test sweep, on the run's own test cases with its reset
+  keys and physics, under MuJoCo C against MuJoCo C: the same episodes as the sweep's test results of that model,
+  and full agreement with itself."""
+  import csv
+
+  from benchmarks import agreement
+
+  assert agreement.main(["--out", str(tmp_path), "--policy", f"{full_run}:eps_delta:1", "--impls", "c"]) == 0
+  got = json.loads((tmp_path / "agreement.json").read_text())
+  assert got["settings"]["policy"] == f"{full_run}:eps_delta:1" and got["settings"]["n_cases"] == TEST_CASES
+  (comp,) = got["comparisons"]
+  assert comp["squeeze"] == "policy" and comp["groups"]["all"]["hold_agreement_pct"] == 100.0
+  assert comp["groups"]["all"]["pos_diff_mm_p90"] == 0.0
+  with open(tmp_path / "agreement_cases.csv") as f:
+    replayed = [r for r in csv.DictReader(f)][:TEST_CASES]
+  with open(full_run / "test_results.csv") as f:
+    recorded = {r["case_id"]: r for r in csv.DictReader(f) if r["config"] == "eps_delta" and r["seed"] == "1"}
+  assert sorted(recorded) == sorted(r["case_id"] for r in replayed)
+  for r in replayed:
+    want = recorded[r["case_id"]]
+    assert (r["end_reason"], r["hold_success"], r["lift_success"]) == (
+        want["end_reason"], want["hold_success"], want["lift_success"]), r["case_id"]
