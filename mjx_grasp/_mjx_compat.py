@@ -122,6 +122,19 @@ def quiet_solver_limits(mx: mjx.Model) -> mjx.Model:
   return mx.tree_replace({"opt._impl.warn_overflow": bits})
 
 
+def with_solver_conditional(mx: mjx.Model, on: bool) -> mjx.Model:
+  """A Warp model whose solver runs its iterations in a CUDA conditional while loop (``on``, MuJoCo Warp's default)
+  or as plain launches (``opt.graph_conditional``, a static that MuJoCo Warp reads when it builds the step's graph)."""
+  if mx.impl != mjx.Impl.WARP:
+    return mx
+  return mx.tree_replace({"opt._impl.graph_conditional": bool(on)})
+
+
+def warp_solver_conditional(mx: mjx.Model) -> bool:
+  """``opt.graph_conditional`` of a Warp model."""
+  return bool(mx.opt._impl.graph_conditional)
+
+
 def warp_warn_overflow(mx: mjx.Model) -> int:
   """The ``opt.warn_overflow`` bits of a Warp model: MuJoCo Warp compiles them into its kernels (a static)."""
   return int(mx.opt._impl.warn_overflow)

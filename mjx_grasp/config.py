@@ -55,6 +55,11 @@ class SimConfig:
   warp_constraints_per_world: int = 160
   # Who captures MuJoCo Warp's kernels into CUDA graphs: one of WARP_GRAPH_MODES (docs/performance.md).
   warp_graph_mode: str = "auto"
+  # MuJoCo Warp on a GPU: its solver's iterations as a CUDA conditional while loop inside the step's graph (True,
+  # MuJoCo Warp's default: it stops once every world converged) or as ``iterations`` plain launches in which converged
+  # worlds return at once (False). A trace shows a wait of about 1 ms before each iteration of the conditional loop
+  # (docs/performance.md, "Where the device waits"). No effect on the CPU, where MuJoCo Warp never uses it.
+  warp_solver_conditional: bool = True
   # At which physics steps the sensors are evaluated: one of SENSOR_SUBSTEPS.
   sensor_substeps: str = "auto"
   # Which of the env's loops the compiled program unrolls: one of UNROLLS.

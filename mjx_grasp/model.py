@@ -411,6 +411,7 @@ def build(sim: SimConfig | None = None, object_type: str | None = None, worlds: 
   worlds = int(worlds or DEFAULT_WARP_WORLDS)
   mx = _mjx_compat.quiet_solver_limits(
       mjx.put_model(m, impl="warp", graph_mode=_mjx_compat.warp_graph_mode(sim.warp_graph_mode)))
+  mx = _mjx_compat.with_solver_conditional(mx, sim.warp_solver_conditional)
   data = mjx.make_data(m, impl="warp", naconmax=worlds * sim.warp_contacts_per_world,
                        njmax=sim.warp_constraints_per_world)
   return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim, object_type=object_type, impl="warp", warp_data=data)

@@ -6,6 +6,7 @@ installed (the ``warp`` extra); without it they skip. Tests that need a CUDA GPU
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 
@@ -371,3 +372,15 @@ def test_auto_uses_the_table_on_a_gpu():
   if not table.get("rates"):
     pytest.skip("no measured table in the package")
   assert model_lib.resolve_impl(SimConfig(impl="auto"), "box", 8192) == model_lib.faster_impl("box", 8192)
+
+
+def test_solver_conditional_is_written_into_the_warp_model():
+  """``sim.warp_solver_conditional``: MuJoCo Warp's ``opt.graph_conditional`` as set (on by default); MJX-JAX's model
+  has no such field and is left alone; a value that is not a boolean names the field."""
+  on = model_lib.build(WARP, worlds=2).mjx_model
+  off = model_lib.build(dataclasses.replace(WARP, warp_solver_conditional=False), worlds=2).mjx_model
+  assert _mjx_compat.warp_solver_conditional(on) and not _mjx_compat.warp_solver_conditional(off)
+  jax_model = model_lib.build(config_lib.SimConfig()).mjx_model
+  assert _mjx_compat.with_solver_conditional(jax_model, False) is jax_model
+  with pytest.raises(ValueError, match="sim.warp_solver_conditional"):
+    config_lib.apply_overrides(config_lib.default_config(), ["sim.warp_solver_conditional=maybe"])
