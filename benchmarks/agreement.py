@@ -115,13 +115,13 @@ def run_policy(impl: str, info, model, pick: np.ndarray) -> dict:
   from mjx_grasp import config as config_lib
   from mjx_grasp import evaluate
   from mjx_grasp.env import GraspEnv
-  from mjx_grasp.study.plan import EVAL_STREAM
+  from mjx_grasp.study.plan import eval_keys
 
   cfg = config_lib.apply_overrides(model.cfg, [f"sim.impl={impl}"])
   t0 = time.perf_counter()
   env = GraspEnv.create(cfg, worlds=len(pick))
   params = env.make_params(model.reward, model.sensing)
-  keys = jax.random.split(jax.random.fold_in(model.key, EVAL_STREAM), info.num_cases)[pick]
+  keys = eval_keys(model.key, info.num_cases)[pick]
   cases = jax.tree_util.tree_map(lambda x: x[pick], info.cases)
   state = evaluate.run_keyed(env, cases, keys, policy_params=model.policy_params, env_params=params,
                              fns=evaluate.make_batched(env, model.policy_fn, over_models=False), progress=False)

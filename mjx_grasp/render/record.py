@@ -188,7 +188,7 @@ def simulate(info: RunInfo, model: LoadedModel, ep: EpisodeSpec, say: Callable[[
   """Re-simulate one test episode with the model's deterministic policy, recording every tick."""
   prog = _program(info, model.cfg, model.policy_fn)
   case = jax.tree_util.tree_map(lambda x: jnp.asarray(x[ep.index]), info.cases)
-  reset_key = jax.random.split(jax.random.fold_in(model.key, study_plan.EVAL_STREAM), info.num_cases)[ep.index]
+  reset_key = study_plan.eval_keys(model.key, info.num_cases)[ep.index]
   params = prog.env.make_params(model.reward, model.sensing)
   state = prog.reset(reset_key, case, params)
   step_reward, step_acting, records = [], [], []

@@ -18,7 +18,8 @@ from mjx_grasp import config as config_lib
 from mjx_grasp import results as results_lib
 from mjx_grasp.names import TERM_NAMES
 from mjx_grasp.results import RunDir, RunMismatchError
-from mjx_grasp.study.plan import EVAL_STREAM, Group, ITERATION_CAP_FACTOR
+from mjx_grasp.study.plan import ITERATION_CAP_FACTOR, Group
+from mjx_grasp.study.plan import eval_keys as model_eval_keys
 from mjx_grasp.study.programs import Devices, ProgramCache, Programs
 from mjx_grasp.study.progress import ChunkProgress, heartbeat
 
@@ -546,7 +547,7 @@ def _eval_keys(keys, n_cases: int):
   other models in the batch."""
   import jax
 
-  return jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, EVAL_STREAM), n_cases))(keys)
+  return jax.vmap(lambda k: model_eval_keys(k, n_cases))(keys)
 
 
 def precompile_tests(progs: Programs, keys, params, cases, devices: Devices | None = None,

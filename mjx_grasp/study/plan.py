@@ -52,6 +52,14 @@ _NAMED_FIELDS = ("env.reward.framework", "env.sensing.framework")
 #: Stream of the test-episode keys, folded into a model's key (apart from the training stream it is split into).
 EVAL_STREAM = 0x7E57
 
+
+def eval_keys(model_key, n_cases: int):
+  """(n_cases, 2) reset keys of one model's test episodes, case i's at row i: they derive from the model's own key,
+  so its results depend neither on the other models in its batch nor on which cases are run with it."""
+  import jax  # pylint: disable=import-outside-toplevel
+
+  return jax.random.split(jax.random.fold_in(model_key, EVAL_STREAM), n_cases)
+
 #: Hard cap on training iterations, in multiples of ceil(total_env_steps / num_envs), when sac.max_iterations is 0.
 #: Reset phases make a model need more iterations than that to fill its policy-step budget (about 1.5x with the
 #: paper's episodes); the cap only stops a run whose models cannot reach their budget.
