@@ -57,8 +57,9 @@ class SimConfig:
   warp_graph_mode: str = "auto"
   # MuJoCo Warp on a GPU: its solver's iterations as a CUDA conditional while loop inside the step's graph (True,
   # MuJoCo Warp's default: it stops once every world converged) or as ``iterations`` plain launches in which converged
-  # worlds return at once (False). A trace shows a wait of about 1 ms before each iteration of the conditional loop
-  # (docs/performance.md, "Where the device waits"). No effect on the CPU, where MuJoCo Warp never uses it.
+  # worlds return at once (False). Measured on an H200 (protocol's 280 models): 421.9 ms per training iteration with
+  # the node, 422.6 ms without (docs/performance.md, "Where the device waits"). No effect on the CPU, where MuJoCo
+  # Warp never uses it.
   warp_solver_conditional: bool = True
   # At which physics steps the sensors are evaluated: one of SENSOR_SUBSTEPS.
   sensor_substeps: str = "auto"
