@@ -234,13 +234,21 @@ _CHOICES = {
 
 
 #: Contact-physics profiles that the sweep applies before its preset and ``--set`` (``--physics``), each a physics
-#: that holds a squeezed object (docs/fidelity.md, "Contact physics"; benchmarks/results/contact_physics_*.json):
-#: "gpu": MuJoCo Warp at dt 1/240 (the timestep study's bound), the SimConfig contact defaults, each tick's physics
-#: steps unrolled (the setting of the recorded full protocol of 2026-12-24);
-#: "cpu": the SimConfig defaults (MJX-JAX, dt 1/480).
+#: that holds a squeezed object (docs/fidelity.md, "Contact physics"; benchmarks/results/contact_physics_*.json), all
+#: with the SimConfig contact defaults:
+#: "gpu": MuJoCo Warp at dt 1/240 (the timestep study's bound), each tick's physics steps unrolled (the setting of the
+#: recorded full protocol of 2026-12-24);
+#: "cpu": MuJoCo C, the reference physics, at the same dt 1/240 (1/240 against 1/960: 97.5% of the authors' cases
+#: agree under the paper's rule, 99.2% at the maximum squeeze). Chosen over MJX-JAX by measurement: MJX-JAX agrees
+#: with MuJoCo C on 92.9% of the scripted outcomes (boxes 91.2%, cylinders 88.8%) where MuJoCo Warp agrees on 98.3%,
+#: and on the CPU C runs the env's episode 4.6x as fast, compile included (docs/performance.md, "Against MuJoCo C" and
+#: "MuJoCo C as the physics");
+#: "jax": the SimConfig defaults (MJX-JAX at dt 1/480): any device, the one differentiable physics; the automatic
+#: choice on a GPU without MuJoCo Warp, where MuJoCo C (host-only) is refused.
 PHYSICS_PROFILES: dict[str, tuple[str, ...]] = {
     "gpu": ("sim.impl=warp", "sim.timestep=1/240", "sim.unroll=substeps"),
-    "cpu": (),
+    "cpu": ("sim.impl=c", "sim.timestep=1/240"),
+    "jax": (),
 }
 
 
@@ -255,12 +263,16 @@ def describe_physics(sim: SimConfig) -> str:
 
 
 def auto_physics_profile() -> str:
-  """"gpu" where JAX runs on a CUDA GPU and MuJoCo Warp is installed, else "cpu"."""
+  """The ``PHYSICS_PROFILES`` entry for this machine: "gpu" where JAX runs on a CUDA GPU and MuJoCo Warp is
+  installed, "cpu" where JAX runs on the CPU, else (another accelerator, or a GPU without MuJoCo Warp) "jax"."""
   import importlib.util
 
   import jax
 
-  return "gpu" if jax.default_backend() == "gpu" and importlib.util.find_spec("warp") is not None else "cpu"
+  backend = jax.default_backend()
+  if backend == "gpu" and importlib.util.find_spec("warp") is not None:
+    return "gpu"
+  return "cpu" if backend == "cpu" else "jax"
 
 
 def default_config(name: str = "eps_delta", reward: str = "eps_delta", sensing: str = "full") -> Config:

@@ -229,9 +229,10 @@ def build_parser() -> argparse.ArgumentParser:
                       "generated 240-case set) or a CSV file in the authors' schema")
   p.add_argument("--physics", choices=("auto",) + tuple(config_lib.PHYSICS_PROFILES), default="auto",
                  help="physics profile applied before the preset and --set: 'gpu' (MuJoCo Warp, dt 1/240), 'cpu' "
-                      "(MJX-JAX, dt 1/480) or 'auto' (default: 'gpu' where a CUDA GPU and MuJoCo Warp are present, "
-                      "else 'cpu'); both use the config's contact defaults (elliptic cone, impratio 10), which hold "
-                      "a squeezed object (docs/fidelity.md)")
+                      "(MuJoCo C, the reference, dt 1/240), 'jax' (MJX-JAX, dt 1/480, any device) or 'auto' "
+                      "(default: 'gpu' where a CUDA GPU and MuJoCo Warp are present, 'cpu' on the CPU, else 'jax'); "
+                      "all use the config's contact defaults (elliptic cone, impratio 10), which hold a squeezed "
+                      "object (docs/fidelity.md)")
   p.add_argument("--test-objects", type=_positive, default=None, metavar="K",
                  help="test only the first K objects of each type (8 wrist-error cases each; default: all)")
   p.add_argument("--test-cases", type=_positive, default=None, metavar="N",

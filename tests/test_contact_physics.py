@@ -1,5 +1,7 @@
 """Contact physics (SimConfig -> MuJoCo model), its refusals, the end reasons and the in-hand slip of an episode."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -130,11 +132,28 @@ def test_pad_contacts_on_a_cylinder_side_are_radial_and_it_is_held():
   assert worst_on > 45.0 and out_on["end_reason"] != "held", (worst_on, out_on)
 
 
-def test_the_gpu_profile_is_a_valid_warp_configuration():
-  cfg = config_lib.apply_overrides(config_lib.Config(), list(config_lib.PHYSICS_PROFILES["gpu"]))
+def test_the_physics_profiles_are_valid_configurations(monkeypatch):
+  import jax
+
+  profile = lambda name: config_lib.apply_overrides(config_lib.Config(), list(config_lib.PHYSICS_PROFILES[name]))
+  cfg = profile("gpu")
   assert cfg.sim.impl == "warp" and cfg.sim.timestep == pytest.approx(1 / 240) and cfg.sim.unroll == "substeps"
   assert (cfg.sim.cone, cfg.sim.impratio) == (SimConfig().cone, SimConfig().impratio)
-  assert config_lib.apply_overrides(config_lib.Config(), list(config_lib.PHYSICS_PROFILES["cpu"])) == config_lib.Config()
+  cpu = profile("cpu")  # MuJoCo C, the reference, at the GPU profile's dt, with the same contact physics
+  assert cpu.sim.impl == "c" and cpu.sim.timestep == pytest.approx(1 / 240)
+  assert dataclasses.replace(cpu.sim, impl="warp", unroll="substeps") == cfg.sim
+  assert profile("jax") == config_lib.Config() and config_lib.Config().sim.impl == "jax"
+  # The automatic choice: the CPU's on the CPU, MuJoCo Warp's on a GPU that has it, else MJX-JAX (MuJoCo C is host-only).
+  if jax.default_backend() == "cpu":
+    assert config_lib.auto_physics_profile() == "cpu"
+  import importlib.util
+
+  for backend, has_warp, want in (("cpu", True, "cpu"), ("gpu", True, "gpu"), ("gpu", False, "jax"),
+                                  ("tpu", True, "jax")):
+    monkeypatch.setattr(jax, "default_backend", lambda b=backend: b)
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, w=has_warp, f=importlib.util.find_spec:
+                        (object() if w else None) if name == "warp" else f(name))
+    assert config_lib.auto_physics_profile() == want, (backend, has_warp)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -184,10 +203,13 @@ def test_hold_slip_over_a_hand_built_hold():
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# A squeezed sphere under the CPU default physics (MJX-JAX), in the env.
+# A squeezed sphere under the CPU default physics (MuJoCo C, the sweep's "cpu" profile) and under MJX-JAX (the
+# SimConfig default, any device), in the env.
 
 
-def test_a_squeezed_sphere_is_held_under_the_cpu_default_physics():
+@pytest.mark.parametrize("physics", [list(config_lib.PHYSICS_PROFILES["cpu"]), ["sim.impl=jax", "sim.timestep=1/240"]],
+                         ids=["cpu-profile", "mjx-jax"])
+def test_a_squeezed_sphere_is_held_under_the_cpu_default_physics(physics):
   import jax
 
   from mjx_grasp import cases as cases_lib
@@ -199,9 +221,9 @@ def test_a_squeezed_sphere_is_held_under_the_cpu_default_physics():
   # The authors' first two spheres at wrist-error cases A and B.
   rows = np.flatnonzero((all_cases.object_type == 2) & (all_cases.wrist_case <= 1))[:2]
   cases = jax.tree_util.tree_map(lambda x: x[rows], all_cases)
-  # The motor command to its maximum once closing stops; the physics is the default's (MJX-JAX on the CPU).
-  cfg = scripted.scripted_config(["sim.timestep=1/240", "env.close_tighten=3.55"])
-  assert cfg.sim.impl == "jax" and cfg.sim.cone == "elliptic"
+  # The motor command to its maximum once closing stops; the contact physics is SimConfig's (elliptic cone).
+  cfg = scripted.scripted_config([*physics, "env.close_tighten=3.55"])
+  assert cfg.sim.impl == physics[0].split("=")[1] and cfg.sim.cone == "elliptic"
   rows_out = scripted.run_scripted(cfg, cases, progress=False)
   assert rows_out["end_reason"].tolist() == ["held", "held"]
   assert rows_out["hold_success"].tolist() == [1, 1]

@@ -4,8 +4,9 @@ The "trained model" is a tiny run directory written here without training: a swe
 configuration and two seeds, a checkpoint whose policy networks are freshly initialized (the rest of the train state
 is zeros, which rendering never reads), and a test_results.csv with made-up outcomes. Its 2 test cases are a sphere at
 case A and a box at case H, and a 1-step refine, lift and hold keep the episodes at about 8 policy steps. The env's
-traced step is compiled once for the module (minutes on a CPU: it has a host callback, which JAX's persistent cache
-does not store); the frames are 64x48.
+traced step is compiled once for the module (it has a host callback, which JAX's persistent cache does not store);
+its physics is MuJoCo C, the sweep's CPU default, whose step compiles in a fraction of MJX-JAX's time (38 s against
+96 s for the module's fixture, cold, on the 2-core machine); the frames are 64x48.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ CONFIG = "eps_delta"
 SEEDS = (0, 1)
 FPS = 4
 SIZE = ("--width", "64", "--height", "48")
-OVERRIDES = ("sim.timestep=1/120", "sac.hidden_layers=(32,32)", "sac.total_env_steps=8", "sac.num_envs=1",
+OVERRIDES = ("sim.impl=c", "sim.timestep=1/120", "sac.hidden_layers=(32,32)", "sac.total_env_steps=8", "sac.num_envs=1",
              "sac.batch_size=8", "sac.learning_starts=4", "env.refine_steps=1", "env.lift_steps=1",
              "env.hold_steps=1")
 #: A frame (caption band included) whose pixel standard deviation is below this is blank.
