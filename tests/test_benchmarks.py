@@ -65,8 +65,10 @@ def test_sensor_substeps_benchmark_times_both_modes_on_the_same_states(tmp_path)
   pytest.importorskip("warp")
   from benchmarks import sensor_substeps
 
+  # dt 1/120: two physics steps per tick, so "read" still skips the sensors of one of them (MuJoCo Warp on the CPU
+  # costs tens of milliseconds per step whatever the batch).
   assert sensor_substeps.main(["--out", str(tmp_path), "--batch", "2", "--warm-periods", "1", "--rounds", "2",
-                               "--set", "sim.timestep=1/240"]) == 0
+                               "--set", "sim.timestep=1/120"]) == 0
   got = json.loads((tmp_path / "sensor_substeps.json").read_text())
   assert [r["sensor_substeps"] for r in got["rows"]] == ["all", "read"]
   assert all(len(r["calls_s"]) == 2 and r["s_per_period"] == min(r["calls_s"]) > 0 for r in got["rows"])
@@ -76,9 +78,10 @@ def test_sensor_substeps_benchmark_times_both_modes_on_the_same_states(tmp_path)
 
 
 def test_agreement_benchmark_compares_each_implementation_with_mujoco_c(tmp_path):
-  """Three cases (a sphere, a cylinder, a box) at dt 1/120 under MuJoCo C, MuJoCo Warp (on the CPU) and MuJoCo C again:
-  the JSON's structure, percentages in [0, 100], the CSV's rows agreeing with the JSON, and MuJoCo C against itself
-  agreeing in full (the same outcomes, positions, forces and contact counts)."""
+  """Three cases (a sphere, a cylinder, a box) at dt 1/60 (one physics step per tick: the test checks the benchmark,
+  not the physics' accuracy) under MuJoCo C, MuJoCo Warp (on the CPU) and MuJoCo C again: the JSON's structure,
+  percentages in [0, 100], the CSV's rows agreeing with the JSON, and MuJoCo C against itself agreeing in full (the
+  same outcomes, positions, forces and contact counts)."""
   import csv
 
   import pytest
@@ -87,12 +90,12 @@ def test_agreement_benchmark_compares_each_implementation_with_mujoco_c(tmp_path
   from benchmarks import agreement
 
   assert list(agreement.select_rows(240, "3")) == [0, 120, 239]
-  assert agreement.main(["--out", str(tmp_path), "--impls", "warp,c", "--rows", "20,100,200", "--timestep", "1/120",
+  assert agreement.main(["--out", str(tmp_path), "--impls", "warp,c", "--rows", "20,100,200", "--timestep", "1/60",
                          "--squeeze", "paper"]) == 0
   got = json.loads((tmp_path / "agreement.json").read_text())
   s = got["settings"]
   assert s["n_cases"] == 3 and s["reference"] == "c" and s["impls"] == ["warp", "c"]
-  assert s["sim"]["timestep"] == pytest.approx(1 / 120) and "impl" not in s["sim"]
+  assert s["sim"]["timestep"] == pytest.approx(1 / 60) and "impl" not in s["sim"]
   assert [(r["impl"], r["resolved_impl"]) for r in got["runs"]] == [("c", "c"), ("warp", "warp"), ("c", "c")]
   assert all(r["wall_s"] > 0 and r["nonfinite"] == 0 for r in got["runs"])
   assert {"platform", "jax", "mujoco"} <= set(got["info"])
