@@ -138,8 +138,17 @@ def load_mj_model(object_type: str = "box", size=None, mass: float = 0.25, sim: 
 
 #: The implementations a scene can be built for: MJX-JAX, MuJoCo Warp and MuJoCo C (``c_physics``, CPU only).
 PHYSICS_IMPLS = ("jax", "warp", "c")
-#: The ones "auto" in SimConfig.impl chooses from (by the measured table).
+#: The ones "auto" in SimConfig.impl chooses from on a GPU (by agreement with MuJoCo C, then by the measured table).
 AUTO_IMPLS = ("jax", "warp")
+#: Hold-outcome agreement (%) of each GPU implementation with MuJoCo C, the reference, per object type: the scripted
+#: grasp on the authors' 240 cases, paper rule, dt 1/240, the default contact physics (``benchmarks.agreement``,
+#: 2026-12-24; docs/performance.md, "Against MuJoCo C").
+AGREEMENT_WITH_C: dict[str, dict[str, float]] = {
+    "warp": {"box": 96.2, "cylinder": 100.0, "sphere": 98.8},
+    "jax": {"box": 91.2, "cylinder": 88.8, "sphere": 98.8},
+}
+#: The least agreement with MuJoCo C at which "auto" chooses an implementation for an object type.
+AGREEMENT_BOUND = 95.0
 
 
 def _load(object_type: str, size, mass: float, sim: SimConfig | None, pairs_of: str | None,
@@ -320,18 +329,32 @@ DEFAULT_WARP_WORLDS = 8192
 
 
 def resolve_impl(sim: SimConfig, object_type: str | None = None, worlds: int | None = None) -> str:
-  """The implementation ``sim.impl`` names: "jax", "warp" or "c"; "auto" picks the faster one from the package's table
-  of measured rates (``impl_table.json``, written by ``benchmarks/physics.py``) for this object type at the batch
-  size nearest ``worlds``, and "jax" without a CUDA GPU or without MuJoCo Warp."""
+  """The implementation ``sim.impl`` names: "jax", "warp" or "c". "auto" follows the measurements:
+  - JAX on the CPU: "c", MuJoCo C itself (the reference, and on the CPU the fastest);
+  - a CUDA GPU with MuJoCo Warp: of the implementations that agree with MuJoCo C on at least ``AGREEMENT_BOUND`` % of
+    hold outcomes for this object type (None: every type; ``AGREEMENT_WITH_C``), the faster by the package's table of
+    measured rates (``impl_table.json``, written by ``benchmarks/physics.py``) at the batch size nearest ``worlds``;
+    "warp" with noslip (the one GPU implementation with a noslip solver);
+  - anything else (a GPU without MuJoCo Warp, another accelerator): "jax"."""
   if sim.impl in PHYSICS_IMPLS:
     return sim.impl
   if sim.impl != "auto":
     raise ValueError(f"sim.impl must be one of {PHYSICS_IMPLS + ('auto',)}, got {sim.impl!r}")
-  if jax.default_backend() != "gpu" or not warp_available():
+  backend = jax.default_backend()
+  if backend == "cpu":
+    return "c"
+  if backend != "gpu" or not warp_available():
     return "jax"
   if sim.noslip_iterations > 0:
-    return "warp"  # the one GPU implementation with a noslip solver
-  return faster_impl(object_type, worlds or DEFAULT_WARP_WORLDS)
+    return "warp"
+  return faster_impl(object_type, worlds or DEFAULT_WARP_WORLDS, agreeing_impls(object_type))
+
+
+def agreeing_impls(object_type: str | None) -> tuple[str, ...]:
+  """The GPU implementations (``AUTO_IMPLS``) whose agreement with MuJoCo C reaches ``AGREEMENT_BOUND`` for
+  ``object_type`` (None: for every type)."""
+  types = OBJECT_TYPES if object_type is None else (object_type,)
+  return tuple(i for i in AUTO_IMPLS if all(AGREEMENT_WITH_C[i][t] >= AGREEMENT_BOUND for t in types))
 
 
 def warp_available() -> bool:
@@ -350,19 +373,25 @@ def impl_table() -> dict:
   return json.loads(path.read_text()) if path.is_file() else {"rates": {}}
 
 
-def faster_impl(object_type: str | None, worlds: int) -> str:
-  """The implementation with the higher measured rate for ``object_type`` (None: every type) at the table's batch
-  size nearest ``worlds`` (log scale). A scene of one type the table does not list takes the rates of the scene of
-  every type (the same shapes, more colliders); "jax" when neither is measured for both implementations."""
+def faster_impl(object_type: str | None, worlds: int, impls: tuple[str, ...] = AUTO_IMPLS) -> str:
+  """Of ``impls`` (GPU implementations), the one with the higher measured rate for ``object_type`` (None: every type)
+  at the table's batch size nearest ``worlds`` (log scale). A scene of one type the table does not list takes the
+  rates of the scene of every type (the same shapes, more colliders). One implementation is returned as it is; with
+  several, the first ("jax", the SimConfig default) when the table lacks any of them."""
+  if not impls:
+    raise ValueError("impls must name at least one implementation")
+  if len(impls) == 1:
+    return impls[0]
+  fallback = impls[0]
   table = impl_table().get("rates", {})
   rates = table.get(object_type or "all") or table.get("all", {})
-  if not all(i in rates and rates[i] for i in AUTO_IMPLS):
-    return "jax"
-  batches = sorted({int(b) for b in rates["jax"]} & {int(b) for b in rates["warp"]})
+  if not all(i in rates and rates[i] for i in impls):
+    return fallback
+  batches = sorted(set.intersection(*({int(b) for b in rates[i]} for i in impls)))
   if not batches:
-    return "jax"
+    return fallback
   b = min(batches, key=lambda b: abs(np.log(b) - np.log(max(worlds, 1))))
-  return max(AUTO_IMPLS, key=lambda i: float(rates[i][str(b)]))
+  return max(impls, key=lambda i: float(rates[i][str(b)]))
 
 
 def build(sim: SimConfig | None = None, object_type: str | None = None, worlds: int | None = None) -> Scene:

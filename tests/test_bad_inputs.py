@@ -432,7 +432,7 @@ def _untouched(path: Path) -> None:
     ("env.lift_steps=0", (">= 1",)),
     ("env.hold_steps=-1", (">= 1", "-1")),
     ("env.reward.samples=0", (">= 1",)),
-    ("sim.noslip_iterations=5", ("sim.impl='jax'", "5")),
+    ("sim.noslip_iterations=-1", ("[0, 1000]", "-1")),
 ])
 @pytest.mark.parametrize("out_exists", [False, True])
 def test_sweep_bad_config_value(capsys, no_training, tmp_path, override, fragments, out_exists):
@@ -444,14 +444,10 @@ def test_sweep_bad_config_value(capsys, no_training, tmp_path, override, fragmen
   _untouched(out)
 
 
-def test_sweep_auto_impl_without_noslip_solver(capsys, no_training, tmp_path):
-  """sim.impl=auto resolves to MJX-JAX off the GPU, which has no noslip solver: refused before config.json."""
-  import jax
-
-  if jax.default_backend() == "gpu":
-    pytest.skip("sim.impl=auto resolves to MuJoCo Warp on a GPU (it has the noslip solver)")
+def test_sweep_impl_without_noslip_solver(capsys, no_training, tmp_path):
+  """MJX-JAX has no noslip solver: noslip under it is refused before config.json, naming the implementation."""
   out = tmp_path / "run"
-  _sweep_error(_sweep(capsys, no_training, "--set", "sim.impl=auto", "--set", "sim.noslip_iterations=5", "--out",
+  _sweep_error(_sweep(capsys, no_training, "--set", "sim.impl=jax", "--set", "sim.noslip_iterations=5", "--out",
                       str(out)), "sim.noslip_iterations=5", "sim.impl='jax'")
   _untouched(out)
 

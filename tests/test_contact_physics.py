@@ -70,8 +70,8 @@ def test_bad_contact_settings_are_refused_naming_the_field(overrides, field):
 
 
 def test_noslip_under_mjx_jax_is_refused_at_build_and_names_the_implementation():
-  # impl "auto" resolves at build time; on the CPU it is MJX-JAX, which would silently drop noslip.
-  sim = SimConfig(impl="auto", noslip_iterations=5, cone="pyramidal")
+  # MJX-JAX has no noslip solver: refused rather than silently dropped.
+  sim = SimConfig(impl="jax", noslip_iterations=5, cone="pyramidal")
   with pytest.raises(ValueError, match=r"sim\.noslip_iterations=5.*'jax'"):
     model_lib.build(sim)
 
@@ -86,7 +86,7 @@ def test_multiccd_is_off_by_default_and_written_into_the_model():
 
 def test_multiccd_under_mjx_jax_is_refused_at_build():
   with pytest.raises(ValueError, match=r"sim\.multiccd=True.*'jax'"):
-    model_lib.build(SimConfig(impl="auto", multiccd=True))
+    model_lib.build(SimConfig(impl="jax", multiccd=True))
 
 
 def _cylinder_side_contacts(case_id: int, overrides: list[str], tighten: float):

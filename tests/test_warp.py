@@ -111,8 +111,8 @@ def test_sim_impl_choices_and_auto():
     config_lib.apply_overrides(config_lib.default_config(), ["sim.warp_contacts_per_world=0"])
   with pytest.raises(ValueError, match="impl must be one of"):
     model_lib.load_mj_model("box", impl="cpp")
-  if jax.default_backend() != "gpu":
-    assert model_lib.resolve_impl(SimConfig(impl="auto"), "box", 1024) == "jax"  # Warp is fast only on a GPU
+  if jax.default_backend() == "cpu":
+    assert model_lib.resolve_impl(SimConfig(impl="auto"), "box", 1024) == "c"  # the reference, fastest on the CPU
 
 
 def test_warp_graph_mode_reaches_the_model_and_bad_values_are_refused():
@@ -198,6 +198,28 @@ def test_auto_picks_the_faster_measured_implementation(monkeypatch):
   assert model_lib.faster_impl("sphere", 100) == "warp"  # not measured alone: the scene of every type decides
   monkeypatch.setattr(model_lib, "impl_table", lambda: {"rates": {}})
   assert model_lib.faster_impl("sphere", 100) == "jax"  # nothing measured: the default
+  assert model_lib.faster_impl("box", 10_000, ("warp",)) == "warp"  # one candidate: itself
+  with pytest.raises(ValueError, match="impls"):
+    model_lib.faster_impl("box", 100, ())
+
+
+def test_auto_follows_the_agreement_with_mujoco_c(monkeypatch):
+  """On a GPU "auto" chooses only among implementations that agree with MuJoCo C on at least 95% of hold outcomes for
+  the object type (MJX-JAX: boxes 91.2%, cylinders 88.8%), then the faster; on the CPU it is MuJoCo C itself."""
+  assert model_lib.agreeing_impls("box") == ("warp",) and model_lib.agreeing_impls("cylinder") == ("warp",)
+  assert model_lib.agreeing_impls("sphere") == ("jax", "warp") and model_lib.agreeing_impls(None) == ("warp",)
+  table = {"rates": {"all": {"jax": {"8192": 9.0}, "warp": {"8192": 1.0}}}}  # MJX-JAX "faster" everywhere
+  monkeypatch.setattr(model_lib, "impl_table", lambda: table)
+  monkeypatch.setattr(model_lib, "warp_available", lambda: True)
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+  auto = SimConfig(impl="auto")
+  assert model_lib.resolve_impl(auto, "box", 8192) == "warp"  # MJX-JAX falls short for boxes
+  assert model_lib.resolve_impl(auto, None, 8192) == "warp"
+  assert model_lib.resolve_impl(auto, "sphere", 8192) == "jax"  # both agree: the faster
+  monkeypatch.setattr(model_lib, "warp_available", lambda: False)
+  assert model_lib.resolve_impl(auto, "box", 8192) == "jax"  # the one GPU implementation there is
+  monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+  assert model_lib.resolve_impl(auto, "sphere", 8192) == "c"
 
 
 def test_the_package_table_is_well_formed_when_present():
@@ -371,7 +393,8 @@ def test_auto_uses_the_table_on_a_gpu():
   table = model_lib.impl_table()
   if not table.get("rates"):
     pytest.skip("no measured table in the package")
-  assert model_lib.resolve_impl(SimConfig(impl="auto"), "box", 8192) == model_lib.faster_impl("box", 8192)
+  assert model_lib.resolve_impl(SimConfig(impl="auto"), "box", 8192) == model_lib.faster_impl(
+      "box", 8192, model_lib.agreeing_impls("box"))
 
 
 def test_solver_conditional_is_written_into_the_warp_model():
