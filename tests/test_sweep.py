@@ -474,6 +474,12 @@ def test_call_estimate_counts_training_testing_and_what_follows():
   later = sweep.ChunkProgress(**{**base, "group": "b", "chunk": 3, "eta": 5.0}, compiled=False)
   assert est.remaining(later, ["a"]) == pytest.approx(5 + 3000 / f + sweep.ANALYSIS_S + 60)
   assert "whole call ETA ~0:01:15" in dataclasses.replace(prog, call_eta=75.0).line()
+  # Chunks of reset phases only (no policy step yet): the ETA is unknown, not a rate of zero's huge number.
+  from mjx_grasp.study.progress import eta_seconds
+
+  assert eta_seconds(400, 10.0) == pytest.approx(40.0) and eta_seconds(400, 0.0) == math.inf
+  idle = dataclasses.replace(prog, chunk_env_steps=0, eta=eta_seconds(400, 0.0))
+  assert "ETA ?" in idle.line() and est.remaining(idle, []) == math.inf
 
 
 def test_agreement_benchmark_replays_a_trained_models_test_episodes(full_run, tmp_path):

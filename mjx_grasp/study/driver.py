@@ -21,7 +21,7 @@ from mjx_grasp.results import RunDir, RunMismatchError
 from mjx_grasp.study.plan import ITERATION_CAP_FACTOR, Group
 from mjx_grasp.study.plan import eval_keys as model_eval_keys
 from mjx_grasp.study.programs import Devices, ProgramCache, Programs
-from mjx_grasp.study.progress import ChunkProgress, heartbeat
+from mjx_grasp.study.progress import ChunkProgress, eta_seconds, heartbeat
 
 
 #: Reward terms whose per-episode means train_episodes.csv holds (the reward terms of every step).
@@ -377,7 +377,7 @@ def train_group(run: RunDir, group: Group, progs: Programs, keys, params, *, gro
           group=group.name, group_index=group_index, num_groups=num_groups, chunk=chunk, max_chunks=max_chunks,
           iteration=int(np.max(counts["iteration"])), env_steps=env_steps, budget=budget, grad_steps=grad_steps,
           episodes=int(np.sum(counts["episodes"])), chunk_env_steps=d_steps, chunk_grad_steps=grad_steps - grads0,
-          chunk_seconds=dt, elapsed=time.time() - t_start, eta=(budget - env_steps) / max(rate, 1e-9),
+          chunk_seconds=dt, elapsed=time.time() - t_start, eta=eta_seconds(budget - env_steps, rate),
           compiled=first, models_finished=int(np.sum(done_models)), num_models=m, checkpointed=save,
           models_stepped=m if models is None else len(models),
           chunk_env_periods=(int(np.max(counts["iteration"])) - iters0) * (m if models is None else len(models))

@@ -20,6 +20,12 @@ def hms(seconds: float) -> str:
   return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
+def eta_seconds(remaining: float, rate: float) -> float:
+  """Seconds until ``remaining`` units are done at ``rate`` units per second; infinite (printed "?") while nothing
+  has been measured to go (``rate`` 0, e.g. chunks of reset phases only), never a huge finite number."""
+  return remaining / rate if rate > 0 and math.isfinite(rate) else math.inf
+
+
 #: Seconds between two progress lines of a call that would otherwise print nothing (compilation, a long chunk).
 HEARTBEAT_S = 30.0
 
