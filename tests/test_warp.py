@@ -356,15 +356,16 @@ def test_warp_matches_mujoco_c_closing_trajectory():
 
 @pytest.fixture(scope="module")
 def scripted_runs(paper_cases_path):
-  """Scripted episodes of a few paper cases under MuJoCo C (the reference physics, ``sim.impl=c``, at the CPU
-  default dt 1/480) and MuJoCo Warp (the GPU default: ``PHYSICS_PROFILES["gpu"]``, dt 1/240), and under Warp with a
-  contact buffer too small for them (two of the cases: every episode overflows at its first contact)."""
+  """Scripted episodes of a few paper cases under MuJoCo C (the reference physics, the CPU default:
+  ``PHYSICS_PROFILES["cpu"]``, dt 1/240) and MuJoCo Warp (the GPU default: ``PHYSICS_PROFILES["gpu"]``, the same dt),
+  and under Warp with a contact buffer too small for them (two of the cases: every episode overflows at its first
+  contact)."""
   ts = scripted.load_cases(str(paper_cases_path))
   rows = np.array([0, 9, 80, 89, 160, 169])  # box, cylinder, sphere; wrist cases A and B
   cases = jax.tree_util.tree_map(lambda x: x[rows], ts)
   gpu = list(config_lib.PHYSICS_PROFILES["gpu"])
   out = {}
-  for name, sets, n in [("c", ["sim.impl=c"], len(rows)), ("warp", gpu, len(rows)),
+  for name, sets, n in [("c", list(config_lib.PHYSICS_PROFILES["cpu"]), len(rows)), ("warp", gpu, len(rows)),
                         ("tiny", [*gpu, "sim.warp_contacts_per_world=1"], 2)]:
     cfg = scripted.scripted_config(sets)
     out[name] = scripted.run_scripted(cfg, jax.tree_util.tree_map(lambda x: x[:n], cases), progress=False)
