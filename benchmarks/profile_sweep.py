@@ -2,6 +2,7 @@
 
     python -m benchmarks.profile_sweep --out DIR [--sweep-args "--seeds 40 --set sim.impl=warp"] [--iters 10]
                                        [--warmup 4] [--set KEY=VALUE ...] [--variant no_learn ...]
+                                       [--no-trace] [--callback-times]
 
 1. Builds the sweep's programs for its first group (by default the paper preset's 7 configurations x 40 seeds: 280
    models, 8,960 envs, exactly as ``mjx_grasp.sweep`` trains them) and compiles its training chunk of ``--iters`` iterations
@@ -19,6 +20,10 @@
    model and iteration, ``sac.resets_per_step=4``: the share of computing a reset for every env in every
    iteration), or any ``KEY=VALUE[;KEY=VALUE]`` of config overrides. Every variant is config overrides: the
    chunk's programs are built from the config alone.
+
+5. ``--callback-times`` times MuJoCo Warp's host side in one extra untraced chunk: every call of
+   Warp's JAX FFI callback (one per physics step under ``sim.impl=warp``) is timed on the host (its entry and exit),
+   so the JSON says how long the host spends inside the callbacks per iteration and how long it waits between them.
 
 Writes DIR/profile_sweep.json (the raw trace under DIR/trace, the optimized HLO in DIR/hlo.txt.gz) and prints a table. Times are device kernel time per
 iteration; they sum to the busy time, and busy plus idle is the wall time of the traced chunk.
@@ -313,6 +318,60 @@ class Chunk:
     return wall, ran, int(np.sum(np.asarray(self.state.env_steps))) - steps0
 
 
+class CallbackClock:
+  """Host timestamps of Warp's JAX FFI callbacks (``warp._src.jax.ffi.FfiCallable.ffi_callback``, through which
+  MuJoCo Warp's ``step`` runs under JAX): installed before any callable exists (Warp binds the method when it
+  registers a callable), recording only while ``on``."""
+
+  def __init__(self):
+    self.on = False
+    self.events: list[tuple[float, float]] = []
+
+  def install(self) -> bool:
+    """Wrap the callback; False where Warp (or that class) is missing."""
+    try:
+      from warp._src.jax import ffi as warp_ffi  # pylint: disable=import-outside-toplevel
+    except ImportError:
+      return False
+    cls = getattr(warp_ffi, "FfiCallable", None)
+    if cls is None or getattr(cls.ffi_callback, "_clocked", False):
+      return cls is not None
+    inner, clock = cls.ffi_callback, self
+
+    def clocked(self_, call_frame, platform):
+      if not clock.on:
+        return inner(self_, call_frame, platform)
+      t0 = time.perf_counter()
+      try:
+        return inner(self_, call_frame, platform)
+      finally:
+        clock.events.append((t0, time.perf_counter()))
+
+    clocked._clocked = True
+    cls.ffi_callback = clocked
+    return True
+
+  @staticmethod
+  def summary(events: list[tuple[float, float]], iterations: int) -> dict:
+    """Calls per iteration, host ms inside the callbacks (per call: mean, median, p90; per iteration: total) and the
+    host's time between one callback's exit and the next one's entry (median, p90, max; and per iteration the count
+    and sum of those over 1 ms)."""
+    n = max(iterations, 1)
+    if not events:
+      return {"calls": 0, "calls_per_iteration": 0.0}
+    ev = np.asarray(sorted(events), np.float64)
+    inside = (ev[:, 1] - ev[:, 0]) * 1e3
+    between = (ev[1:, 0] - ev[:-1, 1]) * 1e3 if len(ev) > 1 else np.zeros(0)
+    long = between[between > 1.0]
+    pct = lambda x, q: float(np.percentile(x, q)) if len(x) else 0.0
+    return {"calls": int(len(ev)), "calls_per_iteration": len(ev) / n,
+            "inside_ms_mean": float(inside.mean()), "inside_ms_median": pct(inside, 50),
+            "inside_ms_p90": pct(inside, 90), "inside_ms_per_iteration": float(inside.sum()) / n,
+            "between_ms_median": pct(between, 50), "between_ms_p90": pct(between, 90),
+            "between_ms_max": float(between.max()) if len(between) else 0.0,
+            "between_over_1ms_per_iteration": len(long) / n, "between_over_1ms_ms_per_iteration": float(long.sum()) / n}
+
+
 def timed_chunks(chunk: Chunk, warmup: int, repeats: int, say) -> dict:
   for i in range(warmup):
     wall, ran, _ = chunk.run()
@@ -341,6 +400,8 @@ def main(argv=None) -> int:
   p.add_argument("--repeats", type=int, default=2, help="timed chunks")
   p.add_argument("--set", action="append", default=[], help="KEY=VALUE config overrides, e.g. sim.impl=warp")
   p.add_argument("--no-trace", action="store_true", help="time the chunks only (no profile)")
+  p.add_argument("--callback-times", action="store_true",
+                 help="also time MuJoCo Warp's JAX FFI callbacks on the host in one more untraced chunk")
   p.add_argument("--variant", action="append", default=[],
                  help=f"also time: {', '.join(VARIANTS)}, or 'KEY=VALUE[;KEY=VALUE]' overrides (repeatable)")
   args = p.parse_args(argv)
@@ -352,6 +413,9 @@ def main(argv=None) -> int:
   print(info, flush=True)
   say = lambda s: print(s, flush=True)
   out = {"info": info, "sweep_args": args.sweep_args, "iters": args.iters, "overrides": args.set}
+  clock = CallbackClock()
+  if args.callback_times and not clock.install():
+    p.error("--callback-times needs MuJoCo Warp (warp-lang)")
 
   chunk = Chunk(sweep_argv, args.set, args.iters)
   out.update(models=chunk.group.num_models, envs=chunk.num_envs, init_s=chunk.init_s,
@@ -364,6 +428,21 @@ def main(argv=None) -> int:
   say(f"steady: {t['s_per_iteration'] * 1e3:.1f} ms per iteration, {t['env_periods_per_s']:,.0f} env periods/s, "
       f"acting fraction {t['acting_fraction']:.2f}")
   write_json(args.out, "profile_sweep.json", out)
+  if args.callback_times:
+    clock.events.clear()
+    clock.on = True
+    wall, ran, _ = chunk.run()
+    clock.on = False
+    cb = out["callbacks"] = {"wall_s": wall, "iterations": ran, **CallbackClock.summary(clock.events, ran)}
+    write_json(args.out, "profile_sweep.json", out)
+    if cb["calls"]:
+      say(f"Warp callbacks: {cb['calls_per_iteration']:.0f} per iteration, {cb['inside_ms_median']:.3f} ms each "
+          f"(median; p90 {cb['inside_ms_p90']:.3f}), {cb['inside_ms_per_iteration']:.1f} ms per iteration inside; "
+          f"between calls median {cb['between_ms_median']:.3f} ms, p90 {cb['between_ms_p90']:.3f}, "
+          f"{cb['between_over_1ms_per_iteration']:.0f} gaps over 1 ms per iteration "
+          f"({cb['between_over_1ms_ms_per_iteration']:.1f} ms); chunk {wall / max(ran, 1) * 1e3:.1f} ms per iteration")
+    else:
+      say("Warp callbacks: none ran (the physics is not MuJoCo Warp)")
 
   if args.no_trace:
     return _variants(args, sweep_argv, out, t, say)

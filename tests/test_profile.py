@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import pytest
 
 from benchmarks import profile_sweep as ps
 from mjx_grasp import env as env_lib
@@ -78,3 +79,35 @@ def test_idle_gaps_are_binned_and_charged_to_the_kernel_that_ends_them():
   counts = {b["up_to_ns"]: b["count"] for b in gaps["bins"]}
   assert counts[50e3] == 1 and counts[5e6] == 1 and sum(counts.values()) == 2
   assert gaps["top_next_kernels"][0] == {"scope": "train.learn", "name": "gemm", "ns": 2_000_000.0, "count": 1}
+
+
+def test_callback_clock_summary_of_hand_built_calls():
+  clock = ps.CallbackClock
+  # Inside: 1.0, 1.0 and 0.5 ms; between: 0.5 and 2.0 ms.
+  s = clock.summary([(0.0045, 0.0050), (0.0, 0.001), (0.0015, 0.0025)], 1)
+  assert s["calls"] == 3 and s["calls_per_iteration"] == 3
+  assert s["inside_ms_per_iteration"] == pytest.approx(2.5) and s["inside_ms_median"] == pytest.approx(1.0)
+  assert s["between_ms_max"] == pytest.approx(2.0) and s["between_ms_median"] == pytest.approx(1.25)
+  assert s["between_over_1ms_per_iteration"] == 1 and s["between_over_1ms_ms_per_iteration"] == pytest.approx(2.0)
+  assert clock.summary([(0.0, 0.002)] * 4, 2)["calls_per_iteration"] == 2
+  assert clock.summary([], 3) == {"calls": 0, "calls_per_iteration": 0.0}
+
+
+def test_callback_clock_wraps_warps_callback_once_and_records_only_while_on(monkeypatch):
+  warp_ffi = pytest.importorskip("warp._src.jax.ffi")
+  seen = []
+
+  class Callable:
+    def ffi_callback(self, call_frame, platform):
+      seen.append((call_frame, platform))
+      return "result"
+
+  monkeypatch.setattr(warp_ffi, "FfiCallable", Callable)
+  clock = ps.CallbackClock()
+  assert clock.install() and clock.install()  # a second install leaves the one wrapper
+  f = Callable()
+  assert f.ffi_callback(1, 2) == "result" and clock.events == []
+  clock.on = True
+  assert f.ffi_callback(3, 4) == "result" and len(clock.events) == 1
+  t0, t1 = clock.events[0]
+  assert t1 >= t0 and seen == [(1, 2), (3, 4)]
