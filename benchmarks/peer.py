@@ -23,11 +23,18 @@ import sys
 import time
 
 from benchmarks.common import device_info, write_json
+from mjx_grasp.study.progress import heartbeat
 
 #: The original's SB3 SAC settings (docs/fidelity.md; mjx_grasp.gym's docstring).
 SAC_KWARGS = dict(learning_rate=1e-4, buffer_size=1_000_000, batch_size=64, gamma=0.99, tau=1e-4,
                   train_freq=(32, "step"), gradient_steps=32, learning_starts=100, ent_coef=0.01)
 PROTOCOL_MODELS, PROTOCOL_STEPS, PROTOCOL_TESTS, N_CASES = 280, 25_000, 240, 240
+#: Training steps between two progress lines of a model.
+REPORT_EVERY_STEPS = 250
+
+
+def _say(text: str) -> None:
+  print(text, flush=True)
 
 
 def _worker(args) -> dict:
@@ -44,26 +51,41 @@ def _worker(args) -> dict:
   env = GraspRefinementEnv(reward="eps_delta", sensing="full", overrides=tuple(overrides), cases="authors")
   env.reset(seed=index)
   out = {"index": index, "build_s": time.time() - t0}
+  _say(f"model {index}: env built and compiled in {out['build_s']:.0f} s; training {steps} steps ({algo})")
   t1 = time.time()
+
+  def progress(done: int) -> None:
+    if done and done % REPORT_EVERY_STEPS == 0 and done < steps:
+      rate = done / max(time.time() - t1, 1e-9)
+      _say(f"model {index}: step {done}/{steps}, {rate:.1f} steps/s, ETA {(steps - done) / rate:.0f} s")
   if algo == "sac":
     import torch
     from stable_baselines3 import SAC
 
     torch.set_num_threads(1)
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Progress(BaseCallback):
+      def _on_step(self) -> bool:
+        progress(self.num_timesteps)
+        return True
+
     model = SAC("MlpPolicy", env, seed=index, verbose=0, **SAC_KWARGS)
-    model.learn(total_timesteps=steps)
+    model.learn(total_timesteps=steps, callback=Progress())
     act = lambda obs: model.predict(obs, deterministic=True)[0]
   else:
     rng = np.random.default_rng(index)
     env.action_space.seed(index)
     done = True
-    for _ in range(steps):
+    for k in range(steps):
+      progress(k)
       if done:
         env.reset()
       _, _, term, trunc, _ = env.step(env.action_space.sample())
       done = term or trunc
     act = lambda obs: rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
   out["train_s"] = time.time() - t1
+  _say(f"model {index}: trained in {out['train_s']:.0f} s; {n_tests} test episodes")
   t2, held, test_steps = time.time(), 0, 0
   for j in range(n_tests):
     obs, _ = env.reset(options={"case": (j * N_CASES) // max(n_tests, 1)})
@@ -96,8 +118,14 @@ def main(argv=None) -> int:
                              "intra_op_parallelism_threads=1").strip()
   t0 = time.time()
   ctx = multiprocessing.get_context("spawn")
-  with ctx.Pool(a.procs) as pool:
-    runs = pool.map(_worker, [(i, a.algo, a.steps, a.test_episodes, a.overrides) for i in range(a.procs)])
+  runs = []
+  with ctx.Pool(a.procs) as pool, heartbeat(_say, f"peer: {a.procs} models of {a.algo}, {a.steps} steps each"):
+    jobs = [(i, a.algo, a.steps, a.test_episodes, a.overrides) for i in range(a.procs)]
+    for r in pool.imap_unordered(_worker, jobs):
+      runs.append(r)
+      _say(f"peer: model {r['index']} done ({len(runs)}/{a.procs}): train {r['train_s']:.0f} s, "
+           f"test {r['test_s']:.0f} s, {r['test_held']}/{r['test_episodes']} held")
+  runs.sort(key=lambda r: r["index"])
   wall = time.time() - t0
   train_s = sorted(r["train_s"] for r in runs)
   per_step = sum(train_s) / len(train_s) / a.steps
