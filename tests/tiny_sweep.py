@@ -18,8 +18,8 @@ STEPS = 8
 # The smoke preset made smaller still: one env per model, an 8-step budget, a 3-step refine stage and a 2-step lift
 # and hold, and physics at 1/120 s (a quarter of the paper's rate), stepped by MuJoCo C (``sim.impl=c``): the
 # training and test programs then hold no traced physics, which cuts their compile from about 300 s to 80 s on two
-# cores. The env's step under MJX-JAX, the CPU default, is checked against C episode by episode in tests/test_env.py;
-# tests/test_warp.py runs this sweep under MuJoCo Warp.
+# cores. MuJoCo C is also the sweep's CPU physics profile; the env's step under MJX-JAX (the SimConfig default) is
+# checked against C episode by episode in tests/test_env.py; tests/test_warp.py runs this sweep under MuJoCo Warp.
 ARGS = [
     "--preset", "smoke", "--configs", ",".join(CONFIGS), "--seeds", str(SEEDS), "--steps", str(STEPS),
     "--envs-per-model", "1", "--test-cases", str(TEST_CASES),
