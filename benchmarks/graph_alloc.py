@@ -8,7 +8,7 @@ MuJoCo Warp allocates its solver's workspace inside every step, so each step cap
 graph per call site: 80 of them in the sweep's training iteration) holds allocation and free nodes. This measures,
 with Warp alone (no MJX, no JAX), what such nodes cost per launch: each graph's body allocates ``--arrays`` arrays of
 ``--size`` floats (the default: 8,960 worlds x 160 constraint rows), runs ``--launches`` small kernels over them and
-drops them inside the capture, or (``prealloc``) uses arrays allocated once outside. Each round launches
+drops them inside the capture, or uses arrays allocated once outside (``alloc_in_graph`` false). Each round launches
 ``--launches-per-round`` graphs: the same graph again and again (``graphs=1``) or ``--graphs`` distinct graphs in
 turn, then synchronizes. Writes DIR/graph_alloc.json and prints ms per launch for the four combinations.
 """

@@ -61,9 +61,9 @@ def _worker(args) -> dict:
   if algo == "sac":
     import torch
     from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
 
     torch.set_num_threads(1)
-    from stable_baselines3.common.callbacks import BaseCallback
 
     class Progress(BaseCallback):
       def _on_step(self) -> bool:

@@ -334,11 +334,15 @@ class CallbackClock:
     except ImportError:
       return False
     cls = getattr(warp_ffi, "FfiCallable", None)
-    if cls is None or getattr(cls.ffi_callback, "_clocked", False):
-      return cls is not None
-    inner, clock = cls.ffi_callback, self
+    if cls is None:
+      return False
+    if hasattr(cls.ffi_callback, "clock"):  # wrapped already: record into this clock from now on
+      cls.ffi_callback.clock = self
+      return True
+    inner = cls.ffi_callback
 
     def clocked(self_, call_frame, platform):
+      clock = clocked.clock
       if not clock.on:
         return inner(self_, call_frame, platform)
       t0 = time.perf_counter()
@@ -347,7 +351,7 @@ class CallbackClock:
       finally:
         clock.events.append((t0, time.perf_counter()))
 
-    clocked._clocked = True
+    clocked.clock = self
     cls.ffi_callback = clocked
     return True
 

@@ -148,11 +148,12 @@ def test_the_physics_profiles_are_valid_configurations(monkeypatch):
     assert config_lib.auto_physics_profile() == "cpu"
   import importlib.util
 
+  find_spec = importlib.util.find_spec
   for backend, has_warp, want in (("cpu", True, "cpu"), ("gpu", True, "gpu"), ("gpu", False, "jax"),
                                   ("tpu", True, "jax")):
     monkeypatch.setattr(jax, "default_backend", lambda b=backend: b)
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, w=has_warp, f=importlib.util.find_spec:
-                        (object() if w else None) if name == "warp" else f(name))
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, w=has_warp:
+                        (object() if w else None) if name == "warp" else find_spec(name))
     assert config_lib.auto_physics_profile() == want, (backend, has_warp)
 
 

@@ -111,3 +111,8 @@ def test_callback_clock_wraps_warps_callback_once_and_records_only_while_on(monk
   assert f.ffi_callback(3, 4) == "result" and len(clock.events) == 1
   t0, t1 = clock.events[0]
   assert t1 >= t0 and seen == [(1, 2), (3, 4)]
+  other = ps.CallbackClock()  # a later clock takes over the one wrapper
+  assert other.install()
+  other.on = True
+  assert f.ffi_callback(5, 6) == "result" and len(other.events) == 1 and len(clock.events) == 1
+  assert seen[-1] == (5, 6)

@@ -60,6 +60,7 @@ def eval_keys(model_key, n_cases: int):
 
   return jax.random.split(jax.random.fold_in(model_key, EVAL_STREAM), n_cases)
 
+
 #: Hard cap on training iterations, in multiples of ceil(total_env_steps / num_envs), when sac.max_iterations is 0.
 #: Reset phases make a model need more iterations than that to fill its policy-step budget (about 1.5x with the
 #: paper's episodes); the cap only stops a run whose models cannot reach their budget.
