@@ -1,0 +1,167 @@
+"""MuJoCo Warp's step of the grasp scene through JAX (``mjx.step``, one Warp FFI callback per step) against the same
+step in Warp alone (``mujoco_warp.step`` captured in one CUDA graph and replayed), from the same states, with the
+device time of every kernel of one step.
+
+    python -m benchmarks.warp_step --out DIR [--worlds 8960] [--steps 80] [--rounds 3] [--object box]
+                                   [--set KEY=VALUE ...]
+
+The training iteration's trace shows the device idle for about 2 ms in each physics step while the host has long
+since queued every step (``benchmarks.profile_sweep --callback-times``). This separates the two ways the step can
+run: if Warp alone steps as slowly as the JAX route, the wait is inside MuJoCo Warp's step on this scene; if it is
+faster, it comes from how the step runs under JAX.
+
+Both routes step the scene's base model (the case's geometry is not applied) from the joint state and controls of
+closed grasps of one object type (reset, approach, close and settle under the sweep's GPU physics), so their contact
+loads are the same. The JAX route writes the steps out (no loop condition read back by the host). ``--kernels``
+(default on) times each kernel, memset and copy of one uncaptured Warp step with CUDA events
+(``wp.timing_begin``). Writes DIR/warp_step.json. On a CPU it runs the routes uncaptured, for a check only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from benchmarks.common import device_info, write_json
+from benchmarks.physics import closed_grasps
+from mjx_grasp import config as config_lib
+from mjx_grasp.env import GraspEnv
+from mjx_grasp.types import OBJECT_TYPES
+
+_COPIED = ("qpos", "qvel", "ctrl", "act", "mocap_pos", "mocap_quat")
+
+
+def jax_route(mx, nsteps: int):
+  """Jitted, vmapped ``nsteps`` MJX steps of model ``mx``, written out."""
+
+  def one(d):
+    for _ in range(nsteps):
+      d = mjx.step(mx, d)
+    return d
+
+  return jax.jit(jax.vmap(one))
+
+
+def warp_data_like(mjm, state_data, worlds: int, naconmax: int, njmax: int):
+  """MuJoCo Warp data of ``worlds`` worlds holding the joint state and controls of batched MJX data."""
+  import warp as wp
+  from mujoco.mjx.third_party import mujoco_warp as mjw
+
+  d = mjw.make_data(mjm, nworld=worlds, naconmax=naconmax, njmax=njmax)
+  for name in _COPIED:
+    src = np.asarray(getattr(state_data, name))
+    dst = getattr(d, name)
+    if src.size == 0 or dst.size == 0:
+      continue
+    dst.assign(wp.array(src.reshape(dst.shape).astype(dst.dtype._type_ if hasattr(dst.dtype, "_type_") else np.float32),
+                        dtype=dst.dtype, device=dst.device))
+  return d
+
+
+def kernel_times(m, d, top: int = 25) -> list[dict]:
+  """Device time of each launch of one uncaptured Warp step (CUDA events), summed per name, largest first."""
+  import warp as wp
+  from mujoco.mjx.third_party import mujoco_warp as mjw
+
+  wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+  mjw.step(m, d)
+  wp.synchronize()
+  results = wp.timing_end()
+  by: dict[str, list] = {}
+  for r in results:
+    e = by.setdefault(r.name, [0.0, 0])
+    e[0] += r.elapsed
+    e[1] += 1
+  rows = [{"name": k, "ms": v[0], "count": v[1]} for k, v in by.items()]
+  rows.sort(key=lambda r: -r["ms"])
+  total = sum(r["ms"] for r in rows)
+  return [{**r, "share": r["ms"] / total if total else 0.0} for r in rows[:top]] + [
+      {"name": "(all)", "ms": total, "count": sum(r["count"] for r in rows), "share": 1.0}]
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  p.add_argument("--out", required=True)
+  p.add_argument("--worlds", type=int, default=8960)
+  p.add_argument("--steps", type=int, default=80, help="physics steps per timed round (the iteration's 80)")
+  p.add_argument("--rounds", type=int, default=3)
+  p.add_argument("--object", default="box", choices=OBJECT_TYPES)
+  p.add_argument("--no-kernels", dest="kernels", action="store_false")
+  p.add_argument("--set", action="append", default=[], help="config overrides after the GPU physics profile")
+  a = p.parse_args(argv)
+  if min(a.worlds, a.steps, a.rounds) < 1:
+    p.error("--worlds, --steps and --rounds must be >= 1")
+
+  import warp as wp
+  from mujoco.mjx.third_party import mujoco_warp as mjw
+
+  info = device_info()
+  print(info, flush=True)
+  cfg = config_lib.apply_overrides(config_lib.default_config(), [*config_lib.PHYSICS_PROFILES["gpu"], *a.set])
+  env = GraspEnv.create(cfg, worlds=a.worlds)
+  t0 = time.perf_counter()
+  state = closed_grasps(env, OBJECT_TYPES.index(a.object), a.worlds, jax.random.PRNGKey(0))
+  jax.block_until_ready(state.data.qpos)
+  print(f"closed {a.object} grasps for {a.worlds} worlds in {time.perf_counter() - t0:.1f} s", flush=True)
+  scene = env.scene
+  mx = scene.mjx_model
+  put = jax.jit(jax.vmap(lambda q, v, c: scene.warp_data.replace(qpos=q, qvel=v, ctrl=c)))
+  d0 = put(state.data.qpos, state.data.qvel, state.data.ctrl)
+
+  fn = jax_route(mx, a.steps)
+  t0 = time.perf_counter()
+  out = jax.block_until_ready(fn(d0))
+  compile_s = time.perf_counter() - t0
+  walls = []
+  for _ in range(a.rounds):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(d0))
+    walls.append(time.perf_counter() - t0)
+  jax_ms = min(walls) / a.steps * 1e3
+  print(f"JAX route: {jax_ms:.3f} ms per step ({a.worlds * a.steps / min(walls):,.0f} physics steps/s), "
+        f"first call {compile_s:.1f} s", flush=True)
+  finite_jax = bool(jnp.all(jnp.isfinite(out.qpos)))
+
+  sizes = {"naconmax": int(scene.warp_data._impl.naconmax), "njmax": int(scene.warp_data._impl.njmax)}
+  m = mjw.put_model(scene.mj_model)
+  d = warp_data_like(scene.mj_model, d0, a.worlds, **sizes)
+  device = d.qpos.device
+  mjw.step(m, d)  # loads the modules outside any capture
+  wp.synchronize_device(device)
+  if device.is_cuda:
+    with wp.ScopedCapture(device=device) as cap:
+      mjw.step(m, d)
+    graph = cap.graph
+    step = lambda: wp.capture_launch(graph)
+  else:
+    step = lambda: mjw.step(m, d)
+  walls = []
+  for _ in range(a.rounds):
+    t0 = time.perf_counter()
+    for _ in range(a.steps):
+      step()
+    wp.synchronize_device(device)
+    walls.append(time.perf_counter() - t0)
+  warp_ms = min(walls) / a.steps * 1e3
+  finite_warp = bool(np.all(np.isfinite(d.qpos.numpy())))
+  print(f"Warp alone{' (one CUDA graph)' if device.is_cuda else ''}: {warp_ms:.3f} ms per step "
+        f"({a.worlds * a.steps / min(walls):,.0f} physics steps/s); JAX route / Warp alone {jax_ms / warp_ms:.2f}",
+        flush=True)
+  res = {"info": info, "args": vars(a), "sizes": sizes, "jax_ms_per_step": jax_ms, "warp_ms_per_step": warp_ms,
+         "jax_over_warp": jax_ms / warp_ms, "jax_first_call_s": compile_s, "finite": finite_jax and finite_warp,
+         "warp_rounds_s": walls, "warp": wp.config.version}
+  if a.kernels and device.is_cuda:
+    res["kernels"] = kernel_times(m, d)
+    for r in res["kernels"][:15] + res["kernels"][-1:]:
+      print(f"  {r['ms']:8.3f} ms {r['count']:4d}x {r['share']:6.1%}  {r['name']}", flush=True)
+  write_json(a.out, "warp_step.json", res)
+  return 0
+
+
+if __name__ == "__main__":
+  raise SystemExit(main())
