@@ -12,7 +12,9 @@ faster, it comes from how the step runs under JAX.
 
 Both routes step the scene's base model (the case's geometry is not applied) from the joint state and controls of
 closed grasps of one object type (reset, approach, close and settle under the sweep's GPU physics), so their contact
-loads are the same. The JAX route writes the steps out (no loop condition read back by the host). ``--kernels``
+loads are the same. On a GPU a third route captures the step with the arrays it allocates (its solver's workspace,
+about 30 arrays) served from those of a recorded step (``Arena``), so its graph holds no allocation or free nodes.
+The JAX route writes the steps out (no loop condition read back by the host). ``--kernels``
 (default on) times each kernel, memset and copy of one uncaptured Warp step with CUDA events
 (``wp.timing_begin``). Writes DIR/warp_step.json. On a CPU it runs the routes uncaptured, for a check only.
 """
@@ -63,6 +65,73 @@ def warp_data_like(mjm, state_data, worlds: int, naconmax: int, njmax: int):
   return d
 
 
+class Arena:
+  """Serves the arrays MuJoCo Warp allocates in a step (``wp.empty``, ``wp.zeros``, ``wp.full``) from those of an
+  earlier step: ``record`` keeps every allocation of one step alive, ``replay`` hands them out again in the same
+  order (zeroed or filled as asked), so a step captured in replay holds no allocation or free nodes. A request that
+  differs from the recorded one (shape, dtype, device) is allocated normally and counted in ``misses``."""
+
+  NAMES = ("empty", "zeros", "full")
+
+  def __init__(self):
+    self.recorded: list = []
+    self.mode = None
+    self.at = 0
+    self.misses = 0
+    self._orig: dict = {}
+
+  def __enter__(self):
+    import warp as wp
+
+    for name in self.NAMES:
+      self._orig[name] = getattr(wp, name)
+      setattr(wp, name, self._wrap(name, self._orig[name]))
+    return self
+
+  def __exit__(self, *exc):
+    import warp as wp
+
+    for name, f in self._orig.items():
+      setattr(wp, name, f)
+    self.mode = None
+
+  def start(self, mode: str) -> None:
+    self.mode, self.at = mode, 0
+
+  def _wrap(self, name, orig):
+    def alloc(*args, **kwargs):
+      if self.mode is None:
+        return orig(*args, **kwargs)
+      arr = None
+      if self.mode == "replay" and self.at < len(self.recorded):
+        rec_name, rec_key, rec = self.recorded[self.at]
+        self.at += 1
+        want = _alloc_key(name, args, kwargs)
+        if (rec_name, rec_key) == (name, want):
+          arr = rec
+          if name == "zeros":
+            arr.zero_()
+          elif name == "full":
+            value = kwargs.get("value", args[1] if len(args) > 1 else 0)
+            arr.fill_(value)
+          return arr
+        self.misses += 1
+      arr = orig(*args, **kwargs)
+      if self.mode == "record":
+        self.recorded.append((name, _alloc_key(name, args, kwargs), arr))
+      return arr
+
+    return alloc
+
+
+def _alloc_key(name: str, args, kwargs):
+  shape = kwargs.get("shape", args[0] if args else None)
+  shape = (shape,) if isinstance(shape, int) else tuple(shape or ())
+  dtype_at = 2 if name == "full" else 1
+  dtype = kwargs.get("dtype", args[dtype_at] if len(args) > dtype_at else None)
+  return shape, str(dtype), str(kwargs.get("device"))
+
+
 def kernel_times(m, d, top: int = 25) -> list[dict]:
   """Device time of each launch of one uncaptured Warp step (CUDA events), summed per name, largest first."""
   import warp as wp
@@ -82,6 +151,34 @@ def kernel_times(m, d, top: int = 25) -> list[dict]:
   total = sum(r["ms"] for r in rows)
   return [{**r, "share": r["ms"] / total if total else 0.0} for r in rows[:top]] + [
       {"name": "(all)", "ms": total, "count": sum(r["count"] for r in rows), "share": 1.0}]
+
+
+def hoisted_route(m, d, device, steps: int, rounds: int, warp_ms: float) -> dict:
+  """ms per step of one CUDA graph of the step captured with its allocations served by an ``Arena``."""
+  import warp as wp
+  from mujoco.mjx.third_party import mujoco_warp as mjw
+
+  with Arena() as arena:
+    arena.start("record")
+    mjw.step(m, d)
+    wp.synchronize_device(device)
+    arena.start("replay")
+    with wp.ScopedCapture(device=device) as cap:
+      mjw.step(m, d)
+    arena.mode = None
+  walls = []
+  for _ in range(rounds):
+    t0 = time.perf_counter()
+    for _ in range(steps):
+      wp.capture_launch(cap.graph)
+    wp.synchronize_device(device)
+    walls.append(time.perf_counter() - t0)
+  ms = min(walls) / steps * 1e3
+  hoisted = {"ms_per_step": ms, "allocations": len(arena.recorded), "misses": arena.misses,
+             "finite": bool(np.all(np.isfinite(d.qpos.numpy()))), "rounds_s": walls}
+  print(f"Warp alone, the step's {len(arena.recorded)} allocations served from a recorded step "
+        f"({arena.misses} misses): {ms:.3f} ms per step; against the plain graph {ms / warp_ms:.2f}", flush=True)
+  return hoisted
 
 
 def main(argv=None) -> int:
@@ -152,7 +249,15 @@ def main(argv=None) -> int:
   print(f"Warp alone{' (one CUDA graph)' if device.is_cuda else ''}: {warp_ms:.3f} ms per step "
         f"({a.worlds * a.steps / min(walls):,.0f} physics steps/s); JAX route / Warp alone {jax_ms / warp_ms:.2f}",
         flush=True)
+  hoisted = None
+  if device.is_cuda:
+    try:
+      hoisted = hoisted_route(m, d, device, a.steps, a.rounds, warp_ms)
+    except Exception as e:  # a measurement that fails is reported, the others still run
+      hoisted = {"error": f"{type(e).__name__}: {e}"}
+      print(f"Warp alone with the allocations served from a recorded step failed: {hoisted['error']}", flush=True)
   res = {"info": info, "args": vars(a), "sizes": sizes, "jax_ms_per_step": jax_ms, "warp_ms_per_step": warp_ms,
+         "hoisted": hoisted,
          "jax_over_warp": jax_ms / warp_ms, "jax_first_call_s": compile_s, "finite": finite_jax and finite_warp,
          "warp_rounds_s": walls, "warp": wp.config.version}
   if a.kernels and device.is_cuda:
