@@ -32,6 +32,7 @@ from mujoco import mjx
 from benchmarks.common import device_info, write_json
 from benchmarks.physics import closed_grasps
 from mjx_grasp import config as config_lib
+from mjx_grasp import warp_kernels
 from mjx_grasp.env import GraspEnv
 from mjx_grasp.types import OBJECT_TYPES
 
@@ -201,6 +202,9 @@ def main(argv=None) -> int:
   print(info, flush=True)
   cfg = config_lib.apply_overrides(config_lib.default_config(), [*config_lib.PHYSICS_PROFILES["gpu"], *a.set])
   env = GraspEnv.create(cfg, worlds=a.worlds)
+  t0 = time.perf_counter()
+  report = warp_kernels.build([warp_kernels.scene_spec(env.scene)])  # in parallel, as the sweep builds them
+  print(f"MuJoCo Warp kernels: {report} in {time.perf_counter() - t0:.1f} s", flush=True)
   t0 = time.perf_counter()
   state = closed_grasps(env, OBJECT_TYPES.index(a.object), a.worlds, jax.random.PRNGKey(0))
   jax.block_until_ready(state.data.qpos)
