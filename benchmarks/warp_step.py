@@ -182,6 +182,46 @@ def hoisted_route(m, d, device, steps: int, rounds: int, warp_ms: float) -> dict
   return hoisted
 
 
+def graphs_in_turn(m, d, device, steps: int, rounds: int, counts: list[int], hoist: bool) -> list[dict]:
+  """ms per step when ``k`` distinct CUDA graphs of the same step (each its own capture) are launched in turn, as
+  the JAX route's call sites each launch their own graph; with the allocations in the graphs, or (``hoist``) served
+  from a recorded step so no graph holds allocation nodes."""
+  import warp as wp
+  from mujoco.mjx.third_party import mujoco_warp as mjw
+
+  rows = []
+  for k in counts:
+    with Arena() as arena:
+      if hoist:
+        arena.start("record")
+        mjw.step(m, d)
+        wp.synchronize_device(device)
+      graphs = []
+      for _ in range(k):
+        if hoist:
+          arena.start("replay")
+        with wp.ScopedCapture(device=device) as cap:
+          mjw.step(m, d)
+        graphs.append(cap.graph)
+      arena.mode = None
+    for g in graphs:
+      wp.capture_launch(g)
+    wp.synchronize_device(device)
+    walls = []
+    for _ in range(rounds):
+      t0 = time.perf_counter()
+      for i in range(steps):
+        wp.capture_launch(graphs[i % k])
+      wp.synchronize_device(device)
+      walls.append(time.perf_counter() - t0)
+    ms = min(walls) / steps * 1e3
+    rows.append({"graphs": k, "hoisted": hoist, "ms_per_step": ms, "rounds_s": walls})
+    print(f"Warp alone, {k} distinct graph(s) in turn, allocations {'served from a recorded step' if hoist else 'in the graphs'}: "
+          f"{ms:.3f} ms per step", flush=True)
+    del graphs
+  return rows
+
+
 def main(argv=None) -> int:
   p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   p.add_argument("--out", required=True)
@@ -190,6 +230,7 @@ def main(argv=None) -> int:
   p.add_argument("--rounds", type=int, default=3)
   p.add_argument("--object", default="box", choices=OBJECT_TYPES)
   p.add_argument("--no-kernels", dest="kernels", action="store_false")
+  p.add_argument("--graphs", default="", help="comma-separated counts of distinct graphs launched in turn (GPU)")
   p.add_argument("--set", action="append", default=[], help="config overrides after the GPU physics profile")
   a = p.parse_args(argv)
   if min(a.worlds, a.steps, a.rounds) < 1:
@@ -260,7 +301,16 @@ def main(argv=None) -> int:
     except Exception as e:  # a measurement that fails is reported, the others still run
       hoisted = {"error": f"{type(e).__name__}: {e}"}
       print(f"Warp alone with the allocations served from a recorded step failed: {hoisted['error']}", flush=True)
-  res = {"info": info, "args": vars(a), "sizes": sizes, "jax_ms_per_step": jax_ms, "warp_ms_per_step": warp_ms,
+  in_turn = []
+  if device.is_cuda and a.graphs:
+    counts = [int(x) for x in a.graphs.split(",")]
+    for hoist in (False, True):
+      try:
+        in_turn += graphs_in_turn(m, d, device, a.steps, a.rounds, counts, hoist)
+      except Exception as e:  # reported; the others still run
+        in_turn.append({"hoisted": hoist, "error": f"{type(e).__name__}: {e}"})
+        print(f"graphs in turn (hoisted {hoist}) failed: {in_turn[-1]['error']}", flush=True)
+  res = {"info": info, "args": vars(a), "sizes": sizes, "graphs_in_turn": in_turn, "jax_ms_per_step": jax_ms, "warp_ms_per_step": warp_ms,
          "hoisted": hoisted,
          "jax_over_warp": jax_ms / warp_ms, "jax_first_call_s": compile_s, "finite": finite_jax and finite_warp,
          "warp_rounds_s": walls, "warp": wp.config.version}
