@@ -326,6 +326,12 @@ class CallbackClock:
   def __init__(self):
     self.on = False
     self.events: list[tuple[float, float]] = []
+    self.callables: dict[int, object] = {}  # the Warp callables that ran while on, by id
+
+  def graphs(self) -> int:
+    """CUDA graphs held by the callables that ran while on: Warp's callable captures one per distinct set of
+    buffer addresses (``FfiCallable.captures``), so this counts the distinct graphs the chunk launches in turn."""
+    return sum(len(getattr(c, "captures", None) or ()) for c in self.callables.values())
 
   def install(self) -> bool:
     """Wrap the callback; False where Warp (or that class) is missing."""
@@ -345,6 +351,7 @@ class CallbackClock:
       clock = clocked.clock
       if not clock.on:
         return inner(self_, call_frame, platform)
+      clock.callables.setdefault(id(self_), self_)
       t0 = time.perf_counter()
       try:
         return inner(self_, call_frame, platform)
@@ -437,14 +444,16 @@ def main(argv=None) -> int:
     clock.on = True
     wall, ran, _ = chunk.run()
     clock.on = False
-    cb = out["callbacks"] = {"wall_s": wall, "iterations": ran, **CallbackClock.summary(clock.events, ran)}
+    cb = out["callbacks"] = {"wall_s": wall, "iterations": ran, "graphs": clock.graphs(),
+                             **CallbackClock.summary(clock.events, ran)}
     write_json(args.out, "profile_sweep.json", out)
     if cb["calls"]:
       say(f"Warp callbacks: {cb['calls_per_iteration']:.0f} per iteration, {cb['inside_ms_median']:.3f} ms each "
           f"(median; p90 {cb['inside_ms_p90']:.3f}), {cb['inside_ms_per_iteration']:.1f} ms per iteration inside; "
           f"between calls median {cb['between_ms_median']:.3f} ms, p90 {cb['between_ms_p90']:.3f}, "
           f"{cb['between_over_1ms_per_iteration']:.0f} gaps over 1 ms per iteration "
-          f"({cb['between_over_1ms_ms_per_iteration']:.1f} ms); chunk {wall / max(ran, 1) * 1e3:.1f} ms per iteration")
+          f"({cb['between_over_1ms_ms_per_iteration']:.1f} ms); {cb['graphs']} distinct CUDA graphs; "
+          f"chunk {wall / max(ran, 1) * 1e3:.1f} ms per iteration")
     else:
       say("Warp callbacks: none ran (the physics is not MuJoCo Warp)")
 

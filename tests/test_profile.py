@@ -116,3 +116,9 @@ def test_callback_clock_wraps_warps_callback_once_and_records_only_while_on(monk
   other.on = True
   assert f.ffi_callback(5, 6) == "result" and len(other.events) == 1 and len(clock.events) == 1
   assert seen[-1] == (5, 6)
+  # The distinct graphs are those the callables that ran while on hold (one per set of buffer addresses).
+  f.captures = {"a": 1, "b": 2}
+  g = Callable()
+  g.captures = {"c": 3}
+  assert other.graphs() == 2 and clock.graphs() == 2  # each clock saw f only
+  assert g.ffi_callback(7, 8) == "result" and other.graphs() == 3
