@@ -122,3 +122,28 @@ def test_agreement_benchmark_compares_each_implementation_with_mujoco_c(tmp_path
   same = [r["hold_success"] == ref[r["case_id"]]["hold_success"] for r in rows[3:6]]
   assert warp["groups"]["all"]["hold_agreement_pct"] == pytest.approx(100.0 * sum(same) / 3, abs=0.05)
   assert all(float(r["pos_diff_mm"]) >= 0.0 and int(r["same_hold"]) == s_ for r, s_ in zip(rows[3:6], same))
+
+
+def test_warp_step_arena_serves_a_recorded_steps_arrays_in_order():
+  """benchmarks.warp_step's ``Arena``: in replay the same requests get the recorded arrays back (zeroed or filled as
+  asked), a request that differs is allocated anew and counted, and Warp's own functions come back on exit."""
+  import numpy as np
+  import pytest
+
+  wp = pytest.importorskip("warp")
+  from benchmarks.warp_step import Arena
+
+  orig = {n: getattr(wp, n) for n in Arena.NAMES}
+  with Arena() as arena:
+    assert all(getattr(wp, n) is not orig[n] for n in Arena.NAMES)
+    arena.start("record")
+    a, b = wp.zeros((3, 2), dtype=float, device="cpu"), wp.full(4, 2.0, dtype=float, device="cpu")
+    c = wp.empty(shape=(5,), dtype=int, device="cpu")
+    a.fill_(7.0)
+    arena.start("replay")
+    a2, b2 = wp.zeros((3, 2), dtype=float, device="cpu"), wp.full(4, 3.0, dtype=float, device="cpu")
+    c2 = wp.empty(shape=(6,), dtype=int, device="cpu")
+    assert a2 is a and b2 is b and c2 is not c and arena.misses == 1 and len(arena.recorded) == 3
+    np.testing.assert_array_equal(a2.numpy(), 0.0)
+    np.testing.assert_array_equal(b2.numpy(), 3.0)
+  assert all(getattr(wp, n) is orig[n] for n in Arena.NAMES)
