@@ -12,12 +12,13 @@ faster, it comes from how the step runs under JAX.
 
 Both routes step the scene's base model (the case's geometry is not applied) from the joint state and controls of
 closed grasps of one object type (reset, approach, close and settle under the sweep's GPU physics), so their contact
-loads are the same. On a GPU a third route captures the step with the arrays it allocates (65 in the protocol's
-scene, most of them the solver's workspace) served from those of a recorded step (``Arena``), so its graph holds no allocation or free nodes.
-``--graphs K,...`` launches K distinct graphs of the same step in
-turn (each its own capture, as the JAX route's call sites each have their own), with the allocation nodes and
-without. The JAX route writes the steps out (no loop condition read back by the host). ``--kernels`` (default on) times each kernel, memset and copy of one uncaptured Warp step with CUDA events
-(``wp.timing_begin``). Writes DIR/warp_step.json. On a CPU it runs the routes uncaptured, for a check only.
+loads are the same. On a GPU a third route captures the step with the arrays it allocates (65 in the protocol's scene,
+most of them the solver's workspace) served from those of a recorded step (``Arena``), so its graph holds no
+allocation or free nodes. ``--graphs K,...`` launches K distinct graphs of the same step in turn (each its own
+capture, as the JAX route's call sites each have their own), with the allocation nodes and without. The JAX route
+writes the steps out (no loop condition read back by the host). ``--kernels`` (default on) times each kernel, memset
+and copy of one uncaptured Warp step with CUDA events (``wp.timing_begin``). Writes DIR/warp_step.json. On a CPU it
+runs the routes uncaptured, for a check only.
 """
 
 from __future__ import annotations
