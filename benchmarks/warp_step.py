@@ -218,8 +218,8 @@ def graphs_in_turn(m, d, device, steps: int, rounds: int, counts: list[int], hoi
       walls.append(time.perf_counter() - t0)
     ms = min(walls) / steps * 1e3
     rows.append({"graphs": k, "hoisted": hoist, "ms_per_step": ms, "rounds_s": walls})
-    print(f"Warp alone, {k} distinct graph(s) in turn, allocations {'served from a recorded step' if hoist else 'in the graphs'}: "
-          f"{ms:.3f} ms per step", flush=True)
+    where = "served from a recorded step" if hoist else "in the graphs"
+    print(f"Warp alone, {k} distinct graph(s) in turn, allocations {where}: {ms:.3f} ms per step", flush=True)
     del graphs
   return rows
 
@@ -312,7 +312,8 @@ def main(argv=None) -> int:
       except Exception as e:  # reported; the others still run
         in_turn.append({"hoisted": hoist, "error": f"{type(e).__name__}: {e}"})
         print(f"graphs in turn (hoisted {hoist}) failed: {in_turn[-1]['error']}", flush=True)
-  res = {"info": info, "args": vars(a), "sizes": sizes, "graphs_in_turn": in_turn, "jax_ms_per_step": jax_ms, "warp_ms_per_step": warp_ms,
+  res = {"info": info, "args": vars(a), "sizes": sizes, "graphs_in_turn": in_turn, "jax_ms_per_step": jax_ms,
+         "warp_ms_per_step": warp_ms,
          "hoisted": hoisted,
          "jax_over_warp": jax_ms / warp_ms, "jax_first_call_s": compile_s, "finite": finite_jax and finite_warp,
          "warp_rounds_s": walls, "warp": wp.config.version}
