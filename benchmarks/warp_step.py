@@ -54,17 +54,13 @@ def jax_route(mx, nsteps: int):
 
 def warp_data_like(mjm, state_data, worlds: int, naconmax: int, njmax: int):
   """MuJoCo Warp data of ``worlds`` worlds holding the joint state and controls of batched MJX data."""
-  import warp as wp
   from mujoco.mjx.third_party import mujoco_warp as mjw
 
   d = mjw.make_data(mjm, nworld=worlds, naconmax=naconmax, njmax=njmax)
   for name in _COPIED:
-    src = np.asarray(getattr(state_data, name))
-    dst = getattr(d, name)
-    if src.size == 0 or dst.size == 0:
-      continue
-    dst.assign(wp.array(src.reshape(dst.shape).astype(dst.dtype._type_ if hasattr(dst.dtype, "_type_") else np.float32),
-                        dtype=dst.dtype, device=dst.device))
+    src, dst = np.asarray(getattr(state_data, name)), getattr(d, name)
+    if src.size and dst.size:
+      dst.assign(src)  # converts dtype; vector dtypes take the trailing axis
   return d
 
 
@@ -105,23 +101,20 @@ class Arena:
     def alloc(*args, **kwargs):
       if self.mode is None:
         return orig(*args, **kwargs)
-      arr = None
+      key = (name, _alloc_key(name, args, kwargs))
       if self.mode == "replay" and self.at < len(self.recorded):
-        rec_name, rec_key, rec = self.recorded[self.at]
+        rec_key, rec = self.recorded[self.at]
         self.at += 1
-        want = _alloc_key(name, args, kwargs)
-        if (rec_name, rec_key) == (name, want):
-          arr = rec
+        if rec_key == key:
           if name == "zeros":
-            arr.zero_()
+            rec.zero_()
           elif name == "full":
-            value = kwargs.get("value", args[1] if len(args) > 1 else 0)
-            arr.fill_(value)
-          return arr
+            rec.fill_(kwargs.get("value", args[1] if len(args) > 1 else 0))
+          return rec
         self.misses += 1
       arr = orig(*args, **kwargs)
       if self.mode == "record":
-        self.recorded.append((name, _alloc_key(name, args, kwargs), arr))
+        self.recorded.append((key, arr))
       return arr
 
     return alloc
@@ -156,32 +149,19 @@ def kernel_times(m, d, top: int = 25) -> list[dict]:
       {"name": "(all)", "ms": total, "count": sum(r["count"] for r in rows), "share": 1.0}]
 
 
-def hoisted_route(m, d, device, steps: int, rounds: int, warp_ms: float) -> dict:
-  """ms per step of one CUDA graph of the step captured with its allocations served by an ``Arena``."""
+def time_steps(step, device, steps: int, rounds: int) -> tuple[float, list[float]]:
+  """ms per step of ``step(i)`` called for i in range(steps), then a device sync: the best of ``rounds``, and every
+  round's seconds."""
   import warp as wp
-  from mujoco.mjx.third_party import mujoco_warp as mjw
 
-  with Arena() as arena:
-    arena.start("record")
-    mjw.step(m, d)
-    wp.synchronize_device(device)
-    arena.start("replay")
-    with wp.ScopedCapture(device=device) as cap:
-      mjw.step(m, d)
-    arena.mode = None
   walls = []
   for _ in range(rounds):
     t0 = time.perf_counter()
-    for _ in range(steps):
-      wp.capture_launch(cap.graph)
+    for i in range(steps):
+      step(i)
     wp.synchronize_device(device)
     walls.append(time.perf_counter() - t0)
-  ms = min(walls) / steps * 1e3
-  hoisted = {"ms_per_step": ms, "allocations": len(arena.recorded), "misses": arena.misses,
-             "finite": bool(np.all(np.isfinite(d.qpos.numpy()))), "rounds_s": walls}
-  print(f"Warp alone, the step's {len(arena.recorded)} allocations served from a recorded step "
-        f"({arena.misses} misses): {ms:.3f} ms per step; against the plain graph {ms / warp_ms:.2f}", flush=True)
-  return hoisted
+  return min(walls) / steps * 1e3, walls
 
 
 def graphs_in_turn(m, d, device, steps: int, rounds: int, counts: list[int], hoist: bool) -> list[dict]:
@@ -209,18 +189,13 @@ def graphs_in_turn(m, d, device, steps: int, rounds: int, counts: list[int], hoi
     for g in graphs:
       wp.capture_launch(g)
     wp.synchronize_device(device)
-    walls = []
-    for _ in range(rounds):
-      t0 = time.perf_counter()
-      for i in range(steps):
-        wp.capture_launch(graphs[i % k])
-      wp.synchronize_device(device)
-      walls.append(time.perf_counter() - t0)
-    ms = min(walls) / steps * 1e3
-    rows.append({"graphs": k, "hoisted": hoist, "ms_per_step": ms, "rounds_s": walls})
+    ms, walls = time_steps(lambda i: wp.capture_launch(graphs[i % k]), device, steps, rounds)
+    row = {"graphs": k, "hoisted": hoist, "ms_per_step": ms, "rounds_s": walls}
+    if hoist:
+      row.update(allocations=len(arena.recorded), misses=arena.misses)
+    rows.append(row)
     where = "served from a recorded step" if hoist else "in the graphs"
     print(f"Warp alone, {k} distinct graph(s) in turn, allocations {where}: {ms:.3f} ms per step", flush=True)
-    del graphs
   return rows
 
 
@@ -277,29 +252,23 @@ def main(argv=None) -> int:
   device = d.qpos.device
   mjw.step(m, d)  # loads the modules outside any capture
   wp.synchronize_device(device)
-  if device.is_cuda:
+  if device.is_cuda:  # one graph replayed
     with wp.ScopedCapture(device=device) as cap:
       mjw.step(m, d)
-    graph = cap.graph
-    step = lambda: wp.capture_launch(graph)
+    warp_ms, walls = time_steps(lambda i: wp.capture_launch(cap.graph), device, a.steps, a.rounds)
   else:
-    step = lambda: mjw.step(m, d)
-  walls = []
-  for _ in range(a.rounds):
-    t0 = time.perf_counter()
-    for _ in range(a.steps):
-      step()
-    wp.synchronize_device(device)
-    walls.append(time.perf_counter() - t0)
-  warp_ms = min(walls) / a.steps * 1e3
+    warp_ms, walls = time_steps(lambda i: mjw.step(m, d), device, a.steps, a.rounds)
   finite_warp = bool(np.all(np.isfinite(d.qpos.numpy())))
   print(f"Warp alone{' (one CUDA graph)' if device.is_cuda else ''}: {warp_ms:.3f} ms per step "
         f"({a.worlds * a.steps / min(walls):,.0f} physics steps/s); JAX route / Warp alone {jax_ms / warp_ms:.2f}",
         flush=True)
   hoisted = None
-  if device.is_cuda:
+  if device.is_cuda:  # the same one graph, captured with the step's allocations served by an Arena
     try:
-      hoisted = hoisted_route(m, d, device, a.steps, a.rounds, warp_ms)
+      hoisted, = graphs_in_turn(m, d, device, a.steps, a.rounds, [1], hoist=True)
+      hoisted["finite"] = bool(np.all(np.isfinite(d.qpos.numpy())))
+      print(f"  the step's {hoisted['allocations']} allocations served from a recorded step ({hoisted['misses']} "
+            f"misses): against the plain graph {hoisted['ms_per_step'] / warp_ms:.2f}", flush=True)
     except Exception as e:  # a measurement that fails is reported, the others still run
       hoisted = {"error": f"{type(e).__name__}: {e}"}
       print(f"Warp alone with the allocations served from a recorded step failed: {hoisted['error']}", flush=True)
@@ -313,9 +282,8 @@ def main(argv=None) -> int:
         in_turn.append({"hoisted": hoist, "error": f"{type(e).__name__}: {e}"})
         print(f"graphs in turn (hoisted {hoist}) failed: {in_turn[-1]['error']}", flush=True)
   res = {"info": info, "args": vars(a), "sizes": sizes, "graphs_in_turn": in_turn, "jax_ms_per_step": jax_ms,
-         "warp_ms_per_step": warp_ms,
-         "hoisted": hoisted,
-         "jax_over_warp": jax_ms / warp_ms, "jax_first_call_s": compile_s, "finite": finite_jax and finite_warp,
+         "warp_ms_per_step": warp_ms, "hoisted": hoisted, "jax_over_warp": jax_ms / warp_ms,
+         "jax_first_call_s": compile_s, "finite": finite_jax and finite_warp,
          "warp_rounds_s": walls, "warp": wp.config.version}
   if a.kernels and device.is_cuda:
     res["kernels"] = kernel_times(m, d)
