@@ -135,7 +135,9 @@ class ScratchPool:
     return added
 
   # -- the FFI hook ----------------------------------------------------------------------------------------------
-  def _callback_hook(self, orig_callback):
+  def wrap_callback(self, orig_callback):
+    """Warp's ``FfiCallable.ffi_callback`` with the pool: a call of a ``GraphMode.WARP`` callable is served while
+    the pool is enabled; if it missed, the pool is filled and the graphs the call captured are retired."""
     pool = self
 
     def ffi_callback(callable_self, call_frame, platform):
@@ -165,7 +167,7 @@ class ScratchPool:
         self._orig[name] = getattr(wp, name)
         setattr(wp, name, self._hook(name))
       self._orig["ffi_callback"] = warp_ffi.FfiCallable.ffi_callback
-      warp_ffi.FfiCallable.ffi_callback = self._callback_hook(self._orig["ffi_callback"])
+      warp_ffi.FfiCallable.ffi_callback = self.wrap_callback(self._orig["ffi_callback"])
 
   def uninstall(self) -> None:
     """Restore what ``install`` replaced (the pool's arrays stay)."""

@@ -30,9 +30,8 @@ def test_pool_serves_a_steps_requests_from_the_arrays_it_filled(pool):
     first = _requests(src)
   assert missed() and pool.misses == 6 and pool.served == 0 and not pool.arrays  # nothing held yet: all allocated
   assert pool.fill() == 6  # the two zeros(5) requests of one step are two arrays
-  for arr in pool.arrays.values():
-    for a in arr:
-      a.fill_(-1.0) if a.dtype != wp.vec3 else None  # garbage where zeros, a fill or a copy must land
+  for a in (a for arr in pool.arrays.values() for a in arr if a.dtype == wp.float32):
+    a.fill_(-1.0)  # garbage where zeros, a fill or a copy must land
   with pool.serving() as missed:
     second = _requests(src)
   assert not missed() and pool.served == 6 and pool.misses == 6
@@ -70,3 +69,40 @@ def test_warp_scratch_is_a_checked_choice():
   assert config_lib.default_config().sim.warp_scratch in config_lib.WARP_SCRATCHES
   with pytest.raises(ValueError, match="sim.warp_scratch"):
     config_lib.apply_overrides(config_lib.default_config(), ["sim.warp_scratch=heap"])
+
+
+class _FakeCallable:
+  """What the pool's FFI hook reads of Warp's ``FfiCallable``: the graph mode and the graph cache; its callback
+  "captures" a step of two requests under a key of its buffers."""
+
+  def __init__(self, mode):
+    self.graph_mode, self.captures, self.steps = mode, {}, []
+
+  def callback(self, call_frame, platform):
+    if call_frame in self.captures:  # a graph for these buffers: launched, nothing allocated
+      return "launched"
+    self.steps.append((wp.zeros(3, dtype=wp.float32, device="cpu"), wp.empty(2, dtype=wp.int32, device="cpu")))
+    self.captures[call_frame] = f"graph {len(self.steps)}"
+    return "captured"
+
+
+def test_a_call_that_missed_fills_the_pool_and_retires_its_graph(pool):
+  from warp._src.jax.ffi import JaxCallableGraphMode
+
+  fake = _FakeCallable(JaxCallableGraphMode.WARP)
+  hook = pool.wrap_callback(_FakeCallable.callback)
+  pool.enabled = True
+  assert hook(fake, "buffers A", "cuda") == "captured"
+  assert pool.misses == 2 and pool.stats()["arrays"] == 2 and fake.captures == {}  # retired: captured again next
+  assert pool.retired == ["graph 1"]
+  assert hook(fake, "buffers A", "cuda") == "captured" and pool.served == 2 and fake.captures == {"buffers A": "graph 2"}
+  assert hook(fake, "buffers B", "cuda") == "captured" and pool.served == 4  # another call site: the same arrays
+  assert [id(a) for a in fake.steps[1]] == [id(a) for a in fake.steps[2]]
+  assert hook(fake, "buffers A", "cuda") == "launched" and pool.stats()["retired_graphs"] == 1
+  pool.enabled = False  # switched off: Warp's own allocations, nothing retired
+  hook(fake, "buffers C", "cuda")
+  assert pool.served == 4 and "buffers C" in fake.captures
+  other = _FakeCallable(JaxCallableGraphMode.NONE)  # uncaptured calls are never served
+  pool.enabled = True
+  hook(other, "buffers A", "cpu")
+  assert pool.served == 4 and pool.misses == 2
