@@ -199,39 +199,6 @@ def graphs_in_turn(m, d, device, steps: int, rounds: int, counts: list[int], hoi
   return rows
 
 
-def jax_pooled(fn, d0, plain_out, a) -> dict:
-  """The JAX route again with the step's scratch served from the process's pool (``sim.warp_scratch=pool``): ms per
-  step, the pool's counters, and how far its states are from the plain route's (beside how far the plain route is
-  from itself, run again: Warp's contact order may differ between runs)."""
-  from mjx_grasp import _warp_scratch
-
-  try:
-    again = jax.block_until_ready(fn(d0))
-    pool = _warp_scratch.configure(pool=True)
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(d0))  # captures; a miss fills the pool and retires its graph
-    out = jax.block_until_ready(fn(d0))  # the retired call sites capture again, served
-    first_s = time.perf_counter() - t0
-    walls = []
-    for _ in range(a.rounds):
-      t0 = time.perf_counter()
-      out = jax.block_until_ready(fn(d0))
-      walls.append(time.perf_counter() - t0)
-    stats = pool.stats()
-    _warp_scratch.configure(pool=False)
-  except Exception as e:  # reported; the other routes still run
-    print(f"JAX route with the pooled scratch failed: {type(e).__name__}: {e}", flush=True)
-    return {"error": f"{type(e).__name__}: {e}"}
-  diff = lambda x, y: float(jnp.max(jnp.abs(x.qpos - y.qpos)))  # noqa: E731
-  row = {"ms_per_step": min(walls) / a.steps * 1e3, "rounds_s": walls, "first_two_calls_s": first_s,
-         "pool": stats, "max_qpos_diff_vs_plain": diff(out, plain_out),
-         "max_qpos_diff_plain_vs_plain": diff(again, plain_out), "finite": bool(jnp.all(jnp.isfinite(out.qpos)))}
-  print(f"JAX route, scratch from the pool: {row['ms_per_step']:.3f} ms per step; pool {stats}; max |qpos - plain| "
-        f"{row['max_qpos_diff_vs_plain']:.3g} (plain run again: {row['max_qpos_diff_plain_vs_plain']:.3g})",
-        flush=True)
-  return row
-
-
 def main(argv=None) -> int:
   p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   p.add_argument("--out", required=True)
@@ -251,8 +218,7 @@ def main(argv=None) -> int:
 
   info = device_info()
   print(info, flush=True)
-  cfg = config_lib.apply_overrides(config_lib.default_config(), [*config_lib.PHYSICS_PROFILES["gpu"],
-                                                                 "sim.warp_scratch=graph", *a.set])
+  cfg = config_lib.apply_overrides(config_lib.default_config(), [*config_lib.PHYSICS_PROFILES["gpu"], *a.set])
   env = GraspEnv.create(cfg, worlds=a.worlds)
   t0 = time.perf_counter()
   report = warp_kernels.build([warp_kernels.scene_spec(env.scene)])  # in parallel, as the sweep builds them
@@ -279,7 +245,6 @@ def main(argv=None) -> int:
   print(f"JAX route: {jax_ms:.3f} ms per step ({a.worlds * a.steps / min(walls):,.0f} physics steps/s), "
         f"first call {compile_s:.1f} s", flush=True)
   finite_jax = bool(jnp.all(jnp.isfinite(out.qpos)))
-  pooled = jax_pooled(fn, d0, out, a) if jax.default_backend() == "gpu" else None
 
   sizes = {"naconmax": int(scene.warp_data._impl.naconmax), "njmax": int(scene.warp_data._impl.njmax)}
   m = mjw.put_model(scene.mj_model)
@@ -317,7 +282,6 @@ def main(argv=None) -> int:
         in_turn.append({"hoisted": hoist, "error": f"{type(e).__name__}: {e}"})
         print(f"graphs in turn (hoisted {hoist}) failed: {in_turn[-1]['error']}", flush=True)
   res = {"info": info, "args": vars(a), "sizes": sizes, "graphs_in_turn": in_turn, "jax_ms_per_step": jax_ms,
-         "jax_pooled": pooled,
          "warp_ms_per_step": warp_ms, "hoisted": hoisted, "jax_over_warp": jax_ms / warp_ms,
          "jax_first_call_s": compile_s, "finite": finite_jax and finite_warp,
          "warp_rounds_s": walls, "warp": wp.config.version}

@@ -27,10 +27,6 @@ SIM_IMPLS = ("jax", "warp", "c", "auto")
 #: benchmarks/warp_graph.py): "warp" fastest; "warp_staged" 1.37x and "warp_staged_ex" 1.55x its time, "none" 6.5x;
 #: "jax" failed at run time (CUDA_ERROR_NOT_SUPPORTED adding a child graph node).
 WARP_GRAPH_MODES = ("auto", "warp", "jax", "warp_staged", "warp_staged_ex", "none")
-#: Where a MuJoCo Warp step captured under JAX gets its scratch arrays (``sim.warp_scratch``): "graph" (Warp's own
-#: way: each captured graph allocates and frees them in memory nodes) or "pool" (served from one pool allocated
-#: outside any capture, so no graph holds a memory node; mjx_grasp/_warp_scratch.py). The same arithmetic either way.
-WARP_SCRATCHES = ("graph", "pool")
 OBJECT_SAMPLINGS = ("episode", "slot")
 #: At which physics steps MuJoCo evaluates the scene's sensors (``sim.sensor_substeps``): "all" (every step), "read"
 #: (only the steps whose readings the env reads: the last of each 1/60 s tick, for the reward samples and the closing
@@ -59,8 +55,6 @@ class SimConfig:
   warp_constraints_per_world: int = 160
   # Who captures MuJoCo Warp's kernels into CUDA graphs: one of WARP_GRAPH_MODES (docs/performance.md).
   warp_graph_mode: str = "auto"
-  # Where a captured MuJoCo Warp step gets its scratch arrays: one of WARP_SCRATCHES (docs/performance.md).
-  warp_scratch: str = "graph"
   # MuJoCo Warp on a GPU: its solver's iterations as a CUDA conditional while loop inside the step's graph (True,
   # MuJoCo Warp's default: it stops once every world converged) or as ``iterations`` plain launches in which converged
   # worlds return at once (False). Measured on an H200 (protocol's 280 models): 421.9 ms per training iteration with
@@ -229,7 +223,6 @@ class Config:
 _CHOICES = {
     "sim.impl": SIM_IMPLS,
     "sim.warp_graph_mode": WARP_GRAPH_MODES,
-    "sim.warp_scratch": WARP_SCRATCHES,
     "sim.sensor_substeps": SENSOR_SUBSTEPS,
     "sim.unroll": UNROLLS,
     "sim.integrator": ("euler", "implicitfast", "rk4"),

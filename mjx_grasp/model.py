@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from mjx_grasp import _mjx_compat, _warp_scratch, c_physics, hand
+from mjx_grasp import _mjx_compat, c_physics, hand
 from mjx_grasp.c_physics import CPhysics
 from mjx_grasp.config import SimConfig, check_contact_physics
 from mjx_grasp.types import OBJECT_TYPES, GraspCase, ObjectType, object_type_index
@@ -438,7 +438,6 @@ def build(sim: SimConfig | None = None, object_type: str | None = None, worlds: 
     check_sensor_slots(m, idx, _mjx_compat.contacts_per_pair(m))
     return Scene(mj_model=m, mjx_model=mx, index=idx, sim=sim, object_type=object_type)
   worlds = int(worlds or DEFAULT_WARP_WORLDS)
-  _warp_scratch.configure(pool=sim.warp_scratch == "pool")  # the process's setting: the scene built last sets it
   mx = _mjx_compat.quiet_solver_limits(
       mjx.put_model(m, impl="warp", graph_mode=_mjx_compat.warp_graph_mode(sim.warp_graph_mode)))
   mx = _mjx_compat.with_solver_conditional(mx, sim.warp_solver_conditional)
