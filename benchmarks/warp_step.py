@@ -17,13 +17,15 @@ most of them the solver's workspace) served from those of a recorded step (``Are
 allocation or free nodes. ``--graphs K,...`` launches K distinct graphs of the same step in turn (each its own
 capture, as the JAX route's call sites each have their own), with the allocation nodes and without. The JAX route
 writes the steps out (no loop condition read back by the host). ``--kernels`` (default on) times each kernel, memset
-and copy of one uncaptured Warp step with CUDA events (``wp.timing_begin``). Writes DIR/warp_step.json. On a CPU it
+and copy of one uncaptured Warp step with CUDA events (``wp.timing_begin``), and the same of one step through JAX
+with Warp's kernels launched one by one (``sim.warp_graph_mode=none``), side by side per kernel. Writes DIR/warp_step.json. On a CPU it
 runs the routes uncaptured, for a check only.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import jax
@@ -34,6 +36,7 @@ from mujoco import mjx
 from benchmarks.common import device_info, write_json
 from benchmarks.physics import closed_grasps
 from mjx_grasp import config as config_lib
+from mjx_grasp import model as model_lib
 from mjx_grasp import warp_kernels
 from mjx_grasp.env import GraspEnv
 from mjx_grasp.types import OBJECT_TYPES
@@ -128,13 +131,12 @@ def _alloc_key(name: str, args, kwargs):
   return shape, str(dtype), str(kwargs.get("device"))
 
 
-def kernel_times(m, d, top: int = 25) -> list[dict]:
-  """Device time of each launch of one uncaptured Warp step (CUDA events), summed per name, largest first."""
+def kernel_times(run, top: int = 25) -> list[dict]:
+  """Device time of each launch of one uncaptured step (``run()``; CUDA events), summed per name, largest first."""
   import warp as wp
-  from mujoco.mjx.third_party import mujoco_warp as mjw
 
   wp.timing_begin(cuda_filter=wp.TIMING_ALL)
-  mjw.step(m, d)
+  run()
   wp.synchronize()
   results = wp.timing_end()
   by: dict[str, list] = {}
@@ -147,6 +149,17 @@ def kernel_times(m, d, top: int = 25) -> list[dict]:
   total = sum(r["ms"] for r in rows)
   return [{**r, "share": r["ms"] / total if total else 0.0} for r in rows[:top]] + [
       {"name": "(all)", "ms": total, "count": sum(r["count"] for r in rows), "share": 1.0}]
+
+
+def kernels_side_by_side(warp_rows: list[dict], jax_rows: list[dict]) -> list[dict]:
+  """Per kernel name: its device ms in the Warp-alone step and in the JAX route's step, largest difference first."""
+  w = {r["name"]: r for r in warp_rows}
+  j = {r["name"]: r for r in jax_rows}
+  rows = [{"name": n, "warp_ms": w.get(n, {}).get("ms", 0.0), "jax_ms": j.get(n, {}).get("ms", 0.0),
+           "warp_count": w.get(n, {}).get("count", 0), "jax_count": j.get(n, {}).get("count", 0)}
+          for n in sorted(set(w) | set(j))]
+  rows.sort(key=lambda r: -abs(r["jax_ms"] - r["warp_ms"]))
+  return rows
 
 
 def time_steps(step, device, steps: int, rounds: int) -> tuple[float, list[float]]:
@@ -286,7 +299,17 @@ def main(argv=None) -> int:
          "jax_first_call_s": compile_s, "finite": finite_jax and finite_warp,
          "warp_rounds_s": walls, "warp": wp.config.version}
   if a.kernels and device.is_cuda:
-    res["kernels"] = kernel_times(m, d)
+    res["kernels"] = kernel_times(lambda: mjw.step(m, d), top=200)
+    # The same step through JAX, with Warp's kernels launched one by one on XLA's stream (no graph), timed alike.
+    mx_none = model_lib.build(dataclasses.replace(cfg.sim, warp_graph_mode="none"), worlds=a.worlds).mjx_model
+    one = jax.jit(jax.vmap(lambda x: mjx.step(mx_none, x)))
+    jax.block_until_ready(one(d0))
+    res["kernels_jax"] = kernel_times(lambda: jax.block_until_ready(one(d0)), top=200)
+    res["kernels_side_by_side"] = kernels_side_by_side(res["kernels"], res["kernels_jax"])
+    print("per kernel, one step, Warp alone against the JAX route (ungraphed), largest difference first:", flush=True)
+    for r in res["kernels_side_by_side"][:15]:
+      print(f"  warp {r['warp_ms']:8.3f} ms {r['warp_count']:4d}x  jax {r['jax_ms']:8.3f} ms {r['jax_count']:4d}x  "
+            f"{r['name']}", flush=True)
     for r in res["kernels"][:15] + res["kernels"][-1:]:
       print(f"  {r['ms']:8.3f} ms {r['count']:4d}x {r['share']:6.1%}  {r['name']}", flush=True)
   write_json(a.out, "warp_step.json", res)

@@ -147,3 +147,16 @@ def test_warp_step_arena_serves_a_recorded_steps_arrays_in_order():
     np.testing.assert_array_equal(a2.numpy(), 0.0)
     np.testing.assert_array_equal(b2.numpy(), 3.0)
   assert all(getattr(wp, n) is orig[n] for n in Arena.NAMES)
+
+
+def test_warp_step_puts_each_kernel_of_both_routes_side_by_side():
+  """benchmarks.warp_step's per-kernel table: every name of either route, its time in each (0 where a route has no
+  such launch), the largest difference first."""
+  from benchmarks.warp_step import kernels_side_by_side
+
+  warp = [{"name": "a", "ms": 1.0, "count": 2}, {"name": "b", "ms": 0.5, "count": 1}]
+  jax_ = [{"name": "a", "ms": 1.1, "count": 2}, {"name": "c", "ms": 0.7, "count": 3}]
+  rows = kernels_side_by_side(warp, jax_)
+  assert [r["name"] for r in rows] == ["c", "b", "a"]
+  assert rows[0] == {"name": "c", "warp_ms": 0.0, "jax_ms": 0.7, "warp_count": 0, "jax_count": 3}
+  assert rows[1]["jax_ms"] == 0.0 and rows[1]["warp_count"] == 1
