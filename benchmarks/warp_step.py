@@ -15,11 +15,11 @@ closed grasps of one object type (reset, approach, close and settle under the sw
 loads are the same. On a GPU a third route captures the step with the arrays it allocates (65 in the protocol's scene,
 most of them the solver's workspace) served from those of a recorded step (``Arena``), so its graph holds no
 allocation or free nodes. ``--graphs K,...`` launches K distinct graphs of the same step in turn (each its own
-capture, as the JAX route's call sites each have their own), with the allocation nodes and without. The JAX route
-writes the steps out (no loop condition read back by the host). ``--kernels`` (default on) times each kernel, memset
-and copy of one uncaptured Warp step with CUDA events (``wp.timing_begin``), and the same of one step through JAX
-with Warp's kernels launched one by one (``sim.warp_graph_mode=none``), side by side per kernel. Writes DIR/warp_step.json. On a CPU it
-runs the routes uncaptured, for a check only.
+capture), with the allocation nodes and without. The JAX route writes the steps out (no loop condition read back by
+the host). ``--kernels`` (default on) times each kernel, memset and copy of one uncaptured Warp step with CUDA events
+(``wp.timing_begin``), and the same of one step through JAX with Warp's kernels launched one by one
+(``sim.warp_graph_mode=none``), side by side per kernel. Writes DIR/warp_step.json. On a CPU it runs the routes
+uncaptured, for a check only.
 """
 
 from __future__ import annotations
@@ -178,9 +178,8 @@ def time_steps(step, device, steps: int, rounds: int) -> tuple[float, list[float
 
 
 def graphs_in_turn(m, d, device, steps: int, rounds: int, counts: list[int], hoist: bool) -> list[dict]:
-  """ms per step when ``k`` distinct CUDA graphs of the same step (each its own capture) are launched in turn, as
-  the JAX route's call sites each launch their own graph; with the allocations in the graphs, or (``hoist``) served
-  from a recorded step so no graph holds allocation nodes."""
+  """ms per step when ``k`` distinct CUDA graphs of the same step (each its own capture) are launched in turn; with
+  the allocations in the graphs, or (``hoist``) served from a recorded step so no graph holds allocation nodes."""
   import warp as wp
   from mujoco.mjx.third_party import mujoco_warp as mjw
 
